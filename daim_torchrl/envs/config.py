@@ -1,0 +1,256 @@
+"""Configuration of the two asymmetric mining problems (paper sections 4.1, 4.2, 4.4.1).
+
+``MiningConfig`` is a frozen dataclass with real defaults; :meth:`MiningConfig.cooperative` and
+:meth:`MiningConfig.common_interest` are the presets. Every value the paper does not give is marked as our
+choice in its field docstring and in ``docs/environments.md``.
+
+The processing rules of a problem are expressed as three boolean tables, built once by :func:`mining_rules`:
+
+* ``required[kind, stage, cls]``: class ``cls`` must contribute ``coupling`` firing agents for an ore of
+  ``kind`` at ``stage`` to advance to ``stage + 1``.
+* ``senses[cls, kind, stage]``: the ore sensor of ``cls`` counts ores of ``kind`` at ``stage`` (the stage that
+  class acts on).
+* ``rewarded[cls, kind, stage]``: the dense island reward r_d of ``cls`` looks at ores of ``kind`` at
+  ``stage``: the ores the class can advance *on its own* (gold, which needs two classes, is excluded: this is
+  the misalignment of common interest mining).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Literal, NamedTuple
+
+import torch
+
+Problem = Literal["cooperative_mining", "common_interest_mining"]
+PROBLEMS: tuple[str, ...] = ("cooperative_mining", "common_interest_mining")
+
+NUM_CLASSES = 3
+
+CLASS_NAMES: dict[str, tuple[str, ...]] = {
+    "cooperative_mining": ("rover", "excavator", "refiner"),
+    "common_interest_mining": ("excavator", "driller", "refiner"),
+}
+ORE_KIND_NAMES: dict[str, tuple[str, ...]] = {
+    "cooperative_mining": ("ore",),
+    "common_interest_mining": ("iron", "calcite", "gold"),
+}
+#: Number of processing steps until an ore is refined (its final stage).
+NUM_STAGES: dict[str, int] = {"cooperative_mining": 3, "common_interest_mining": 2}
+#: Stage each class acts on (paper sections 4.1 and 4.2).
+ACT_STAGE: dict[str, tuple[int, ...]] = {
+    "cooperative_mining": (0, 1, 2),  # rover marks fresh, excavator extracts marked, refiner refines
+    "common_interest_mining": (0, 0, 1),  # excavator and driller extract fresh, refiner refines extracted
+}
+
+
+class MiningRules(NamedTuple):
+    """Boolean rule tables of one problem (see the module docstring). Plain tensors on ``device``."""
+
+    required: torch.Tensor  # (num_kinds, num_stages, 3) bool
+    senses: torch.Tensor  # (3, num_kinds, num_stages + 1) bool
+    rewarded: torch.Tensor  # (3, num_kinds, num_stages + 1) bool
+    act_stage: torch.Tensor  # (3,) int64
+
+
+def mining_rules(problem: str, device: torch.device | str = "cpu") -> MiningRules:
+    """Build the rule tables of ``problem`` ("cooperative_mining" or "common_interest_mining")."""
+    if problem not in PROBLEMS:
+        raise ValueError(f"problem must be one of {PROBLEMS}, got {problem!r}")
+    nk = len(ORE_KIND_NAMES[problem])
+    ns = NUM_STAGES[problem]
+    required = torch.zeros(nk, ns, NUM_CLASSES, dtype=torch.bool)
+    if problem == "cooperative_mining":
+        for stage in range(ns):  # stage s is advanced by class s: mark, excavate, refine
+            required[0, stage, stage] = True
+    else:
+        iron, calcite, gold = 0, 1, 2
+        excavator, driller, refiner = 0, 1, 2
+        required[iron, 0, excavator] = True
+        required[calcite, 0, driller] = True
+        required[gold, 0, excavator] = True
+        required[gold, 0, driller] = True
+        required[:, 1, refiner] = True
+    act_stage = torch.tensor(ACT_STAGE[problem], dtype=torch.long)
+    senses = torch.zeros(NUM_CLASSES, nk, ns + 1, dtype=torch.bool)
+    senses[torch.arange(NUM_CLASSES), :, act_stage] = True
+    # Dense reward: ores whose next transition this class can trigger alone.
+    alone = required & (required.sum(-1, keepdim=True) == 1)  # (nk, ns, 3)
+    rewarded = torch.zeros(NUM_CLASSES, nk, ns + 1, dtype=torch.bool)
+    rewarded[:, :, :ns] = alone.permute(2, 0, 1)
+    return MiningRules(
+        required.to(device), senses.to(device), rewarded.to(device), act_stage.to(device)
+    )
+
+
+@dataclass(frozen=True)
+class MiningConfig:
+    """One mining problem, fully specified. Build it with a preset; see ``docs/environments.md``.
+
+    Examples:
+        >>> cfg = MiningConfig.common_interest(coupling=3)
+        >>> cfg.team_size, cfg.obs_dim, cfg.num_ores
+        (12, 24, 6)
+        >>> MiningConfig.cooperative(coupling=2, max_speed=3.0).max_speed
+        3.0
+    """
+
+    problem: Problem = "cooperative_mining"
+    """Which problem: "cooperative_mining" (CM, section 4.1) or "common_interest_mining" (CIM, 4.2)."""
+    coupling: int = 3
+    """c: agents of a required class that must fire within ``interaction_radius`` of an ore (paper: 3 or 6)."""
+    team_size: int | None = None
+    """Agent slots per team. ``None`` means ``4 * coupling`` (our choice, as the issue asks; the paper gives none)."""
+    world_size: float = 100.0
+    """Side of the square world, paper 100x100."""
+    max_steps: int = 50
+    """Episode length, paper 50."""
+    max_speed: float = 2.0
+    """Our choice: an action (dx, dy) moves an agent by ``max_speed * (dx, dy)``, so 100 units per episode."""
+    interaction_radius: float = 3.0
+    """Our choice: raw distance within which a firing agent counts for an ore (> max_speed, so a straight
+    approach cannot step over it)."""
+    observation_radius_range: tuple[float, float] = (8.0, 12.0)
+    """Observation radius drawn uniformly per agent per episode, paper [8, 12]."""
+    ore_counts: tuple[int, ...] = (4,)
+    """Our choice: ores of each kind (CM: 4 ores; CIM: 2 iron, 2 calcite, 2 gold)."""
+    ore_values: tuple[float, ...] = (1.0,)
+    """Value v_k of each kind. CIM 5/5/20 as in the paper; CM 1 per ore (our choice: only ratios matter)."""
+    spawn_radius: float = 4.0
+    """Our choice: agents start uniformly in a disc of this radius around the world centre."""
+    ore_distance_range: tuple[float, float] = (7.0, 16.0)
+    """Our choice: ores lie at a distance from the world centre drawn uniformly in this range, at evenly
+    spread angles with jitter, so that ores are near the edge of, or just past, the agents' view at spawn."""
+    randomize_layout: bool = False
+    """False: one ore map shared by all rows, drawn at construction and by ``set_seed``. True: a new map for
+    every row at every reset."""
+    classes: tuple[int, ...] | None = None
+    """Default class of each slot. ``None`` means ``s % 3`` for slot ``s``. Overridable per reset."""
+    class_names: tuple[str, ...] = field(default=CLASS_NAMES["cooperative_mining"])
+    """Names of the three classes (for logs, plots and rendering)."""
+    ore_kind_names: tuple[str, ...] = field(default=ORE_KIND_NAMES["cooperative_mining"])
+    """Names of the ore kinds."""
+
+    def __post_init__(self) -> None:
+        if self.problem not in PROBLEMS:
+            raise ValueError(f"problem must be one of {PROBLEMS}, got {self.problem!r}")
+        if not isinstance(self.coupling, int) or self.coupling < 1:
+            raise ValueError(f"coupling must be an integer >= 1, got {self.coupling!r}")
+        if self.team_size is None:
+            object.__setattr__(self, "team_size", 4 * self.coupling)
+        if not isinstance(self.team_size, int) or self.team_size < self.coupling:
+            raise ValueError(
+                f"team_size must be an integer >= coupling ({self.coupling}), got {self.team_size!r}"
+            )
+        if self.world_size <= 0:
+            raise ValueError(f"world_size must be > 0, got {self.world_size}")
+        if not isinstance(self.max_steps, int) or self.max_steps < 1:
+            raise ValueError(f"max_steps must be an integer >= 1, got {self.max_steps!r}")
+        if self.max_speed <= 0:
+            raise ValueError(f"max_speed must be > 0, got {self.max_speed}")
+        if self.interaction_radius <= 0:
+            raise ValueError(f"interaction_radius must be > 0, got {self.interaction_radius}")
+        lo, hi = self.observation_radius_range
+        if not 0 < lo <= hi:
+            raise ValueError(
+                f"observation_radius_range must satisfy 0 < low <= high, got {self.observation_radius_range}"
+            )
+        nk = len(ORE_KIND_NAMES[self.problem])
+        if len(self.ore_counts) != nk or any((not isinstance(n, int)) or n < 0 for n in self.ore_counts):
+            raise ValueError(f"ore_counts must be {nk} non-negative integers, got {self.ore_counts}")
+        if sum(self.ore_counts) < 1:
+            raise ValueError(f"ore_counts must place at least one ore, got {self.ore_counts}")
+        if len(self.ore_values) != nk or any(v <= 0 for v in self.ore_values):
+            raise ValueError(f"ore_values must be {nk} positive values, got {self.ore_values}")
+        if self.spawn_radius < 0:
+            raise ValueError(f"spawn_radius must be >= 0, got {self.spawn_radius}")
+        dlo, dhi = self.ore_distance_range
+        if not 0 <= dlo <= dhi or dhi > self.world_size / 2:
+            raise ValueError(
+                f"ore_distance_range must satisfy 0 <= low <= high <= world_size / 2, got {self.ore_distance_range}"
+            )
+        if self.classes is not None:
+            if len(self.classes) != self.team_size:
+                raise ValueError(f"classes must have team_size={self.team_size} entries, got {len(self.classes)}")
+            if any(c not in range(NUM_CLASSES) for c in self.classes):
+                raise ValueError(f"classes must be class ids in [0, {NUM_CLASSES}), got {self.classes}")
+
+    # ------------------------------------------------------------------ presets
+    @classmethod
+    def cooperative(cls, coupling: int = 3, **overrides) -> MiningConfig:
+        """Cooperative mining (paper section 4.1): rovers mark, excavators excavate, refiners refine."""
+        return cls._preset("cooperative_mining", coupling, overrides, ore_counts=(4,), ore_values=(1.0,))
+
+    @classmethod
+    def common_interest(cls, coupling: int = 3, **overrides) -> MiningConfig:
+        """Common interest mining (paper section 4.2): iron, calcite and gold (5/5/20)."""
+        return cls._preset(
+            "common_interest_mining", coupling, overrides, ore_counts=(2, 2, 2), ore_values=(5.0, 5.0, 20.0)
+        )
+
+    @classmethod
+    def from_name(cls, name: str, **overrides) -> MiningConfig:
+        """Preset by registry name ("cooperative_mining" or "common_interest_mining")."""
+        presets = {"cooperative_mining": cls.cooperative, "common_interest_mining": cls.common_interest}
+        if name not in presets:
+            raise ValueError(f"unknown mining preset {name!r}; choose one of {sorted(presets)}")
+        return presets[name](**overrides)
+
+    @classmethod
+    def _preset(cls, problem: str, coupling: int, overrides: dict, **defaults) -> MiningConfig:
+        check_fields(overrides)
+        for fixed in ("problem", "class_names", "ore_kind_names"):
+            if fixed in overrides:
+                raise ValueError(f"{fixed!r} is fixed by the preset and cannot be overridden")
+        kwargs = dict(
+            problem=problem,
+            coupling=coupling,
+            class_names=CLASS_NAMES[problem],
+            ore_kind_names=ORE_KIND_NAMES[problem],
+            **defaults,
+        )
+        kwargs.update(overrides)
+        return cls(**kwargs)
+
+    # ------------------------------------------------------------------ derived sizes
+    @property
+    def num_kinds(self) -> int:
+        return len(self.ore_kind_names)
+
+    @property
+    def num_stages(self) -> int:
+        """Final stage (refined): CM 3, CIM 2."""
+        return NUM_STAGES[self.problem]
+
+    @property
+    def num_ores(self) -> int:
+        return sum(self.ore_counts)
+
+    @property
+    def obs_dim(self) -> int:
+        """4 quadrants x (3 agent classes + ore kinds): CM 16, CIM 24 (paper section 4.4.1)."""
+        return 4 * (NUM_CLASSES + self.num_kinds)
+
+    @property
+    def default_classes(self) -> tuple[int, ...]:
+        assert self.team_size is not None
+        return self.classes if self.classes is not None else tuple(s % NUM_CLASSES for s in range(self.team_size))
+
+    def replace(self, **overrides) -> MiningConfig:
+        """A copy with ``overrides`` applied (validated, unknown fields rejected by name).
+
+        A team size that was the default ``4 * coupling`` follows a new ``coupling`` unless given too.
+        """
+        check_fields(overrides)
+        if "coupling" in overrides and "team_size" not in overrides and self.team_size == 4 * self.coupling:
+            overrides = {**overrides, "team_size": None}
+        return dataclasses.replace(self, **overrides)
+
+
+def check_fields(overrides: dict) -> None:
+    """Raise ``ValueError`` naming any key of ``overrides`` that is not a ``MiningConfig`` field."""
+    known = {f.name for f in dataclasses.fields(MiningConfig)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise ValueError(f"unknown MiningConfig field(s) {unknown}; known fields: {sorted(known)}")

@@ -1,0 +1,467 @@
+"""``MiningEnv``: the paper's two asymmetric mining problems as one batched TorchRL ``EnvBase``.
+
+One env index is one team. Everything is vectorized over ``(num_envs, team_size, num_ores)``; there is no
+Python loop over envs, agents or ores. The rules implemented here are specified in ``docs/environments.md``
+and checked against the pure-Python oracle in ``tests/reference_mining.py``.
+
+Order within a step (paper sections 4.1, 4.2, 4.4.1):
+
+1. clip the action to [-1, 1], move every agent by ``max_speed * (dx, dy)``, clip to the world;
+2. ore transitions, at most one per ore, judged on the stage at the start of the step: an ore advances when,
+   for every class the rules require at its stage, at least ``coupling`` agents of that class lie within
+   ``interaction_radius`` (raw distance ``<=``) and fire (third action component ``> 0``);
+3. observations (equations 2 and 3), dense rewards r_d and the team fitness phi (equation 4, normalized to
+   [0, 1]) on the new state.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import ClassVar
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from daim_torchrl import keys
+from daim_torchrl.envs.config import NUM_CLASSES, MiningConfig, mining_rules
+
+
+def quadrant(dx: torch.Tensor, dy: torch.Tensor) -> torch.Tensor:
+    """Quadrant index of the offset (dx, dy) = other minus self.
+
+    q0: dx>=0, dy>=0; q1: dx<0, dy>=0; q2: dx<0, dy<0; q3: dx>=0, dy<0. Same shape as ``dx``, int64.
+    """
+    left = (dx < 0).long()
+    return torch.where(dy >= 0, left, 3 - left)
+
+
+class MiningEnv(EnvBase):
+    """Batched cooperative / common interest mining (paper sections 4.1, 4.2). Batch size ``[num_envs]``.
+
+    Keys (all in :mod:`daim_torchrl.keys`), with B = ``num_envs``, S = ``team_size``, K = ``num_ores``:
+
+    * action ``("agents", "action")`` (B, S, 3) float32 in [-1, 1]: (dx, dy, fire). Finite out-of-range values
+      are clipped; NaN/inf raise ``ValueError``.
+    * observation ``("agents", "observation")`` (B, S, obs_dim): 4 quadrants x (3 classes + ore kinds).
+    * ``("agents", "reward")`` (B, S, 1): dense island reward r_d = 1/max(d, 1) to the closest ore the class
+      can advance alone, 0 if none. Root ``"reward"`` (B, 1): increase of phi this step.
+    * ``("team", "fitness")`` (B, 1): phi so far (refined value / total value, equation 4);
+      ``("team", "class_fitness")`` (B, 3): f_i, ore transitions each class took part in (Algorithm 2 line 13).
+    * state: ``("agents", "class" | "position" | "observation_radius")``,
+      ``("ores", "position" | "kind" | "stage" | "value")``; ``reset(td)`` honours any of them as overrides.
+
+    Args:
+        config: the problem; see :class:`MiningConfig`.
+        num_envs: number of teams B.
+        device: torch device of every tensor.
+        seed: seed of the env's own generator (maps, spawns, radii). ``None`` draws one from torch's global RNG.
+
+    Examples:
+        >>> from daim_torchrl.envs import make_env
+        >>> env = make_env("common_interest_mining", num_envs=8, seed=0)
+        >>> td = env.rollout(50, break_when_any_done=False)
+        >>> td["next", "team", "fitness"].shape
+        torch.Size([8, 50, 1])
+    """
+
+    batch_locked = True
+
+    def __init__(
+        self,
+        config: MiningConfig | None = None,
+        *,
+        num_envs: int = 1,
+        device: torch.device | str = "cpu",
+        seed: int | None = None,
+    ) -> None:
+        if config is None:
+            config = MiningConfig.cooperative()
+        if not isinstance(config, MiningConfig):
+            raise TypeError(f"config must be a MiningConfig, got {type(config).__name__}")
+        if not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        super().__init__(device=device, batch_size=torch.Size([num_envs]))
+        self.config = config
+        self.num_envs = num_envs
+        self.team_size: int = config.team_size  # type: ignore[assignment]
+        self.num_ores = config.num_ores
+        self.num_kinds = config.num_kinds
+        self.rules = mining_rules(config.problem, self.device)
+        self._kind_values = torch.tensor(config.ore_values, dtype=torch.float32, device=self.device)
+        self._kind_list = torch.repeat_interleave(
+            torch.arange(self.num_kinds, device=self.device),
+            torch.tensor(config.ore_counts, device=self.device),
+        )  # (K,)
+        self._not_self = ~torch.eye(self.team_size, dtype=torch.bool, device=self.device)  # (S, S)
+        # Raw slot order within a block is (right-up, left-up, right-down, left-down); q0..q3 is
+        # (right-up, left-up, left-down, right-down).
+        self._quadrant_order = (
+            torch.arange(config.obs_dim, device=self.device).view(-1, 4)[:, [0, 1, 3, 2]].reshape(-1)
+        )
+        self._default_classes = torch.tensor(config.default_classes, dtype=torch.long, device=self.device)
+        self._make_specs()
+        self._generator = torch.Generator(device=self.device)
+        if seed is None:
+            seed = int(torch.empty((), dtype=torch.int64).random_().item())
+        self.set_seed(seed)
+        self._state = self._fresh_state(torch.ones(num_envs, dtype=torch.bool, device=self.device), None)
+
+    # ------------------------------------------------------------------ specs
+    def _make_specs(self) -> None:
+        cfg = self.config
+        S, K = self.team_size, self.num_ores
+        w = cfg.world_size
+        lo, hi = cfg.observation_radius_range
+        self.full_observation_spec_unbatched = Composite(
+            {
+                keys.AGENTS: Composite(
+                    observation=Unbounded(shape=(S, cfg.obs_dim), dtype=torch.float32),
+                    **{
+                        "class": Categorical(NUM_CLASSES, shape=(S,), dtype=torch.long),
+                        "position": Bounded(0.0, w, shape=(S, 2), dtype=torch.float32),
+                        "observation_radius": Bounded(lo, hi, shape=(S,), dtype=torch.float32),
+                    },
+                    shape=(S,),
+                ),
+                keys.ORES: Composite(
+                    position=Bounded(0.0, w, shape=(K, 2), dtype=torch.float32),
+                    kind=Categorical(self.num_kinds, shape=(K,), dtype=torch.long),
+                    stage=Categorical(cfg.num_stages + 1, shape=(K,), dtype=torch.long),
+                    value=Unbounded(shape=(K,), dtype=torch.float32),
+                    shape=(K,),
+                ),
+                keys.TEAM: Composite(
+                    fitness=Bounded(0.0, 1.0, shape=(1,), dtype=torch.float32),
+                    class_fitness=Unbounded(shape=(NUM_CLASSES,), dtype=torch.float32),
+                ),
+            }
+        )
+        self.full_action_spec_unbatched = Composite(
+            {
+                keys.AGENTS: Composite(
+                    action=Bounded(-1.0, 1.0, shape=(S, 3), dtype=torch.float32),
+                    shape=(S,),
+                )
+            }
+        )
+        self.full_reward_spec_unbatched = Composite(
+            {
+                keys.REWARD: Unbounded(shape=(1,), dtype=torch.float32),
+                keys.AGENTS: Composite(reward=Unbounded(shape=(S, 1), dtype=torch.float32), shape=(S,)),
+            }
+        )
+        self.full_done_spec_unbatched = Composite(
+            {
+                name: Categorical(2, shape=(1,), dtype=torch.bool)
+                for name in (keys.DONE, keys.TERMINATED, keys.TRUNCATED)
+            }
+        )
+
+    # ------------------------------------------------------------------ seeding and layouts
+    def _set_seed(self, seed: int | None) -> None:
+        """Reseed the env's generator and redraw the shared ore map."""
+        if seed is None:
+            seed = int(torch.empty((), dtype=torch.int64).random_().item())
+        self._generator.manual_seed(int(seed))
+        self._layout = self._draw_layouts(1)
+
+    def _rand(self, *shape: int) -> torch.Tensor:
+        return torch.rand(*shape, generator=self._generator, device=self.device)
+
+    def _draw_layouts(self, n: int) -> dict[str, torch.Tensor]:
+        """Draw ``n`` ore maps: positions (n, K, 2), kinds (n, K), values (n, K).
+
+        Ores lie at evenly spread angles (random rotation, jitter of a quarter sector) and at a distance from the
+        world centre uniform in ``ore_distance_range``; kinds are a random permutation of ``ore_counts``.
+        """
+        cfg = self.config
+        K = self.num_ores
+        sector = 2 * math.pi / K
+        angle = (
+            self._rand(n, 1) * 2 * math.pi
+            + torch.arange(K, device=self.device) * sector
+            + (self._rand(n, K) - 0.5) * 0.5 * sector
+        )
+        dlo, dhi = cfg.ore_distance_range
+        dist = dlo + (dhi - dlo) * self._rand(n, K)
+        centre = cfg.world_size / 2
+        pos = centre + dist.unsqueeze(-1) * torch.stack([angle.cos(), angle.sin()], -1)
+        pos = pos.clamp(0.0, cfg.world_size)
+        perm = self._rand(n, K).argsort(-1)
+        kind = self._kind_list[perm]
+        return {"position": pos, "kind": kind, "value": self._kind_values[kind]}
+
+    def _fresh_state(self, mask: torch.Tensor, overrides: TensorDictBase | None) -> dict[str, torch.Tensor]:
+        """New episode state for the rows where ``mask`` (B,) is True, others kept; overrides applied."""
+        cfg = self.config
+        B, S = self.num_envs, self.team_size
+        r = cfg.spawn_radius * self._rand(B, S).sqrt()
+        a = 2 * math.pi * self._rand(B, S)
+        centre = cfg.world_size / 2
+        fresh = {
+            "class": self._default_classes.expand(B, S),
+            "position": centre + r.unsqueeze(-1) * torch.stack([a.cos(), a.sin()], -1),
+        }
+        lo, hi = cfg.observation_radius_range
+        fresh["observation_radius"] = lo + (hi - lo) * self._rand(B, S)
+        layout = self._draw_layouts(B) if cfg.randomize_layout else self._layout
+        fresh["ore_position"] = layout["position"].expand(B, -1, -1)
+        fresh["ore_kind"] = layout["kind"].expand(B, -1)
+        fresh["ore_value"] = layout["value"].expand(B, -1)
+        fresh["ore_stage"] = torch.zeros(B, self.num_ores, dtype=torch.long, device=self.device)
+        if overrides is not None:
+            self._apply_overrides(fresh, overrides)
+        old = getattr(self, "_state", None)
+        if old is None:
+            state = {k: v.clone() for k, v in fresh.items()}
+        else:
+            state = {k: _where_rows(mask, fresh[k], old[k]) for k in fresh}
+        zeros_f = torch.zeros(B, NUM_CLASSES, device=self.device)
+        state["class_fitness"] = zeros_f if old is None else _where_rows(mask, zeros_f, old["class_fitness"])
+        zeros_s = torch.zeros(B, dtype=torch.long, device=self.device)
+        state["step_count"] = zeros_s if old is None else _where_rows(mask, zeros_s, old["step_count"])
+        state["fitness"] = self._fitness(state)
+        return state
+
+    _OVERRIDES: ClassVar[dict[tuple[str, str], str]] = {
+        keys.AGENT_CLASS: "class",
+        keys.AGENT_POSITION: "position",
+        keys.OBSERVATION_RADIUS: "observation_radius",
+        keys.ORE_POSITION: "ore_position",
+        keys.ORE_KIND: "ore_kind",
+        keys.ORE_STAGE: "ore_stage",
+        keys.ORE_VALUE: "ore_value",
+    }
+
+    def _apply_overrides(self, fresh: dict[str, torch.Tensor], td: TensorDictBase) -> None:
+        """Validate and write the state overrides found in ``td`` into ``fresh`` (in place on the dict)."""
+        cfg = self.config
+        B, S, K = self.num_envs, self.team_size, self.num_ores
+        shapes = {
+            "class": (B, S),
+            "position": (B, S, 2),
+            "observation_radius": (B, S),
+            "ore_position": (B, K, 2),
+            "ore_kind": (B, K),
+            "ore_stage": (B, K),
+            "ore_value": (B, K),
+        }
+        ints = {"class": NUM_CLASSES, "ore_kind": self.num_kinds, "ore_stage": cfg.num_stages + 1}
+        for key, name in self._OVERRIDES.items():
+            value = td.get(key, None)
+            if value is None:
+                continue
+            value = value.to(self.device)
+            shape = shapes[name]
+            if value.shape != torch.Size(shape):
+                try:
+                    value = value.reshape(shape)
+                except RuntimeError:
+                    raise ValueError(
+                        f"reset override {key} must have shape {shape}, got {tuple(value.shape)}"
+                    ) from None
+            if name in ints:
+                if value.is_floating_point() or value.dtype == torch.bool:
+                    raise TypeError(f"reset override {key} must be an integer tensor, got {value.dtype}")
+                value = value.long()
+                if bool(((value < 0) | (value >= ints[name])).any()):
+                    raise ValueError(f"reset override {key} must lie in [0, {ints[name]}), got {value.unique().tolist()}")
+            else:
+                if not value.is_floating_point():
+                    raise TypeError(f"reset override {key} must be a floating point tensor, got {value.dtype}")
+                value = value.float()
+                if not bool(torch.isfinite(value).all()):
+                    raise ValueError(f"reset override {key} contains NaN or inf")
+                if name in ("position", "ore_position"):
+                    value = value.clamp(0.0, cfg.world_size)
+                elif bool((value <= 0).any()):
+                    raise ValueError(f"reset override {key} must be > 0")
+            fresh[name] = value
+        if td.get(keys.ORE_KIND, None) is not None and td.get(keys.ORE_VALUE, None) is None:
+            fresh["ore_value"] = self._kind_values[fresh["ore_kind"]]
+
+    def _fitness(self, state: dict[str, torch.Tensor]) -> torch.Tensor:
+        """phi (B,): value of refined ores over total value (equation 4, normalized)."""
+        refined = state["ore_stage"] == self.config.num_stages
+        total = state["ore_value"].sum(-1)
+        return (state["ore_value"] * refined).sum(-1) / total
+
+    # ------------------------------------------------------------------ reset / step
+    def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
+        mask = None
+        if tensordict is not None:
+            mask = tensordict.get(keys.RESET, None)
+        if mask is None:
+            mask = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
+        else:
+            mask = mask.reshape(self.num_envs).to(self.device, torch.bool)
+        self._state = self._fresh_state(mask, tensordict)
+        obs, _, _ = self._observe(self._state)
+        false = torch.zeros(self.num_envs, 1, dtype=torch.bool, device=self.device)
+        return self._output(self._state, obs, None, None, false, false)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        cfg = self.config
+        action = self._check_action(tensordict.get(keys.ACTION, None))
+        st = self._state
+        position = (st["position"] + cfg.max_speed * action[..., :2]).clamp(0.0, cfg.world_size)
+        fire = action[..., 2] > 0  # (B, S)
+        new = dict(st)
+        new["position"] = position
+        geometry = self._geometry(position, st["ore_position"])
+        ore_dist = geometry[2][..., self.team_size :]  # (B, S, K)
+
+        # Ore transitions on the stage at the start of the step.
+        stage = st["ore_stage"]
+        ns = cfg.num_stages
+        active = stage < ns
+        required = self.rules.required[st["ore_kind"], stage.clamp(max=ns - 1)] & active.unsqueeze(-1)  # (B,K,3)
+        acting = ((ore_dist <= cfg.interaction_radius) & fire.unsqueeze(-1)).float()  # (B, S, K)
+        onehot = torch.nn.functional.one_hot(st["class"], NUM_CLASSES).float()  # (B, S, 3)
+        count = torch.einsum("bsk,bsc->bkc", acting, onehot)  # (B, K, 3)
+        met = (count >= cfg.coupling) | ~required
+        advance = met.all(-1) & required.any(-1)  # (B, K)
+        new["ore_stage"] = stage + advance.long()
+        new["class_fitness"] = st["class_fitness"] + (advance.unsqueeze(-1) & required).sum(1).float()
+        new["step_count"] = st["step_count"] + 1
+        new["fitness"] = self._fitness(new)
+        self._state = new
+
+        obs, dense, refined = self._observe(new, geometry)
+        reward = (new["fitness"] - st["fitness"]).unsqueeze(-1)
+        terminated = refined.all(-1, keepdim=True)
+        truncated = (new["step_count"] >= cfg.max_steps).unsqueeze(-1)
+        return self._output(new, obs, dense, reward, terminated, truncated)
+
+    def _check_action(self, action: torch.Tensor | None) -> torch.Tensor:
+        shape = (self.num_envs, self.team_size, 3)
+        if action is None:
+            raise ValueError(f"step needs the action key {keys.ACTION} of shape {shape}")
+        if not isinstance(action, torch.Tensor):
+            raise TypeError(f"action {keys.ACTION} must be a torch.Tensor, got {type(action).__name__}")
+        if not action.is_floating_point():
+            raise TypeError(f"action {keys.ACTION} must be a floating point tensor, got {action.dtype}")
+        if action.shape != torch.Size(shape):
+            raise ValueError(f"action {keys.ACTION} must have shape {shape}, got {tuple(action.shape)}")
+        if not bool(torch.isfinite(action).all()):
+            raise ValueError(f"action {keys.ACTION} contains NaN or inf")
+        return action.to(self.device, torch.float32).clamp(-1.0, 1.0)
+
+    def _geometry(self, position: torch.Tensor, ore_position: torch.Tensor):
+        """Offsets and raw distances from every agent to every entity (the S agents, then the K ores).
+
+        Args:
+            position: (B, S, 2) agent positions.
+            ore_position: (B, K, 2) ore positions.
+
+        Returns:
+            dx, dy, dist: each (B, S, S + K); dx, dy are other minus self.
+        """
+        ex = torch.cat([position[..., 0], ore_position[..., 0]], 1)  # (B, S + K)
+        ey = torch.cat([position[..., 1], ore_position[..., 1]], 1)
+        dx = ex.unsqueeze(1) - position[..., 0].unsqueeze(2)
+        dy = ey.unsqueeze(1) - position[..., 1].unsqueeze(2)
+        return dx, dy, (dx * dx + dy * dy).sqrt()
+
+    def _observe(self, st: dict[str, torch.Tensor], geometry: tuple[torch.Tensor, ...] | None = None):
+        """Observations (equations 2, 3), dense rewards r_d and the refined mask, on state ``st``.
+
+        Agents and ores are handled as one axis of S + K entities, so the whole observation is one masked
+        weight tensor (1/max(d,1) for agents, v/max(d,1) for ores) scattered into (class or kind, quadrant)
+        slots by a single ``scatter_add_``.
+
+        Args:
+            st: state dict (see :attr:`state`).
+            geometry: ``_geometry`` of ``st`` if already computed.
+
+        Returns:
+            obs (B, S, obs_dim), dense reward (B, S, 1), refined (B, K) bool.
+        """
+        B, S = self.num_envs, self.team_size
+        pos, cls, radius = st["position"], st["class"], st["observation_radius"]
+        kind, stage = st["ore_kind"], st["ore_stage"]
+        if geometry is None:
+            geometry = self._geometry(pos, st["ore_position"])
+        dx, dy, dist = geometry
+
+        kind_b = kind.unsqueeze(1).expand(B, S, -1)  # (B, S, K)
+        stage_b = stage.unsqueeze(1).expand(B, S, -1)
+        cls_b = cls.unsqueeze(-1).expand_as(kind_b)
+        # Equation 2 counts every other agent; equation 3 the ores at the stage the observer's class acts on.
+        sensed = torch.cat([self._not_self.expand(B, S, S), self.rules.senses[cls_b, kind_b, stage_b]], 2)
+        seen = sensed & (dist <= radius.unsqueeze(-1))
+        numerator = torch.cat([torch.ones_like(st["ore_value"][:, :1]).expand(B, S), st["ore_value"]], 1)
+        weight = torch.where(seen, numerator.unsqueeze(1) / dist.clamp(min=1.0), 0.0)
+        # Block of each entity (agent class, then 3 + ore kind), 4 slots per block in raw quadrant order
+        # left + 2 * below; self._quadrant_order maps it to q0..q3 afterwards.
+        block = torch.cat([cls, kind + NUM_CLASSES], 1) * 4  # (B, S + K)
+        slot = block.unsqueeze(1) + (dx < 0).long() + 2 * (dy < 0).long()
+        raw = torch.zeros(B, S, self.config.obs_dim, device=self.device).scatter_add_(2, slot, weight)
+        obs = raw[..., self._quadrant_order]
+
+        # Dense reward r_d: closest ore the class can advance alone, whatever the observation radius.
+        ore_dist = dist[..., S:]
+        target = self.rules.rewarded[cls_b, kind_b, stage_b]
+        closest = torch.where(target, ore_dist, torch.inf).amin(-1, keepdim=True)
+        dense = torch.where(torch.isfinite(closest), 1.0 / closest.clamp(min=1.0), 0.0)
+        refined = stage == self.config.num_stages
+        return obs, dense, refined
+
+    def _output(self, st, obs, dense, reward, terminated, truncated) -> TensorDict:
+        """Pack state, observation and (at step time, not reset) rewards into the output TensorDict."""
+        B, S, K = self.num_envs, self.team_size, self.num_ores
+        agents = {
+            "observation": obs,
+            "class": st["class"],
+            "position": st["position"],
+            "observation_radius": st["observation_radius"],
+        }
+        out = TensorDict(
+            {
+                keys.AGENTS: TensorDict(agents, batch_size=(B, S), device=self.device),
+                keys.ORES: TensorDict(
+                    {
+                        "position": st["ore_position"],
+                        "kind": st["ore_kind"],
+                        "stage": st["ore_stage"],
+                        "value": st["ore_value"],
+                    },
+                    batch_size=(B, K),
+                    device=self.device,
+                ),
+                keys.TEAM: TensorDict(
+                    {"fitness": st["fitness"].unsqueeze(-1), "class_fitness": st["class_fitness"]},
+                    batch_size=(B,),
+                    device=self.device,
+                ),
+                keys.DONE: terminated | truncated,
+                keys.TERMINATED: terminated,
+                keys.TRUNCATED: truncated,
+            },
+            batch_size=(B,),
+            device=self.device,
+        )
+        if reward is not None:
+            out.set(keys.REWARD, reward)
+            out.set(keys.AGENT_REWARD, dense)
+        return out
+
+    # ------------------------------------------------------------------ inspection
+    @property
+    def state(self) -> dict[str, torch.Tensor]:
+        """Current internal state (read-only view; tensors are never modified in place)."""
+        return dict(self._state)
+
+    def render(self, index: int = 0, *, size: int = 400):
+        """RGB array (size, size, 3) uint8 of env row ``index``; see :mod:`daim_torchrl.envs.rendering`."""
+        from daim_torchrl.envs.rendering import render_state
+
+        return render_state(self, index, size=size)
+
+
+def _where_rows(mask: torch.Tensor, new: torch.Tensor, old: torch.Tensor) -> torch.Tensor:
+    """Row-wise select: ``new`` where ``mask`` (B,) is True, else ``old``; returns a fresh tensor."""
+    m = mask.reshape(-1, *([1] * (new.dim() - 1)))
+    return torch.where(m, new, old)

@@ -1,0 +1,66 @@
+"""Every nested TensorDict key used by daim-torchrl, declared once.
+
+TorchRL losses declare their keys in ``_AcceptedKeys``; we do the same for the whole package so that no key
+string literal appears in two places. Import the names, never re-type the tuples.
+"""
+
+from __future__ import annotations
+
+AGENTS = "agents"
+ORES = "ores"
+TEAM = "team"
+
+# Per agent slot, shape (num_envs, team_size, ...).
+OBSERVATION = (AGENTS, "observation")
+ACTION = (AGENTS, "action")
+AGENT_REWARD = (AGENTS, "reward")
+AGENT_CLASS = (AGENTS, "class")
+AGENT_POSITION = (AGENTS, "position")
+OBSERVATION_RADIUS = (AGENTS, "observation_radius")
+AGENT_DONE = (AGENTS, "done")
+AGENT_TERMINATED = (AGENTS, "terminated")
+POLICY_ID = (AGENTS, "policy_id")
+
+# Per ore, shape (num_envs, num_ores, ...).
+ORE_POSITION = (ORES, "position")
+ORE_KIND = (ORES, "kind")
+ORE_STAGE = (ORES, "stage")
+ORE_VALUE = (ORES, "value")
+
+# Per team (one env index), shape (num_envs, ...).
+TEAM_FITNESS = (TEAM, "fitness")
+CLASS_FITNESS = (TEAM, "class_fitness")
+STEP_COUNT = (TEAM, "step_count")
+
+# Root keys (TorchRL conventions).
+REWARD = "reward"
+DONE = "done"
+TERMINATED = "terminated"
+TRUNCATED = "truncated"
+RESET = "_reset"
+NEXT = "next"
+
+#: State keys that ``MiningEnv.reset(td)`` accepts as overrides and that both reset and step return.
+STATE_KEYS = (
+    AGENT_CLASS,
+    AGENT_POSITION,
+    OBSERVATION_RADIUS,
+    ORE_POSITION,
+    ORE_KIND,
+    ORE_STAGE,
+    ORE_VALUE,
+)
+
+# Transition layout of rollout trajectories and replay rows (TorchRL convention: s_t and a_t at the root,
+# r_t, s_{t+1} and done under "next"); plus bookkeeping.
+NEXT_OBSERVATION = (NEXT, AGENTS, "observation")
+NEXT_AGENT_REWARD = (NEXT, AGENTS, "reward")
+NEXT_DONE = (NEXT, DONE)
+NEXT_TERMINATED = (NEXT, TERMINATED)
+VALID = "valid"
+POLICY_UID = (AGENTS, "policy_uid")
+
+# Per team results of ``rollout.evaluate_teams``.
+PHI = "phi"
+FRAMES = "frames"
+TRAJECTORIES = "trajectories"

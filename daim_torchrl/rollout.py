@@ -1,0 +1,164 @@
+"""``evaluate_teams``: the one place that runs teams in the environment during training.
+
+Every optimizer (mainland, ES) hands teams to this function and reads back fitness; none of them touches the
+env (paper: Algorithm 3 line 3 ``evaluate(t)``; Algorithm 1 line 3 ``F(theta + sigma eps)``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDict
+
+from daim_torchrl import keys
+from daim_torchrl.envs.mining import MiningEnv
+from daim_torchrl.policies import PolicyPool, gather_slots
+from daim_torchrl.teams import TeamBatch
+
+
+@torch.no_grad()
+def evaluate_teams(
+    env: MiningEnv,
+    pools: Sequence[PolicyPool],
+    teams: TeamBatch,
+    *,
+    episodes_per_team: int = 1,
+    record_trajectories: bool = True,
+) -> TensorDict:
+    """Run every team of ``teams`` for one episode (or ``episodes_per_team``) in the batched ``env``.
+
+    Each team occupies one env row; the class of every slot is set at reset from ``teams.classes``, its
+    policy's weights are gathered once per episode and all slots act in one batched call per step. A team's
+    episode ends at its first ``done``; later steps of that row are not counted and are marked invalid. Teams
+    beyond ``env.num_envs`` run in successive chunks; a last partial chunk is padded and the padding ignored.
+
+    Args:
+        env: a :class:`MiningEnv` whose ``team_size`` matches ``teams``.
+        pools: one :class:`PolicyPool` per class, indexed by class id.
+        teams: (num_teams, team_size) compositions.
+        episodes_per_team: E episodes per team, each with fresh spawns and observation radii; phi is averaged.
+        record_trajectories: include per-agent trajectories (set False for cheaper fitness-only evaluation).
+
+    Returns:
+        TensorDict with batch size ``[num_teams]``:
+
+        * ``"phi"`` (num_teams,): team fitness phi, mean over the E episodes (equation 4, normalized);
+        * ``"phi_episodes"`` (num_teams, E);
+        * ``("team", "class_fitness")`` (num_teams, 3): f_i, mean over episodes (Algorithm 2 line 13);
+        * ``"frames"`` (num_teams,) int64: team-environment steps used (one frame = one team step);
+        * ``("agents", "class")``, ``("agents", "policy_id")`` (num_teams, team_size);
+        * ``"trajectories"`` (if recorded), batch dims (num_teams, E, team_size, T) with ``T = max_steps``:
+          ``("agents", "observation")``, ``("agents", "action")``, ``("next", "agents", "observation")``,
+          ``("next", "agents", "reward")`` (dense r_d), ``("next", "done")``, ``("next", "terminated")``,
+          ``"valid"``, ``("agents", "class")``, ``("agents", "policy_id")``.
+
+    Raises:
+        ValueError: team size differs from the env's, ``episodes_per_team < 1``, or a slot refers to a missing
+            class or policy (see :meth:`TeamBatch.validate`).
+    """
+    if teams.team_size != env.team_size:
+        raise ValueError(f"teams have team_size {teams.team_size} but env has team_size {env.team_size}")
+    if not isinstance(episodes_per_team, int) or episodes_per_team < 1:
+        raise ValueError(f"episodes_per_team must be an integer >= 1, got {episodes_per_team!r}")
+    teams.validate([len(p) for p in pools])
+    E = episodes_per_team
+    rows = teams.to(env.device).repeat_interleave(E)
+    B = env.num_envs
+    chunks = []
+    for start in range(0, rows.num_teams, B):
+        part = rows[start : start + B]
+        n = part.num_teams
+        if n < B:
+            pad = torch.full((B - n,), n - 1, dtype=torch.long, device=env.device)
+            part = TeamBatch.cat([part, part[pad]])
+        chunks.append(_run_episode(env, pools, part, record_trajectories)[:n])
+    out = torch.cat(chunks) if len(chunks) > 1 else chunks[0]
+
+    num_teams = teams.num_teams
+    out = out.reshape(num_teams, E)
+    result = TensorDict(
+        {
+            keys.PHI: out.get(keys.PHI).mean(1),
+            "phi_episodes": out.get(keys.PHI),
+            keys.CLASS_FITNESS: out.get(keys.CLASS_FITNESS).mean(1),
+            keys.FRAMES: out.get(keys.FRAMES).sum(1),
+            keys.AGENT_CLASS: teams.classes.to(env.device),
+            keys.POLICY_ID: teams.policy_ids.to(env.device),
+        },
+        batch_size=[num_teams],
+        device=env.device,
+    )
+    if record_trajectories:
+        result.set(keys.TRAJECTORIES, out.get(keys.TRAJECTORIES))
+    return result
+
+
+def _run_episode(env: MiningEnv, pools: Sequence[PolicyPool], teams: TeamBatch, record: bool) -> TensorDict:
+    """One episode of exactly ``env.num_envs`` teams. Returns a TensorDict of batch ``[num_envs]``."""
+    B, S, T = env.num_envs, env.team_size, env.config.max_steps
+    override = TensorDict(
+        {keys.AGENTS: TensorDict({keys.AGENT_CLASS[1]: teams.classes}, batch_size=[B, S])}, batch_size=[B]
+    )
+    td = env.reset(override.to(env.device))
+    policies = gather_slots(pools, teams.classes, teams.policy_ids)
+    alive = torch.ones(B, dtype=torch.bool, device=env.device)
+    phi = torch.zeros(B, device=env.device)
+    class_fitness = torch.zeros(B, 3, device=env.device)
+    frames = torch.zeros(B, dtype=torch.long, device=env.device)
+    obs_seq, act_seq, next_obs_seq, reward_seq, done_seq, term_seq, valid_seq = [], [], [], [], [], [], []
+    for _ in range(T):
+        obs = td.get(keys.OBSERVATION)
+        action = policies(obs)
+        td.set(keys.ACTION, action)
+        nxt = env.step(td).get(keys.NEXT)
+        done = nxt.get(keys.DONE).squeeze(-1)
+        frames += alive.long()
+        phi = torch.where(alive, nxt.get(keys.TEAM_FITNESS).squeeze(-1), phi)
+        class_fitness = torch.where(alive.unsqueeze(-1), nxt.get(keys.CLASS_FITNESS), class_fitness)
+        if record:
+            obs_seq.append(obs)
+            act_seq.append(action)
+            next_obs_seq.append(nxt.get(keys.OBSERVATION))
+            reward_seq.append(nxt.get(keys.AGENT_REWARD))
+            done_seq.append(done)
+            term_seq.append(nxt.get(keys.TERMINATED).squeeze(-1))
+            valid_seq.append(alive)
+        alive = alive & ~done
+        td = nxt
+        if not bool(alive.any()):
+            break
+    out = TensorDict(
+        {keys.PHI: phi, keys.CLASS_FITNESS: class_fitness, keys.FRAMES: frames}, batch_size=[B], device=env.device
+    )
+    if record:
+        steps = len(obs_seq)
+
+        def seq(items, per_agent: bool) -> torch.Tensor:
+            x = torch.stack(items, 1)  # (B, t, S, ...) or (B, t)
+            if not per_agent:
+                x = x.unsqueeze(2).expand(B, steps, S)
+            x = x.transpose(1, 2)  # (B, S, t, ...)
+            if steps < T:  # every team finished early: pad with invalid steps
+                pad = torch.zeros(B, S, T - steps, *x.shape[3:], dtype=x.dtype, device=x.device)
+                x = torch.cat([x, pad], 2)
+            return x
+
+        done_t = seq(done_seq, False).unsqueeze(-1)
+        traj = TensorDict(
+            {
+                keys.OBSERVATION: seq(obs_seq, True),
+                keys.ACTION: seq(act_seq, True),
+                keys.NEXT_OBSERVATION: seq(next_obs_seq, True),
+                keys.NEXT_AGENT_REWARD: seq(reward_seq, True),
+                keys.NEXT_DONE: done_t,
+                keys.NEXT_TERMINATED: seq(term_seq, False).unsqueeze(-1),
+                keys.VALID: seq(valid_seq, False),
+                keys.AGENT_CLASS: teams.classes.unsqueeze(-1).expand(B, S, T),
+                keys.POLICY_ID: teams.policy_ids.unsqueeze(-1).expand(B, S, T),
+            },
+            batch_size=[B, S, T],
+            device=env.device,
+        )
+        out.set(keys.TRAJECTORIES, traj)
+    return out
