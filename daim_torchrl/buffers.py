@@ -125,7 +125,8 @@ class EpisodeStore:
 
     Each stored episode holds ``("agents", "observation")`` (T, obs_dim), ``("agents", "action")`` (T, 3),
     ``("next", "agents", "observation")`` (T, obs_dim), ``"valid"`` (T,) and the policy tag
-    ``("agents", "policy_uid")`` (a scalar per episode). The newest ``episode_capacity`` episodes are kept.
+    ``("agents", "policy_uid")`` (T,) (constant along the episode). :meth:`episodes` returns batch (n, T). The
+    newest ``episode_capacity`` episodes are kept.
 
     Args:
         num_classes: number of agent classes.
@@ -159,19 +160,20 @@ class EpisodeStore:
                 default the trajectories' own ``("agents", "policy_uid")`` or ``("agents", "policy_id")``.
         """
         lead = trajectories.batch_size[:-1]
-        episodes = TensorDict({k: trajectories.get(k) for k in self.EPISODE_KEYS}, batch_size=lead)
+        T = trajectories.batch_size[-1]
+        episodes = TensorDict({k: trajectories.get(k) for k in self.EPISODE_KEYS}, batch_size=trajectories.batch_size)
         if policy_uid is None:
             name = keys.POLICY_UID if keys.POLICY_UID in trajectories.keys(True) else keys.POLICY_ID
             policy_uid = trajectories.get(name)[..., 0]
-        episodes.set(keys.POLICY_UID, policy_uid.reshape(lead).long())
+        episodes.set(keys.POLICY_UID, policy_uid.reshape(lead).long().unsqueeze(-1).expand(*lead, T))
         cls_per_episode = trajectories.get(keys.AGENT_CLASS)[..., 0]
         has_data = trajectories.get(keys.VALID).any(-1)
         added = []
         for cls, store in enumerate(self.stores):
-            rows = episodes[(cls_per_episode == cls) & has_data]
-            if rows.numel():
+            rows = episodes[(cls_per_episode == cls) & has_data]  # (n, T)
+            if rows.batch_size[0]:
                 store.extend(rows.to(self.device))
-            added.append(rows.numel())
+            added.append(rows.batch_size[0])
         return added
 
     def episodes(self, cls: int, policy_uid: torch.Tensor | None = None) -> TensorDict:
@@ -181,7 +183,7 @@ class EpisodeStore:
         if data is None:
             raise ValueError(f"EpisodeStore: no episodes stored for class {cls}")
         if policy_uid is not None:
-            data = data[torch.isin(data.get(keys.POLICY_UID), policy_uid.to(data.device))]
+            data = data[torch.isin(data.get(keys.POLICY_UID)[:, 0], policy_uid.to(data.device))]
         return data
 
     def state_dict(self) -> dict:

@@ -17,8 +17,6 @@ AGENT_REWARD = (AGENTS, "reward")
 AGENT_CLASS = (AGENTS, "class")
 AGENT_POSITION = (AGENTS, "position")
 OBSERVATION_RADIUS = (AGENTS, "observation_radius")
-AGENT_DONE = (AGENTS, "done")
-AGENT_TERMINATED = (AGENTS, "terminated")
 POLICY_ID = (AGENTS, "policy_id")
 
 # Per ore, shape (num_envs, num_ores, ...).
@@ -30,7 +28,6 @@ ORE_VALUE = (ORES, "value")
 # Per team (one env index), shape (num_envs, ...).
 TEAM_FITNESS = (TEAM, "fitness")
 CLASS_FITNESS = (TEAM, "class_fitness")
-STEP_COUNT = (TEAM, "step_count")
 
 # Root keys (TorchRL conventions).
 REWARD = "reward"

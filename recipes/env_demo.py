@@ -23,7 +23,7 @@ def final_fitness(rollout) -> torch.Tensor:
     """phi at each row's first done step, (num_envs,)."""
     done = rollout["next", keys.DONE].squeeze(-1)  # (B, T)
     first = done.float().argmax(1, keepdim=True)
-    return rollout["next", *keys.TEAM_FITNESS].squeeze(-1).gather(1, first).squeeze(1)
+    return rollout["next"][keys.TEAM_FITNESS].squeeze(-1).gather(1, first).squeeze(1)
 
 
 def main(argv: list[str] | None = None) -> None:

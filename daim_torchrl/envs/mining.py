@@ -256,12 +256,7 @@ class MiningEnv(EnvBase):
             value = value.to(self.device)
             shape = shapes[name]
             if value.shape != torch.Size(shape):
-                try:
-                    value = value.reshape(shape)
-                except RuntimeError:
-                    raise ValueError(
-                        f"reset override {key} must have shape {shape}, got {tuple(value.shape)}"
-                    ) from None
+                raise ValueError(f"reset override {key} must have shape {shape}, got {tuple(value.shape)}")
             if name in ints:
                 if value.is_floating_point() or value.dtype == torch.bool:
                     raise TypeError(f"reset override {key} must be an integer tensor, got {value.dtype}")
@@ -302,6 +297,15 @@ class MiningEnv(EnvBase):
         false = torch.zeros(self.num_envs, 1, dtype=torch.bool, device=self.device)
         return self._output(self._state, obs, None, None, false, false)
 
+    def _reset_proc_data(self, tensordict, tensordict_reset):
+        # TorchRL merges a partial reset by keeping the *input's* values at rows not reset (zeros for keys the
+        # input lacks). Our state is internal and ``_reset`` returns it for every row, so after TorchRL's
+        # checks we write back the true values everywhere (done flags keep TorchRL's merge).
+        out = super()._reset_proc_data(tensordict, tensordict_reset)
+        if tensordict is not None:
+            out.update(tensordict_reset.exclude(*self.done_keys))
+        return out
+
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         cfg = self.config
         action = self._check_action(tensordict.get(keys.ACTION, None))
@@ -341,13 +345,13 @@ class MiningEnv(EnvBase):
             raise ValueError(f"step needs the action key {keys.ACTION} of shape {shape}")
         if not isinstance(action, torch.Tensor):
             raise TypeError(f"action {keys.ACTION} must be a torch.Tensor, got {type(action).__name__}")
-        if not action.is_floating_point():
-            raise TypeError(f"action {keys.ACTION} must be a floating point tensor, got {action.dtype}")
+        if action.dtype != torch.float32:
+            raise TypeError(f"action {keys.ACTION} must be float32 (the action spec's dtype), got {action.dtype}")
         if action.shape != torch.Size(shape):
             raise ValueError(f"action {keys.ACTION} must have shape {shape}, got {tuple(action.shape)}")
         if not bool(torch.isfinite(action).all()):
             raise ValueError(f"action {keys.ACTION} contains NaN or inf")
-        return action.to(self.device, torch.float32).clamp(-1.0, 1.0)
+        return action.to(self.device).clamp(-1.0, 1.0)
 
     def _geometry(self, position: torch.Tensor, ore_position: torch.Tensor):
         """Offsets and raw distances from every agent to every entity (the S agents, then the K ores).
@@ -448,17 +452,27 @@ class MiningEnv(EnvBase):
             out.set(keys.AGENT_REWARD, dense)
         return out
 
+    # ------------------------------------------------------------------ checkpointing
+    def get_rng_state(self) -> dict[str, torch.Tensor]:
+        """Generator state and shared map: with :meth:`set_rng_state`, resumes the same stream of episodes."""
+        return {"generator": self._generator.get_state(), **{f"layout_{k}": v.clone() for k, v in self._layout.items()}}
+
+    def set_rng_state(self, state: dict[str, torch.Tensor]) -> None:
+        self._generator.set_state(state["generator"])
+        self._layout = {k: state[f"layout_{k}"].to(self.device) for k in ("position", "kind", "value")}
+
     # ------------------------------------------------------------------ inspection
     @property
     def state(self) -> dict[str, torch.Tensor]:
         """Current internal state (read-only view; tensors are never modified in place)."""
         return dict(self._state)
 
-    def render(self, index: int = 0, *, size: int = 400):
-        """RGB array (size, size, 3) uint8 of env row ``index``; see :mod:`daim_torchrl.envs.rendering`."""
+    def render(self, index: int = 0, *, size: int = 400, **kwargs):
+        """RGB array (size, size, 3) uint8 of env row ``index``; ``kwargs`` go to
+        :func:`daim_torchrl.envs.rendering.render_state` (``crop``, ``show_radius``)."""
         from daim_torchrl.envs.rendering import render_state
 
-        return render_state(self, index, size=size)
+        return render_state(self, index, size=size, **kwargs)
 
 
 def _where_rows(mask: torch.Tensor, new: torch.Tensor, old: torch.Tensor) -> torch.Tensor:

@@ -1,0 +1,110 @@
+"""CCEA: the mainland alone (Algorithm 3) evolving teams of fixed composition on the team fitness.
+
+This is the first real learning loop and the ablation "DA-IM without islands".
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+
+from daim_torchrl.algorithms.base import Algorithm, split_seeds
+from daim_torchrl.envs import MiningConfig, MiningEnv
+from daim_torchrl.mainland import Mainland, MainlandConfig
+from daim_torchrl.policies import ActorConfig
+from daim_torchrl.rollout import evaluate_teams
+
+
+@dataclass
+class EnvConfig:
+    """Which mining problem a recipe runs on."""
+
+    name: str = "common_interest_mining"
+    """"cooperative_mining" or "common_interest_mining"."""
+    coupling: int = 3
+    """c, agents of a class needed at an ore (paper: 3 and 6)."""
+    randomize_layout: bool = False
+    """New ore map at every reset instead of one shared map."""
+
+    def __post_init__(self) -> None:
+        self.mining_config()  # validates name and coupling with the env's own messages
+
+    def mining_config(self) -> MiningConfig:
+        return MiningConfig.from_name(self.name, coupling=self.coupling, randomize_layout=self.randomize_layout)
+
+    def make(self, num_envs: int, *, device: torch.device | str, seed: int) -> MiningEnv:
+        return MiningEnv(self.mining_config(), num_envs=num_envs, device=device, seed=seed)
+
+
+@dataclass
+class CCEAConfig:
+    """The mainland-only algorithm."""
+
+    env: EnvConfig = field(default_factory=EnvConfig)
+    mainland: MainlandConfig = field(default_factory=MainlandConfig)
+    hidden_dim: int = 64
+    """Width of the actor's 3 hidden layers (paper: not given)."""
+    episodes_per_team: int = 1
+    """Episodes averaged into each team's phi."""
+    seed: int = 0
+    device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.episodes_per_team, int) or self.episodes_per_team < 1:
+            raise ValueError(f"episodes_per_team must be an integer >= 1, got {self.episodes_per_team!r}")
+        ActorConfig(obs_dim=1, hidden_dim=self.hidden_dim)
+
+
+class CCEA(Algorithm):
+    """Mainland only: each ``step()`` is one generation (Algorithm 3 lines 3-11).
+
+    Examples:
+        >>> from daim_torchrl.mainland import MainlandConfig
+        >>> algo = CCEA(CCEAConfig(mainland=MainlandConfig(population_size=8, num_elites=2)))
+        >>> metrics = algo.step()
+        >>> algo.frames == 8 * 50, metrics["iteration"]
+        (True, 1.0)
+    """
+
+    kind = "ccea"
+
+    def __init__(self, config: CCEAConfig) -> None:
+        super().__init__()
+        self.config = config
+        seeds = split_seeds(config.seed, ("env", "mainland"))
+        P, E = config.mainland.population_size, config.episodes_per_team
+        self.env = config.env.make(P * E, device=config.device, seed=seeds["env"])
+        actor = ActorConfig(obs_dim=self.env.config.obs_dim, hidden_dim=config.hidden_dim)
+        self.generator = torch.Generator(device=config.device).manual_seed(seeds["mainland"])
+        self.mainland = Mainland.random(
+            config.mainland,
+            actor,
+            self.env.config.default_classes,
+            device=config.device,
+            generator=self.generator,
+        )
+
+    def _step(self) -> dict[str, float]:
+        teams = self.mainland.ask()
+        result = evaluate_teams(
+            self.env,
+            self.mainland.pools,
+            teams,
+            episodes_per_team=self.config.episodes_per_team,
+            record_trajectories=False,
+        )
+        info = self.mainland.tell(result["phi"])
+        self.frames += int(result["frames"].sum())
+        return {
+            "mainland/best_phi": info["best_phi"],
+            "mainland/mean_phi": info["mean_phi"],
+            "mainland/mutated": info["mutated"],
+        }
+
+    def state_dict(self) -> dict:
+        return {"mainland": self.mainland.state_dict(), "env": self.env.get_rng_state()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.mainland.load_state_dict(state["mainland"])
+        self.env.set_rng_state(state["env"])

@@ -1,0 +1,423 @@
+"""The mainland: a cooperative coevolutionary algorithm (CCEA) over a population of teams (Algorithm 3).
+
+The mainland speaks ask/tell and never touches the environment (evaluation is
+:func:`daim_torchrl.rollout.evaluate_teams`)::
+
+    teams = mainland.ask()                      # the current population, a TeamBatch
+    result = evaluate_teams(env, mainland.pools, teams)
+    info = mainland.tell(result["phi"])          # rank, elites, crossover, mutation (lines 4-11)
+
+Policies live in one :class:`~daim_torchrl.policies.PolicyPool` per class, owned by the mainland. Mutated
+policies are new pool entries; after every ``tell`` the pools are compacted to the policies the new population
+uses, so read ``mainland.pools`` again after each ``tell``. Every policy also carries a ``uid`` that never
+changes or repeats, and ``mainland.lineage`` records ``(uid, parent_uid, class, generation)`` of each policy
+ever created (the phylogenetic tree of Figure 5 needs it).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from typing import Literal
+
+import torch
+
+from daim_torchrl.policies import ActorConfig, PolicyPool
+from daim_torchrl.teams import TeamBatch
+
+
+@dataclass
+class MainlandConfig:
+    """Hyperparameters of the mainland (Algorithm 3). Paper values where the paper gives them."""
+
+    population_size: int = 100
+    """|T|, teams in the population. Paper: not given; 100 is the size of the issue's speed target."""
+    num_elites: int = 10
+    """e, top teams kept unchanged (line 5). Paper: not given; 10% of the population."""
+    tournament_size: int = 2
+    """Non-elite parent t_y of each crossover is the fittest of this many uniform draws from T - E (binary
+    tournament, section 3.1); 1 gives Algorithm 3's plain U(T - E)."""
+    mutation_prob: float = 0.6
+    """m_p: probability that a policy of a new team is mutated (paper 4.4.2)."""
+    mutation_frac: float = 0.15
+    """m_f: each parameter of a mutated policy is perturbed with this probability (paper 4.4.2)."""
+    mutation_std: float = 0.1
+    """Standard deviation of the Gaussian perturbation. Paper: not given; MERL's ``mut_strength`` 0.1."""
+    noise: Literal["additive", "proportional"] = "additive"
+    """"additive": w + N(0, mutation_std^2) (the paper's "Gaussian noise"). "proportional": MERL's code,
+    w + N(0, (mutation_std * |w|)^2)."""
+    super_mutation_prob: float = 0.0
+    """MERL code option, off by default: a perturbed parameter gets ``super_mutation_std`` noise instead (MERL
+    uses 0.05)."""
+    super_mutation_std: float = 10.0
+    """Noise scale of a super-mutation (MERL 10, scaled by |w| in "proportional" mode)."""
+    reset_prob: float = 0.0
+    """MERL code option, off by default: a perturbed parameter is reset to N(0, 1) instead (MERL 0.02)."""
+    weight_limit: float = 1e6
+    """Mutated parameters are clamped to [-weight_limit, weight_limit] (MERL's ``weight_magnitude_limit``)."""
+    max_redraws: int = 10
+    """Mutations that produce non-finite parameters are redrawn up to this many times, then dropped (the slot
+    keeps its unmutated parent): a non-finite policy never enters a team."""
+
+    def __post_init__(self) -> None:
+        def check(name: str, ok: bool, allowed: str) -> None:
+            if not ok:
+                raise ValueError(f"MainlandConfig.{name} must be {allowed}, got {getattr(self, name)!r}")
+
+        check("population_size", isinstance(self.population_size, int) and self.population_size >= 2, "an integer >= 2")
+        check(
+            "num_elites",
+            isinstance(self.num_elites, int) and 0 <= self.num_elites <= self.population_size,
+            f"an integer in [0, population_size={self.population_size}]",
+        )
+        check("tournament_size", isinstance(self.tournament_size, int) and self.tournament_size >= 1, "an integer >= 1")
+        for name in ("mutation_prob", "mutation_frac", "super_mutation_prob", "reset_prob"):
+            check(name, 0.0 <= getattr(self, name) <= 1.0, "in [0, 1]")
+        check(
+            "reset_prob",
+            self.super_mutation_prob + self.reset_prob <= 1.0,
+            "such that super_mutation_prob + reset_prob <= 1",
+        )
+        for name in ("mutation_std", "super_mutation_std", "weight_limit"):
+            check(name, getattr(self, name) >= 0.0, ">= 0")
+        check("noise", self.noise in ("additive", "proportional"), "'additive' or 'proportional'")
+        check("max_redraws", isinstance(self.max_redraws, int) and self.max_redraws >= 0, "an integer >= 0")
+
+
+def mutate(
+    flat: torch.Tensor, config: MainlandConfig, generator: torch.Generator | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mutate policies given as flat vectors (Algorithm 3 line 9), all at once.
+
+    Each policy is mutated with probability ``m_p``; in a mutated policy each parameter is perturbed with
+    probability ``m_f`` (so the number perturbed is Binomial(P, m_f)). Non-finite results are redrawn
+    (``max_redraws``), then reverted to the parent.
+
+    Args:
+        flat: (n, P) parent parameters.
+        config: mutation settings.
+        generator: randomness.
+
+    Returns:
+        children (n, P), and mutated (n,) bool: which rows were mutated (the others equal their parent).
+    """
+    chosen = torch.rand(flat.shape[0], generator=generator, device=flat.device) < config.mutation_prob
+    out = flat.clone()
+    rows = chosen.nonzero().squeeze(1)
+    children, ok = perturb(flat[rows], config, generator)
+    out[rows[ok]] = children[ok]
+    chosen[rows[~ok]] = False
+    return out, chosen
+
+
+def perturb(
+    flat: torch.Tensor, config: MainlandConfig, generator: torch.Generator | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Perturb every row of ``flat`` (k, P) of finite parents: each parameter with probability ``m_f``.
+
+    A perturbed parameter gets Gaussian noise (``mutation_std``; ``super_mutation_std`` with probability
+    ``super_mutation_prob``), or is reset to N(0, 1) with probability ``reset_prob``, then is clamped to
+    ``weight_limit``. Noise is only drawn for the perturbed parameters, and only they are checked for
+    finiteness (parents are finite: pools reject non-finite policies).
+
+    Returns:
+        children (k, P) and ok (k,) bool: False for rows still non-finite after ``max_redraws`` redraws
+        (their children rows are the unchanged parents).
+    """
+    child = flat.clone()
+    todo = torch.arange(flat.shape[0], device=flat.device)
+    ok = torch.ones(flat.shape[0], dtype=torch.bool, device=flat.device)
+    for attempt in range(config.max_redraws + 1):
+        rows, cols, new = _perturb_once(flat[todo], config, generator)
+        bad_rows = torch.zeros(todo.numel(), dtype=torch.bool, device=flat.device)
+        bad_rows[rows[~torch.isfinite(new)]] = True
+        keep = ~bad_rows[rows]
+        child[todo[rows[keep]], cols[keep]] = new[keep]
+        todo = todo[bad_rows]
+        if todo.numel() == 0:
+            break
+        if attempt == config.max_redraws:
+            ok[todo] = False
+    return child, ok
+
+
+def _perturb_once(flat: torch.Tensor, config: MainlandConfig, generator: torch.Generator | None):
+    """Draw one perturbation of ``flat`` (k, P): returns the hit (rows, cols) and their new values."""
+    device = flat.device
+    rows, cols = (torch.rand(flat.shape, generator=generator, device=device) < config.mutation_frac).nonzero(
+        as_tuple=True
+    )
+    base = flat[rows, cols]
+    m = base.numel()
+    std = torch.full((m,), config.mutation_std, device=device)
+    reset = None
+    if config.super_mutation_prob > 0 or config.reset_prob > 0:
+        u = torch.rand(m, generator=generator, device=device)
+        std = torch.where(u < config.super_mutation_prob, config.super_mutation_std, std)
+        reset = (u >= config.super_mutation_prob) & (u < config.super_mutation_prob + config.reset_prob)
+    if config.noise == "proportional":
+        std = std * base.abs()
+    new = base + torch.randn(m, generator=generator, device=device) * std
+    if reset is not None:
+        new = torch.where(reset, torch.randn(m, generator=generator, device=device), new)
+    return rows, cols, new.clamp(-config.weight_limit, config.weight_limit)
+
+
+class Mainland:
+    """CCEA over teams with an ask/tell interface (Algorithm 3).
+
+    Args:
+        config: population size, elites, mutation.
+        pools: one :class:`PolicyPool` per class holding every policy the population uses.
+        population: the initial teams, ``config.population_size`` of them (Algorithm 2 line 6).
+        generator: the mainland's own randomness (tournaments, crossover points, mutation).
+
+    Examples:
+        >>> import torch
+        >>> from daim_torchrl.policies import ActorConfig
+        >>> g = torch.Generator().manual_seed(0)
+        >>> m = Mainland.random(MainlandConfig(population_size=8, num_elites=2), ActorConfig(obs_dim=24),
+        ...                     composition=[0, 1, 2, 0, 1, 2], generator=g)
+        >>> teams = m.ask()
+        >>> info = m.tell(torch.rand(8, generator=g))
+        >>> m.generation, len(m.ask())
+        (1, 8)
+    """
+
+    def __init__(
+        self,
+        config: MainlandConfig,
+        pools: Sequence[PolicyPool],
+        population: TeamBatch,
+        *,
+        generator: torch.Generator | None = None,
+    ) -> None:
+        if population.num_teams != config.population_size:
+            raise ValueError(
+                f"population has {population.num_teams} teams but config.population_size is {config.population_size}"
+            )
+        population.validate([len(p) for p in pools], name="population")
+        self.config = config
+        self.pools = list(pools)
+        self.population = population
+        self.generator = generator
+        self.generation = 0
+        self.device = self.pools[0].device
+        self._next_uid = 0
+        self.uids = [self._new_uids(len(p)) for p in self.pools]
+        self.lineage = {
+            "uid": torch.cat(self.uids),
+            "parent_uid": torch.full((sum(len(p) for p in self.pools),), -1, dtype=torch.long, device=self.device),
+            "cls": torch.cat([torch.full((len(p),), c, dtype=torch.long, device=self.device) for c, p in enumerate(self.pools)]),
+            "generation": torch.zeros(sum(len(p) for p in self.pools), dtype=torch.long, device=self.device),
+        }
+        self._asked = False
+        self.last_phi: torch.Tensor | None = None
+        self.elites: TeamBatch | None = None
+
+    @classmethod
+    def random(
+        cls,
+        config: MainlandConfig,
+        actor: ActorConfig,
+        composition: Sequence[int] | torch.Tensor,
+        *,
+        num_classes: int = 3,
+        device: torch.device | str = "cpu",
+        generator: torch.Generator | None = None,
+    ) -> Mainland:
+        """A population of randomly initialised teams; every slot of every team has its own policy.
+
+        Args:
+            config: mainland settings.
+            actor: architecture of every policy.
+            composition: (team_size,) class of each slot shared by all teams, or (population_size, team_size).
+            num_classes: number of classes (pools).
+            device: device of the pools.
+            generator: randomness for initial weights and for the mainland.
+        """
+        classes = torch.as_tensor(composition, dtype=torch.long, device=device)
+        if classes.dim() == 1:
+            classes = classes.expand(config.population_size, -1).clone()
+        if classes.shape[0] != config.population_size:
+            raise ValueError(f"composition must have population_size={config.population_size} rows, got {classes.shape[0]}")
+        if bool(((classes < 0) | (classes >= num_classes)).any()):
+            raise ValueError(f"composition has class ids outside [0, {num_classes})")
+        pools, ids = [], torch.empty_like(classes)
+        flat_cls = classes.reshape(-1)
+        for c in range(num_classes):
+            slots = (flat_cls == c).nonzero().squeeze(1)
+            pool = PolicyPool(actor, max(1, slots.numel()), device=device, generator=generator)
+            if slots.numel():
+                ids.view(-1)[slots] = pool.init_random(slots.numel()).to(ids.device)
+            pools.append(pool)
+        return cls(config, pools, TeamBatch(classes, ids), generator=generator)
+
+    # ------------------------------------------------------------------ ask / tell
+    def ask(self) -> TeamBatch:
+        """The population to evaluate (Algorithm 3 line 3). Must be followed by :meth:`tell`."""
+        if self._asked:
+            raise RuntimeError("Mainland.ask() called twice without tell(): evaluate the asked teams and tell their fitness")
+        self._asked = True
+        return self.population
+
+    def tell(self, phi: torch.Tensor) -> dict[str, float]:
+        """Take the fitness of the asked teams and make the next generation (Algorithm 3 lines 4-11).
+
+        Args:
+            phi: (population_size,) team fitness of the teams returned by :meth:`ask`, in that order.
+
+        Returns:
+            summary: ``best_phi``, ``mean_phi``, ``mutated`` (policies created), ``generation``.
+        """
+        if not self._asked:
+            raise RuntimeError("Mainland.tell() called without ask(): call ask() and evaluate those teams first")
+        phi = torch.as_tensor(phi, device=self.device).float().reshape(-1)
+        P, e = self.config.population_size, self.config.num_elites
+        if phi.numel() != P:
+            raise ValueError(f"tell: phi must have population_size={P} values, got {phi.numel()}")
+        if not bool(torch.isfinite(phi).all()):
+            raise ValueError("tell: phi contains NaN or inf")
+        self._asked = False
+        self.last_phi = phi
+        g = self.generator
+        order = torch.argsort(phi, descending=True, stable=True)  # line 4: rank by phi
+        elite_idx, rest_idx = order[:e], order[e:]
+        pop = self.population
+        self.elites = pop[elite_idx]
+        n_new = P - e
+        if n_new == 0:
+            self.generation += 1
+            return self._summary(phi, 0)
+        # Lines 6-8: t_x ~ U(E), t_y by tournament over T - E, single-point crossover on the slot order.
+        S = pop.team_size
+        parents_pool = elite_idx if e > 0 else order  # with no elites, crossover within the population
+        t_x = parents_pool[torch.randint(parents_pool.numel(), (n_new,), generator=g, device=self.device)]
+        draws = rest_idx[torch.randint(rest_idx.numel(), (n_new, self.config.tournament_size), generator=g, device=self.device)]
+        t_y = draws.gather(1, phi[draws].argmax(1, keepdim=True)).squeeze(1)
+        cut = torch.randint(1, S, (n_new, 1), generator=g, device=self.device) if S > 1 else torch.ones(n_new, 1, dtype=torch.long, device=self.device)
+        from_x = torch.arange(S, device=self.device).unsqueeze(0) < cut  # (n_new, S)
+        child_cls = torch.where(from_x, pop.classes[t_x], pop.classes[t_y])
+        child_ids = torch.where(from_x, pop.policy_ids[t_x], pop.policy_ids[t_y])
+        # Line 9: mutate every policy of the new teams; mutated policies become new pool entries.
+        new_ids = child_ids.clone()
+        created = 0
+        new_flats: list[torch.Tensor | None] = []
+        parents: list[torch.Tensor | None] = []
+        for c, pool in enumerate(self.pools):
+            slots = (child_cls == c).nonzero(as_tuple=True)
+            if slots[0].numel() == 0:
+                new_flats.append(None)
+                parents.append(None)
+                continue
+            chosen = torch.rand(slots[0].numel(), generator=g, device=self.device) < self.config.mutation_prob
+            rows = chosen.nonzero().squeeze(1)
+            if rows.numel() == 0:
+                new_flats.append(None)
+                parents.append(None)
+                continue
+            children, ok = perturb(pool.get_flat(child_ids[slots][rows]), self.config, g)
+            mutated = torch.zeros_like(chosen)
+            mutated[rows[ok]] = True
+            m_slots = (slots[0][mutated], slots[1][mutated])
+            new_flats.append(children[ok])
+            parents.append(child_ids[slots][mutated])
+            # Placeholder ids -1 - k mark the k-th new policy of this class until compaction assigns ids.
+            new_ids[m_slots] = -1 - torch.arange(int(mutated.sum()), device=self.device)
+            created += int(mutated.sum())
+        next_cls = torch.cat([self.elites.classes, child_cls])
+        next_ids = torch.cat([self.elites.policy_ids, new_ids])
+        self._compact(next_cls, next_ids, new_flats, parents)  # line 11: T <- S u E
+        self.generation += 1
+        return self._summary(phi, created)
+
+    def _summary(self, phi: torch.Tensor, created: int) -> dict[str, float]:
+        return {
+            "best_phi": float(phi.max()),
+            "mean_phi": float(phi.mean()),
+            "mutated": float(created),
+            "generation": float(self.generation),
+        }
+
+    def _compact(self, classes, ids, new_flats, parents) -> None:
+        """Rebuild each class's pool from the policies the next population uses, plus the new mutants."""
+        pools, uids = [], []
+        born = {k: [] for k in self.lineage}
+        for c, pool in enumerate(self.pools):
+            in_class = classes == c
+            old_ids = ids[in_class & (ids >= 0)]
+            keep = torch.unique(old_ids)  # sorted
+            remap = torch.full((len(pool),), -1, dtype=torch.long, device=self.device)
+            remap[keep] = torch.arange(keep.numel(), device=self.device)
+            flat_new = new_flats[c]
+            n_new = 0 if flat_new is None else flat_new.shape[0]
+            fresh = PolicyPool(pool.cfg, max(1, keep.numel() + n_new), device=self.device, generator=pool.generator)
+            if keep.numel():
+                fresh.add(pool.get_flat(keep))  # pool-local parents do not survive compaction; uids do
+            class_uids = self.uids[c][keep]
+            if n_new:
+                parent_new = remap[parents[c]]  # parents were live: their ids map into the fresh pool
+                fresh.add(flat_new, parent=torch.where(parent_new >= 0, parent_new, -1))
+                child_uids = self._new_uids(n_new)
+                class_uids = torch.cat([class_uids, child_uids])
+                born["uid"].append(child_uids)
+                born["parent_uid"].append(self.uids[c][parents[c]])
+                born["cls"].append(torch.full((n_new,), c, dtype=torch.long, device=self.device))
+                born["generation"].append(torch.full((n_new,), self.generation + 1, dtype=torch.long, device=self.device))
+            # Remap the population's ids for this class.
+            sel = in_class & (ids >= 0)
+            ids = torch.where(sel, remap[torch.where(sel, ids, 0)], ids)
+            sel_new = in_class & (ids < 0)
+            ids = torch.where(sel_new, keep.numel() + (-1 - ids), ids)
+            pools.append(fresh)
+            uids.append(class_uids)
+        for k, parts in born.items():
+            if parts:
+                self.lineage[k] = torch.cat([self.lineage[k], *parts])
+        self.pools = pools
+        self.uids = uids
+        self.population = TeamBatch(classes, ids)
+
+    def _new_uids(self, n: int) -> torch.Tensor:
+        out = torch.arange(self._next_uid, self._next_uid + n, dtype=torch.long, device=self.device)
+        self._next_uid += n
+        return out
+
+    def team_uids(self, teams: TeamBatch) -> torch.Tensor:
+        """(num_teams, team_size) uid of the policy in every slot of ``teams`` (ids into the current pools)."""
+        out = torch.empty_like(teams.policy_ids)
+        for c, u in enumerate(self.uids):
+            mask = teams.classes == c
+            out[mask] = u[teams.policy_ids[mask]]
+        return out
+
+    # ------------------------------------------------------------------ checkpointing
+    def state_dict(self) -> dict:
+        return {
+            "config": asdict(self.config),
+            "pools": [p.state_dict() for p in self.pools],
+            "uids": [u.clone() for u in self.uids],
+            "classes": self.population.classes.clone(),
+            "policy_ids": self.population.policy_ids.clone(),
+            "generation": self.generation,
+            "next_uid": self._next_uid,
+            "lineage": {k: v.clone() for k, v in self.lineage.items()},
+            "asked": self._asked,
+            "generator": None if self.generator is None else self.generator.get_state(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        pools = []
+        for p, s in zip(self.pools, state["pools"], strict=True):
+            fresh = PolicyPool(p.cfg, 1, device=self.device, generator=p.generator)
+            fresh.load_state_dict(s)
+            pools.append(fresh)
+        self.pools = pools
+        self.uids = [u.to(self.device) for u in state["uids"]]
+        self.population = TeamBatch(state["classes"].to(self.device), state["policy_ids"].to(self.device))
+        self.generation = state["generation"]
+        self._next_uid = state["next_uid"]
+        self.lineage = {k: v.to(self.device) for k, v in state["lineage"].items()}
+        self._asked = state["asked"]
+        if self.generator is not None and state["generator"] is not None:
+            self.generator.set_state(state["generator"])

@@ -1,0 +1,139 @@
+"""Running an algorithm as a recipe: run directory, logger, progress bar, checkpoints, resume, plots.
+
+A recipe script is a hydra entry point that hands its config dict to :func:`run_recipe`. Everything a run
+writes goes to ``<run.out_dir>/<name>/``: ``config.yaml``, ``checkpoint.pt``, the logger's files
+(``<name>/scalars/*.csv`` for the CSV logger) and ``*.png`` plots.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from daim_torchrl.algorithms import ALGORITHMS, load_checkpoint, run, save_checkpoint
+from daim_torchrl.algorithms.base import CHECKPOINT_NAME
+from daim_torchrl.config import from_dict, to_dict
+from daim_torchrl.logging import LOGGERS, log_metrics, make_logger, plot_fitness, read_scalars
+
+
+@dataclass
+class RunConfig:
+    """How long to run and where to write (not part of the algorithm)."""
+
+    max_frames: int | None = 1_000_000
+    """Frame budget (team-environment steps)."""
+    max_iterations: int | None = None
+    """Iteration budget (generations for CCEA); the first of the two budgets to run out stops the run."""
+    logger: str = "csv"
+    """"csv" (default, no account), "wandb" (set WANDB_MODE=offline without an account), "tensorboard",
+    "none"."""
+    out_dir: str = "runs"
+    """Runs go to ``<out_dir>/<name>/``."""
+    checkpoint_every: int = 10
+    """Iterations between checkpoints (0: only at the end)."""
+    resume: str | None = None
+    """A run directory (or checkpoint file) to continue from; the config must match the saved one."""
+    threads: int = 2
+    """torch intra-op threads."""
+    progress: bool = True
+    """Show a tqdm progress bar."""
+    plots: bool = True
+    """Write PNG plots at the end."""
+
+    def __post_init__(self) -> None:
+        if self.logger not in LOGGERS:
+            raise ValueError(f"logger must be one of {LOGGERS}, got {self.logger!r}")
+        if self.max_frames is None and self.max_iterations is None:
+            raise ValueError("max_frames or max_iterations must be set")
+        for name in ("max_frames", "max_iterations"):
+            v = getattr(self, name)
+            if v is not None and (not isinstance(v, int) or v < 0):
+                raise ValueError(f"{name} must be a non-negative integer or null, got {v!r}")
+        if not isinstance(self.threads, int) or self.threads < 1:
+            raise ValueError(f"threads must be an integer >= 1, got {self.threads!r}")
+
+
+def recipe_schema(algorithm: str) -> dict[str, Any]:
+    """The full default config of a recipe for ``algorithm`` as a plain dict (hydra's schema)."""
+    _, config_cls = ALGORITHMS[algorithm]
+    return {"name": algorithm, "algorithm": to_dict(config_cls()), "run": to_dict(RunConfig())}
+
+
+def parse(algorithm: str, data: dict[str, Any]):
+    """Validate a recipe config dict. Raises ValueError naming the first bad key, before any work."""
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm {algorithm!r}; registered: {sorted(ALGORITHMS)}")
+    data = dict(data)
+    unknown = sorted(set(data) - {"name", "algorithm", "run"})
+    if unknown:
+        raise ValueError(f"unknown config key(s) {unknown}; allowed: ['algorithm', 'name', 'run']")
+    _, config_cls = ALGORITHMS[algorithm]
+    name = str(data.get("name", algorithm))
+    return name, from_dict(config_cls, data.get("algorithm"), path="algorithm."), from_dict(
+        RunConfig, data.get("run"), path="run."
+    )
+
+
+def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
+    """Build, run (or resume), log, checkpoint and plot. Returns the run directory."""
+    name, algo_cfg, run_cfg = parse(algorithm, data)
+    torch.set_num_threads(run_cfg.threads)
+    run_dir = Path(run_cfg.out_dir) / name
+    algo_cls, _ = ALGORITHMS[algorithm]
+    saved = {"name": name, "algorithm": to_dict(algo_cfg)}
+    algo = algo_cls(algo_cfg)
+    logger_state = None
+    if run_cfg.resume:
+        resume = Path(run_cfg.resume)
+        config_file = (resume if resume.is_dir() else resume.parent) / "config.json"
+        if config_file.is_file():
+            before = json.loads(config_file.read_text())
+            if before.get("algorithm") != saved["algorithm"]:
+                diff = _diff(before.get("algorithm", {}), saved["algorithm"], "algorithm.")
+                raise ValueError(f"resume: config differs from the saved run at {diff}")
+        extra = load_checkpoint(resume, algo)
+        logger_state = extra.get("logger")
+        run_dir = resume if resume.is_dir() else resume.parent
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.json").write_text(json.dumps(saved, indent=2))
+    logger = make_logger(run_cfg.logger, run_dir, name, config=saved, state_dict=logger_state)
+    algo.hooks.append(lambda a, metrics: log_metrics(logger, metrics, a.frames))
+
+    def checkpoint() -> None:
+        extra = {"logger": logger.state_dict()} if logger is not None and hasattr(logger, "state_dict") else {}
+        save_checkpoint(run_dir / CHECKPOINT_NAME, algo, extra)
+
+    run(
+        algo,
+        max_frames=run_cfg.max_frames,
+        max_iterations=run_cfg.max_iterations,
+        progress=run_cfg.progress,
+        on_checkpoint=checkpoint,
+        checkpoint_every=run_cfg.checkpoint_every,
+    )
+    if run_cfg.plots and run_cfg.logger == "csv":
+        scalars = read_scalars(run_dir / name / "scalars")
+        plot_fitness(scalars, run_dir / "fitness.png", title=f"{name}: {algo_cfg.env.name}, c={algo_cfg.env.coupling}")
+    if logger is not None and run_cfg.logger == "wandb":
+        import wandb
+
+        wandb.finish()
+    return run_dir
+
+
+def _diff(a: dict, b: dict, prefix: str) -> list[str]:
+    out = []
+    for key in sorted(set(a) | set(b)):
+        va, vb = a.get(key), b.get(key)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            out += _diff(va, vb, f"{prefix}{key}.")
+        elif va != vb:
+            out.append(f"{prefix}{key}: saved {va!r}, now {vb!r}")
+    return out
+
+
+__all__ = ["RunConfig", "parse", "recipe_schema", "run_recipe"]

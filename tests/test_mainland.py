@@ -1,0 +1,254 @@
+"""Mainland (Algorithm 3): protocol guards, elites, crossover, tournament, mutation statistics.
+
+Statistical tolerances: a count X ~ Binomial(N, p) is accepted within z = 4.5 standard deviations
+(sqrt(N p (1 - p))) of N p; a correct implementation fails with probability < 7e-6 per check (normal
+approximation, N p (1 - p) >= 100 everywhere below). The seeds are fixed, so the tests are deterministic; the
+tolerance is what a different seed would need.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from daim_torchrl import mainland as mainland_mod
+from daim_torchrl.mainland import Mainland, MainlandConfig, mutate, perturb
+from daim_torchrl.policies import ActorConfig, PolicyPool
+from daim_torchrl.teams import TeamBatch
+
+Z = 4.5
+TINY = ActorConfig(obs_dim=2, hidden_dim=2, num_hidden_layers=1)
+
+
+def binomial_ok(count: float, n: int, p: float) -> bool:
+    return abs(count - n * p) <= Z * math.sqrt(n * p * (1 - p))
+
+
+def make(pop=10, elites=2, composition=(0, 1, 2, 0, 1, 2), seed=0, **cfg) -> Mainland:
+    config = MainlandConfig(population_size=pop, num_elites=elites, **cfg)
+    return Mainland.random(config, TINY, list(composition), generator=torch.Generator().manual_seed(seed))
+
+
+def slot_flats(m: Mainland) -> list[list[torch.Tensor]]:
+    pop = m.population
+    return [
+        [m.pools[int(c)].get_flat(int(i))[0] for c, i in zip(pop.classes[t], pop.policy_ids[t], strict=True)]
+        for t in range(pop.num_teams)
+    ]
+
+
+# ---------------------------------------------------------------------- protocol and bad input
+def test_ask_twice_raises():
+    m = make()
+    m.ask()
+    with pytest.raises(RuntimeError, match="ask"):
+        m.ask()
+
+
+def test_tell_without_ask_raises():
+    with pytest.raises(RuntimeError, match="without ask"):
+        make().tell(torch.zeros(10))
+
+
+@pytest.mark.parametrize("phi", [torch.zeros(9), torch.zeros(11)])
+def test_tell_wrong_length_raises(phi):
+    m = make()
+    m.ask()
+    with pytest.raises(ValueError, match="population_size=10"):
+        m.tell(phi)
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf")])
+def test_tell_non_finite_raises(bad):
+    m = make()
+    m.ask()
+    phi = torch.zeros(10)
+    phi[3] = bad
+    with pytest.raises(ValueError, match="NaN or inf"):
+        m.tell(phi)
+
+
+def test_elites_larger_than_population_raise():
+    with pytest.raises(ValueError, match="num_elites"):
+        MainlandConfig(population_size=5, num_elites=6)
+
+
+@pytest.mark.parametrize(
+    "field,value", [("mutation_prob", 1.5), ("mutation_frac", -0.1), ("tournament_size", 0), ("noise", "bogus")]
+)
+def test_config_validation_names_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        MainlandConfig(**{field: value})
+
+
+def test_population_with_missing_policy_raises():
+    pools = [PolicyPool(TINY, 2) for _ in range(3)]
+    for p in pools:
+        p.init_random(2)
+    teams = TeamBatch(torch.tensor([[0, 1, 2]] * 2), torch.tensor([[0, 1, 5], [0, 0, 0]]))
+    with pytest.raises(ValueError, match="population"):
+        Mainland(MainlandConfig(population_size=2, num_elites=1), pools, teams)
+
+
+def test_population_with_missing_class_raises():
+    pools = [PolicyPool(TINY, 2) for _ in range(2)]
+    for p in pools:
+        p.init_random(2)
+    teams = TeamBatch(torch.tensor([[0, 1, 2]] * 2), torch.zeros(2, 3, dtype=torch.long))
+    with pytest.raises(ValueError, match="no pool"):
+        Mainland(MainlandConfig(population_size=2, num_elites=1), pools, teams)
+
+
+# ---------------------------------------------------------------------- elites, crossover, tournament
+def test_elites_survive_unchanged_and_lead_the_population():
+    m = make(pop=12, elites=3)
+    before = slot_flats(m)
+    before_uids = m.team_uids(m.population)
+    m.ask()
+    phi = torch.rand(12, generator=torch.Generator().manual_seed(1))
+    m.tell(phi)
+    order = torch.argsort(phi, descending=True)[:3]
+    after = slot_flats(m)
+    after_uids = m.team_uids(m.population)
+    for new_t, old_t in enumerate(order.tolist()):
+        assert torch.equal(after_uids[new_t], before_uids[old_t])
+        for a, b in zip(after[new_t], before[old_t], strict=True):
+            assert torch.equal(a, b)
+    assert torch.equal(m.elites.classes, m.population.classes[:3])
+
+
+def test_children_are_single_point_crossovers_of_an_elite_and_a_non_elite():
+    S = 6
+    m = make(pop=20, elites=4, mutation_prob=0.0)
+    uids = m.team_uids(m.population)
+    owner = {int(u): t for t in range(20) for u in uids[t]}
+    m.ask()
+    phi = torch.linspace(1.0, 0.0, 20)  # team t has rank t
+    m.tell(phi)
+    children = m.team_uids(m.population)[4:]
+    for child in children:
+        src = [owner[int(u)] for u in child]
+        cut = next(k for k in range(S) if src[k] != src[0])
+        assert 1 <= cut <= S - 1
+        assert all(s == src[0] for s in src[:cut]) and all(s == src[cut] for s in src[cut:])
+        assert src[0] < 4 <= src[cut]  # prefix from an elite, suffix from a non-elite
+
+
+def test_cut_points_uniform_and_tournament_distribution():
+    """Cut k ~ U{1..S-1}; t_y = best of 2 uniform draws from the n non-elites, so the j-th best (j = 1..n)
+    is chosen with probability (2 (n - j) + 1) / n^2."""
+    S, P, e = 4, 12, 2
+    n = P - e
+    cuts = torch.zeros(S, dtype=torch.long)
+    ranks = torch.zeros(n, dtype=torch.long)
+    trials = 0
+    for seed in range(240):
+        m = make(pop=P, elites=e, composition=(0, 1, 2, 0), seed=seed, mutation_prob=0.0)
+        uids = m.team_uids(m.population)
+        owner = {int(u): t for t in range(P) for u in uids[t]}
+        m.ask()
+        m.tell(torch.linspace(1.0, 0.0, P))
+        for child in m.team_uids(m.population)[e:]:
+            src = [owner[int(u)] for u in child]
+            cut = next(k for k in range(S) if src[k] != src[0])
+            cuts[cut] += 1
+            ranks[src[cut] - e] += 1
+            trials += 1
+    assert cuts[0] == 0
+    for k in range(1, S):
+        assert binomial_ok(float(cuts[k]), trials, 1 / (S - 1))
+    for j in range(1, n + 1):
+        assert binomial_ok(float(ranks[j - 1]), trials, (2 * (n - j) + 1) / n**2)
+
+
+# ---------------------------------------------------------------------- mutation
+def test_mutation_obeys_mp_and_mf():
+    n, P = 2000, 200
+    cfg = MainlandConfig(mutation_prob=0.6, mutation_frac=0.15, mutation_std=0.1)
+    parents = torch.randn(n, P, generator=torch.Generator().manual_seed(0))
+    children, mutated = mutate(parents, cfg, torch.Generator().manual_seed(1))
+    assert binomial_ok(float(mutated.sum()), n, 0.6)
+    assert torch.equal(children[~mutated], parents[~mutated])
+    changed = children[mutated] != parents[mutated]
+    k = int(mutated.sum())
+    assert binomial_ok(float(changed.sum()), k * P, 0.15)
+    delta = (children - parents)[mutated][changed]
+    # sample std of N normal draws has relative standard error 1 / sqrt(2 N)
+    assert abs(delta.std().item() / 0.1 - 1) <= Z / math.sqrt(2 * delta.numel())
+    assert abs(delta.mean().item()) <= Z * 0.1 / math.sqrt(delta.numel())
+
+
+def test_mainland_mutates_every_new_team_slot_with_mp():
+    P, e, S = 50, 5, 6
+    m = make(pop=P, elites=e, mutation_prob=0.6)
+    m.ask()
+    info = m.tell(torch.rand(P, generator=torch.Generator().manual_seed(3)))
+    assert binomial_ok(info["mutated"], (P - e) * S, 0.6)
+    born = m.lineage["generation"] == 1
+    assert int(born.sum()) == info["mutated"]
+    assert torch.all(m.lineage["parent_uid"][born] >= 0)
+
+
+def test_proportional_noise_scales_with_weight():
+    cfg = MainlandConfig(mutation_prob=1.0, mutation_frac=1.0, mutation_std=0.1, noise="proportional")
+    parents = torch.full((1, 20000), 5.0)
+    children, _ = mutate(parents, cfg, torch.Generator().manual_seed(0))
+    rel = (children - parents).std().item() / 0.5
+    assert abs(rel - 1) <= Z / math.sqrt(2 * 20000)
+
+
+def test_non_finite_mutation_is_redrawn(monkeypatch):
+    calls = {"n": 0}
+    real = mainland_mod._perturb_once
+
+    def flaky(flat, config, generator):
+        rows, cols, new = real(flat, config, generator)
+        calls["n"] += 1
+        if calls["n"] == 1:
+            new = torch.full_like(new, float("inf"))
+        return rows, cols, new
+
+    monkeypatch.setattr(mainland_mod, "_perturb_once", flaky)
+    cfg = MainlandConfig(mutation_prob=1.0, mutation_frac=0.5)
+    parents = torch.zeros(4, 10)
+    children, ok = perturb(parents, cfg, torch.Generator().manual_seed(0))
+    assert calls["n"] == 2
+    assert torch.all(ok) and torch.isfinite(children).all() and not torch.equal(children, parents)
+
+
+def test_always_non_finite_mutation_keeps_the_parent():
+    cfg = MainlandConfig(mutation_prob=1.0, mutation_frac=1.0, mutation_std=float("inf"), weight_limit=float("inf"), max_redraws=3)
+    parents = torch.randn(5, 8, generator=torch.Generator().manual_seed(0))
+    children, mutated = mutate(parents, cfg, torch.Generator().manual_seed(1))
+    assert not mutated.any()
+    assert torch.equal(children, parents)
+
+
+def test_pools_hold_only_finite_policies_used_by_the_population():
+    m = make(pop=10, elites=2, mutation_std=float("inf"), weight_limit=float("inf"), mutation_frac=0.02, max_redraws=1)
+    for _ in range(3):
+        m.ask()
+        m.tell(torch.rand(10, generator=torch.Generator().manual_seed(m.generation)))
+    for c, pool in enumerate(m.pools):
+        flat = pool.get_flat(torch.arange(len(pool)))
+        assert torch.isfinite(flat).all()
+        used = m.population.policy_ids[m.population.classes == c].unique()
+        assert torch.equal(used, torch.arange(len(pool)))  # compacted: every entry is used
+
+
+def test_state_dict_round_trip_continues_identically():
+    a = make(pop=10, elites=2, seed=5)
+    for _ in range(2):
+        a.ask()
+        a.tell(torch.rand(10, generator=torch.Generator().manual_seed(a.generation)))
+    state = a.state_dict()
+    b = make(pop=10, elites=2, seed=99)
+    b.load_state_dict(state)
+    for m in (a, b):
+        m.ask()
+        m.tell(torch.linspace(0, 1, 10))
+    assert torch.equal(a.team_uids(a.population), b.team_uids(b.population))
+    for pa, pb in zip(a.pools, b.pools, strict=True):
+        assert torch.equal(pa.get_flat(torch.arange(len(pa))), pb.get_flat(torch.arange(len(pb))))

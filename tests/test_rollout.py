@@ -1,0 +1,159 @@
+"""evaluate_teams and the experience stores against the env's own rollout."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from daim_torchrl import keys
+from daim_torchrl.buffers import ClassReplayBuffers, EpisodeStore, ReplayConfig
+from daim_torchrl.envs import make_env
+from daim_torchrl.policies import ActorConfig, PolicyPool, TeamActor
+from daim_torchrl.rollout import evaluate_teams
+from daim_torchrl.teams import TeamBatch
+
+
+def pools_for(env, n=6, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    pools = [PolicyPool(ActorConfig(obs_dim=env.config.obs_dim, hidden_dim=16), n, generator=g) for _ in range(3)]
+    for p in pools:
+        p.init_random(n)
+    return pools
+
+
+def default_teams(env, num_teams, seed=1):
+    classes = torch.tensor(env.config.default_classes).expand(num_teams, -1).clone()
+    ids = torch.randint(6, classes.shape, generator=torch.Generator().manual_seed(seed))
+    return TeamBatch(classes, ids)
+
+
+@pytest.fixture(params=["cooperative_mining", "common_interest_mining"])
+def name(request):
+    return request.param
+
+
+def test_matches_env_rollout(name):
+    """Same seed, same teams: evaluate_teams sees exactly what env.rollout with the same policies sees."""
+    B = 5
+    env_a = make_env(name, num_envs=B, seed=3, coupling=1, team_size=6)
+    env_b = make_env(name, num_envs=B, seed=3, coupling=1, team_size=6)
+    pools = pools_for(env_a)
+    teams = default_teams(env_a, B)
+    out = evaluate_teams(env_a, pools, teams)
+    ref = env_b.rollout(50, TeamActor(pools, teams.classes, teams.policy_ids), break_when_any_done=False)
+
+    done = ref["next", keys.DONE].squeeze(-1)  # (B, T)
+    first = done.float().argmax(1)
+    length = first + 1
+    assert torch.equal(out[keys.FRAMES], length)
+    phi_ref = ref["next"][keys.TEAM_FITNESS].squeeze(-1).gather(1, first[:, None]).squeeze(1)
+    assert torch.allclose(out[keys.PHI], phi_ref)
+    traj = out[keys.TRAJECTORIES][:, 0]  # (B, S, T)
+    valid = traj[keys.VALID]
+    t = torch.arange(50)
+    assert torch.equal(valid, (t[None, :] < length[:, None]).unsqueeze(1).expand_as(valid))
+    for key, ref_key in [
+        (keys.OBSERVATION, keys.OBSERVATION),
+        (keys.ACTION, keys.ACTION),
+        (keys.NEXT_OBSERVATION, keys.NEXT_OBSERVATION),
+        (keys.NEXT_AGENT_REWARD, keys.NEXT_AGENT_REWARD),
+    ]:
+        mine = traj[key].transpose(1, 2)[valid[:, 0]]
+        theirs = ref[ref_key][valid[:, 0]]
+        assert torch.allclose(mine, theirs), key
+
+
+def test_class_fitness_and_episode_averaging():
+    env = make_env("cooperative_mining", num_envs=6, seed=0)
+    pools = pools_for(env)
+    teams = default_teams(env, 3)
+    out = evaluate_teams(env, pools, teams, episodes_per_team=2)
+    assert out[keys.TRAJECTORIES].batch_size == torch.Size([3, 2, env.team_size, 50])
+    assert torch.allclose(out[keys.PHI], out["phi_episodes"].mean(1))
+    assert torch.all(out[keys.FRAMES] == 100)  # random nets never finish CM: 2 x 50 steps
+
+
+def test_chunking_and_padding():
+    env = make_env("common_interest_mining", num_envs=4, seed=0)
+    pools = pools_for(env)
+    teams = default_teams(env, 10)
+    out = evaluate_teams(env, pools, teams)
+    assert out.batch_size == torch.Size([10])
+    assert torch.equal(out[keys.POLICY_ID], teams.policy_ids)
+    assert torch.equal(out[keys.TRAJECTORIES][keys.POLICY_ID][:, 0, :, 0], teams.policy_ids)
+    assert int(out[keys.FRAMES].sum()) == 10 * 50
+
+
+def test_classes_of_teams_are_applied():
+    env = make_env("common_interest_mining", num_envs=3, seed=0)
+    pools = pools_for(env)
+    classes = torch.tensor([[0] * 12, [1] * 12, [2, 1] * 6])
+    teams = TeamBatch(classes, torch.zeros(3, 12, dtype=torch.long))
+    out = evaluate_teams(env, pools, teams)
+    assert torch.equal(out[keys.TRAJECTORIES][keys.AGENT_CLASS][:, 0, :, 0], classes)
+
+
+def test_bad_input():
+    env = make_env("common_interest_mining", num_envs=2, seed=0)
+    pools = pools_for(env)
+    with pytest.raises(ValueError, match="team_size"):
+        evaluate_teams(env, pools, TeamBatch(torch.zeros(2, 5, dtype=torch.long), torch.zeros(2, 5, dtype=torch.long)))
+    with pytest.raises(ValueError, match="policy 9"):
+        teams = default_teams(env, 2)
+        evaluate_teams(env, pools, TeamBatch(teams.classes, teams.policy_ids.index_fill(1, torch.tensor([0]), 9)))
+    with pytest.raises(ValueError, match="no pool"):
+        evaluate_teams(env, pools[:2], default_teams(env, 2))
+    with pytest.raises(ValueError, match="episodes_per_team"):
+        evaluate_teams(env, pools, default_teams(env, 2), episodes_per_team=0)
+    cm_pools = pools_for(make_env("cooperative_mining"))
+    with pytest.raises(ValueError, match="obs"):
+        evaluate_teams(env, cm_pools, default_teams(env, 2))
+
+
+def test_replay_buffers_hold_exactly_the_valid_class_transitions():
+    env = make_env("cooperative_mining", num_envs=4, seed=0, coupling=1, team_size=6)
+    pools = pools_for(env)
+    out = evaluate_teams(env, pools, default_teams(env, 4))
+    traj = out[keys.TRAJECTORIES]
+    buffers = ClassReplayBuffers(3, ReplayConfig(capacity=10_000, batch_size=7))
+    added = buffers.extend(traj)
+    for cls in range(3):
+        mask = traj[keys.VALID] & (traj[keys.AGENT_CLASS] == cls)
+        assert added[cls] == int(mask.sum()) == len(buffers[cls])
+        stored = buffers[cls][: len(buffers[cls])]
+        assert torch.equal(stored[keys.OBSERVATION], traj[keys.OBSERVATION][mask])
+        assert torch.equal(stored[keys.NEXT_AGENT_REWARD], traj[keys.NEXT_AGENT_REWARD][mask])
+        assert torch.equal(stored[keys.NEXT_DONE], traj[keys.NEXT_DONE][mask])
+    batch = buffers[0].sample()
+    assert batch.batch_size == torch.Size([7])
+
+
+def test_replay_buffer_is_cyclic_and_seeded():
+    env = make_env("cooperative_mining", num_envs=2, seed=0)
+    out = evaluate_teams(env, pools_for(env), default_teams(env, 2))
+    a = ClassReplayBuffers(3, ReplayConfig(capacity=50, batch_size=5), seed=1)
+    b = ClassReplayBuffers(3, ReplayConfig(capacity=50, batch_size=5), seed=1)
+    for bufs in (a, b):
+        bufs.extend(out[keys.TRAJECTORIES])
+    assert len(a[0]) == 50  # 2 teams x 4 rovers x 50 steps = 400 rows, capacity 50
+    assert torch.equal(a[0].sample()[keys.OBSERVATION], b[0].sample()[keys.OBSERVATION])
+
+
+def test_episode_store_keeps_whole_episodes_per_policy():
+    env = make_env("common_interest_mining", num_envs=3, seed=0)
+    pools = pools_for(env)
+    teams = default_teams(env, 3)
+    out = evaluate_teams(env, pools, teams)
+    store = EpisodeStore(3, ReplayConfig(episode_capacity=100))
+    uid = teams.policy_ids * 10 + teams.classes  # any per-slot tag
+    added = store.extend(out[keys.TRAJECTORIES], policy_uid=uid.unsqueeze(1))
+    assert added == [12, 12, 12]  # 3 teams x 4 slots per class
+    episodes = store.episodes(1)
+    assert episodes.batch_size == torch.Size([12, 50])
+    slot = 1  # slot 1 is a class-1 agent of team 0
+    wanted = uid[0, slot].reshape(1)
+    mine = store.episodes(1, wanted)
+    expected = out[keys.TRAJECTORIES][keys.OBSERVATION][:, 0][teams.classes == 1][uid[teams.classes == 1] == wanted]
+    assert torch.equal(mine[keys.OBSERVATION], expected)
+    with pytest.raises(ValueError, match="no episodes"):
+        EpisodeStore(3).episodes(0)
