@@ -351,9 +351,7 @@ class Mainland:
             remap[keep] = torch.arange(keep.numel(), device=self.device)
             flat_new = new_flats[c]
             n_new = 0 if flat_new is None else flat_new.shape[0]
-            fresh = PolicyPool(pool.cfg, max(1, keep.numel() + n_new), device=self.device, generator=pool.generator)
-            if keep.numel():
-                fresh.add(pool.get_flat(keep))  # pool-local parents do not survive compaction; uids do
+            fresh = pool.subset(keep)  # pool-local parents only survive where kept; uids always do
             class_uids = self.uids[c][keep]
             if n_new:
                 parent_new = remap[parents[c]]  # parents were live: their ids map into the fresh pool

@@ -25,6 +25,7 @@ def evaluate_teams(
     *,
     episodes_per_team: int = 1,
     record_trajectories: bool = True,
+    workspace: dict | None = None,
 ) -> TensorDict:
     """Run every team of ``teams`` for one episode (or ``episodes_per_team``) in the batched ``env``.
 
@@ -39,6 +40,8 @@ def evaluate_teams(
         teams: (num_teams, team_size) compositions.
         episodes_per_team: E episodes per team, each with fresh spawns and observation radii; phi is averaged.
         record_trajectories: include per-agent trajectories (set False for cheaper fitness-only evaluation).
+        workspace: a dict owned by the caller, reused across calls to keep the gathered-weight buffers (saves
+            allocating ``num_envs * team_size`` policies' weights every episode).
 
     Returns:
         TensorDict with batch size ``[num_teams]``:
@@ -72,7 +75,7 @@ def evaluate_teams(
         if n < B:
             pad = torch.full((B - n,), n - 1, dtype=torch.long, device=env.device)
             part = TeamBatch.cat([part, part[pad]])
-        chunks.append(_run_episode(env, pools, part, record_trajectories)[:n])
+        chunks.append(_run_episode(env, pools, part, record_trajectories, workspace)[:n])
     out = torch.cat(chunks) if len(chunks) > 1 else chunks[0]
 
     num_teams = teams.num_teams
@@ -94,14 +97,19 @@ def evaluate_teams(
     return result
 
 
-def _run_episode(env: MiningEnv, pools: Sequence[PolicyPool], teams: TeamBatch, record: bool) -> TensorDict:
+def _run_episode(
+    env: MiningEnv, pools: Sequence[PolicyPool], teams: TeamBatch, record: bool, workspace: dict | None
+) -> TensorDict:
     """One episode of exactly ``env.num_envs`` teams. Returns a TensorDict of batch ``[num_envs]``."""
     B, S, T = env.num_envs, env.team_size, env.config.max_steps
     override = TensorDict(
         {keys.AGENTS: TensorDict({keys.AGENT_CLASS[1]: teams.classes}, batch_size=[B, S])}, batch_size=[B]
     )
     td = env.reset(override.to(env.device))
-    policies = gather_slots(pools, teams.classes, teams.policy_ids)
+    out = None if workspace is None else workspace.get("gathered")
+    policies = gather_slots(pools, teams.classes, teams.policy_ids, out=out)
+    if workspace is not None:
+        workspace["gathered"] = policies
     alive = torch.ones(B, dtype=torch.bool, device=env.device)
     phi = torch.zeros(B, device=env.device)
     class_fitness = torch.zeros(B, 3, device=env.device)

@@ -84,6 +84,7 @@ class CCEA(Algorithm):
             device=config.device,
             generator=self.generator,
         )
+        self._workspace: dict = {}
 
     def _step(self) -> dict[str, float]:
         teams = self.mainland.ask()
@@ -93,6 +94,7 @@ class CCEA(Algorithm):
             teams,
             episodes_per_team=self.config.episodes_per_team,
             record_trajectories=False,
+            workspace=self._workspace,
         )
         info = self.mainland.tell(result["phi"])
         self.frames += int(result["frames"].sum())

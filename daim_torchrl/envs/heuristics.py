@@ -35,7 +35,8 @@ class HeuristicTeam:
         >>> from daim_torchrl.envs import make_env
         >>> env = make_env("cooperative_mining", num_envs=4, seed=0)
         >>> td = env.rollout(50, HeuristicTeam(env.config), break_when_any_done=False)
-        >>> bool((td["next", "team", "fitness"][:, -1] >= 0.9).all())
+        >>> phi = td["next", "team", "fitness"].amax(1)  # a row that terminates early is then reset
+        >>> bool((phi >= 0.9).all())
         True
     """
 

@@ -13,7 +13,7 @@ from daim_torchrl.envs.heuristics import HeuristicTeam, RandomTeam
 def _final_phi(td):
     done = td["next", keys.DONE].squeeze(-1)
     first = done.float().argmax(1, keepdim=True)
-    return td["next", *keys.TEAM_FITNESS].squeeze(-1).gather(1, first).squeeze(1)
+    return td["next"][keys.TEAM_FITNESS].squeeze(-1).gather(1, first).squeeze(1)
 
 
 @pytest.mark.parametrize("name", ["cooperative_mining", "common_interest_mining"])

@@ -1,0 +1,88 @@
+"""Agent-steps per second of ``MiningEnv.step`` (TorchRL overhead included) vs the pure-Python reference.
+
+    python benchmarks/env_throughput.py                       # CIM, team_size 12, num_envs 1/64/1024/4096
+    python benchmarks/env_throughput.py --env cooperative_mining --threads 2 --steps 200
+
+A random policy draws uniform actions every step (inside the timed loop). The reference
+(``tests/reference_mining.py``, one agent and one ore at a time) runs one team in the same process.
+Issue 2 target on 2 CPU cores at num_envs=1024: >= 2,000,000 agent-steps/s and >= 100x the reference.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from daim_torchrl import keys
+from daim_torchrl.envs import make_env
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from reference_mining import Agent, Ore, ReferenceMining, State
+
+
+def env_rate(name: str, num_envs: int, team_size: int, steps: int, device: str, repeats: int) -> float:
+    env = make_env(name, num_envs=num_envs, device=device, seed=0, team_size=team_size)
+    generator = torch.Generator(device=device).manual_seed(0)
+    td = env.reset()
+    best = float("inf")
+    for rep in range(repeats + 1):  # the first pass warms up
+        start = time.perf_counter()
+        for _ in range(steps):
+            action = torch.rand(num_envs, team_size, 3, generator=generator, device=device) * 2 - 1
+            out = env.step(td.set(keys.ACTION, action))
+            td = env.maybe_reset(out.get(keys.NEXT)) if bool(out[keys.NEXT, keys.DONE].any()) else out[keys.NEXT]
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+        if rep:
+            best = min(best, time.perf_counter() - start)
+    return num_envs * team_size * steps / best
+
+
+def reference_rate(name: str, team_size: int, steps: int) -> float:
+    env = make_env(name, num_envs=1, seed=0, team_size=team_size)
+    td = env.reset()
+    agents = [
+        Agent(int(c), float(p[0]), float(p[1]), float(r))
+        for c, p, r in zip(td[keys.AGENT_CLASS][0], td[keys.AGENT_POSITION][0], td[keys.OBSERVATION_RADIUS][0], strict=True)
+    ]
+    ores = [
+        Ore(float(p[0]), float(p[1]), int(k), int(s), float(v))
+        for p, k, s, v in zip(td[keys.ORE_POSITION][0], td[keys.ORE_KIND][0], td[keys.ORE_STAGE][0], td[keys.ORE_VALUE][0], strict=True)
+    ]
+    ref = ReferenceMining(env.config)
+    state = State(agents, ores)
+    actions = (torch.rand(steps, team_size, 3, generator=torch.Generator().manual_seed(0)) * 2 - 1).tolist()
+    start = time.perf_counter()
+    for t in range(steps):
+        state = ref.step(state, actions[t]).state
+    return team_size * steps / (time.perf_counter() - start)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default="common_interest_mining", choices=["cooperative_mining", "common_interest_mining"])
+    parser.add_argument("--num-envs", type=int, nargs="+", default=[1, 64, 1024, 4096])
+    parser.add_argument("--team-size", type=int, default=12)
+    parser.add_argument("--steps", type=int, default=100)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--device", default="cpu")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
+
+    ref = reference_rate(args.env, args.team_size, max(20, args.steps // 2))
+    print(f"# {args.env}, team_size={args.team_size}, {args.threads} threads, device={args.device}, torch {torch.__version__}")
+    print(f"{'num_envs':>8} | {'agent-steps/s':>14} | {'ms/step':>8} | {'x reference':>11}")
+    print(f"{'-' * 8}-|-{'-' * 14}-|-{'-' * 8}-|-{'-' * 11}")
+    print(f"{'ref (1)':>8} | {ref:14,.0f} | {1e3 * args.team_size / ref:8.3f} | {1.0:11.1f}")
+    for n in args.num_envs:
+        rate = env_rate(args.env, n, args.team_size, args.steps, args.device, args.repeats)
+        print(f"{n:>8} | {rate:14,.0f} | {1e3 * n * args.team_size / rate:8.3f} | {rate / ref:11.1f}")
+
+
+if __name__ == "__main__":
+    main()

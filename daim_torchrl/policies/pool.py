@@ -1,0 +1,661 @@
+"""Populations of actors, one :class:`PolicyPool` per agent class, evaluated in one vectorized call.
+
+A pool stores all its policies as one stacked parameter TensorDict of leading size ``capacity`` with the keys of
+``TensorDict.from_module(make_actor(cfg))``. Evaluating an assignment of policies to agent slots gathers every
+slot's weights once (:meth:`PolicyPool.gather`, :func:`gather_slots`) into per-layer stacks ``(M, out, in)``, M
+the number of slots, and runs each layer as one ``torch.baddbmm`` over all slots: no Python loop over policies,
+slots or teams. A rollout gathers once per episode and reuses the result for every step.
+
+The pool computes exactly what :func:`~daim_torchrl.policies.actor.make_actor` computes (tests hold the two
+against each other); all conversions to and from flat vectors go through :mod:`daim_torchrl.policies.flat`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import operator
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
+
+from daim_torchrl import keys
+from daim_torchrl.policies.actor import ActorConfig, layer_dims, layer_keys, make_actor
+from daim_torchrl.policies.flat import (
+    flat_to_module,
+    flat_to_params,
+    module_to_flat,
+    num_params,
+    params_template,
+    params_to_flat,
+)
+
+IdsLike = int | Sequence[int] | torch.Tensor
+
+
+def _is_integer(t: torch.Tensor) -> bool:
+    return not (t.dtype.is_floating_point or t.dtype.is_complex or t.dtype == torch.bool)
+
+
+def _check_index_tensor(ids: Any, name: str) -> torch.Tensor:
+    if not isinstance(ids, torch.Tensor) or not _is_integer(ids):
+        got = ids.dtype if isinstance(ids, torch.Tensor) else type(ids).__name__
+        raise ValueError(f"{name} must be an integer tensor, got {got}")
+    return ids
+
+
+class GatheredPolicies:
+    """The weights of one policy per slot, gathered once and evaluated on many observations.
+
+    Built by :meth:`PolicyPool.gather` or :func:`gather_slots`; a rollout builds one per episode and calls it at
+    every step. Computes the actor of :func:`~daim_torchrl.policies.actor.make_actor`: ReLU after every hidden
+    layer, tanh after the last, each layer one ``torch.baddbmm`` over all M slots.
+
+    Args:
+        weights: per Linear layer, ``(M, out_features, in_features)`` contiguous (``nn.Linear`` layout).
+        biases: per Linear layer, ``(M, out_features)``.
+        slot_shape: shape of the slot assignment, ``prod(slot_shape) == M`` (e.g. ``(num_envs, team_size)``).
+        order: ``(M,)`` int64 or ``None``: row r of ``weights`` belongs to flattened slot ``order[r]``
+            (:func:`gather_slots` groups rows by class); ``None`` for slot order.
+
+    Attributes:
+        slot_shape: as given.
+        obs_dim: input size.
+        action_dim: output size.
+    """
+
+    def __init__(
+        self,
+        weights: list[torch.Tensor],
+        biases: list[torch.Tensor],
+        slot_shape: Sequence[int],
+        order: torch.Tensor | None = None,
+    ) -> None:
+        self.weights = weights
+        self.biases = biases
+        self.slot_shape = torch.Size(slot_shape)
+        self.order = order
+        self.obs_dim = weights[0].shape[2]
+        self.action_dim = weights[-1].shape[1]
+        # The (M, out, in) storage read through a transposed view ran faster than an (M, in, out) copy here.
+        self._mats = [w.transpose(1, 2) for w in weights]
+        self._adds = [b.unsqueeze(1) for b in biases]
+
+    @property
+    def num_slots(self) -> int:
+        """M, the number of slots."""
+        return self.weights[0].shape[0]
+
+    def __call__(self, obs: torch.Tensor) -> torch.Tensor:
+        """Actions of every slot.
+
+        Args:
+            obs: ``(*prefix, *slot_shape, obs_dim)``; any leading ``prefix`` (e.g. time steps) shares the slots'
+                weights and is evaluated in the same batched matmul.
+
+        Returns:
+            ``(*prefix, *slot_shape, action_dim)`` actions in [-1, 1].
+        """
+        if not isinstance(obs, torch.Tensor):
+            raise ValueError(f"obs must be a tensor, got {type(obs).__name__}")
+        n = len(self.slot_shape)
+        if (
+            obs.dim() < n + 1
+            or obs.shape[-1] != self.obs_dim
+            or obs.shape[obs.dim() - 1 - n : -1] != self.slot_shape
+        ):
+            raise ValueError(
+                f"obs must have shape (..., {', '.join(map(str, self.slot_shape))}{', ' if n else ''}"
+                f"{self.obs_dim}), got {tuple(obs.shape)}"
+            )
+        prefix = obs.shape[: obs.dim() - 1 - n]
+        x = obs.reshape(math.prod(prefix), self.num_slots, self.obs_dim)  # (K, M, obs_dim)
+        if self.order is not None:
+            x = x.index_select(1, self.order)
+        x = x.transpose(0, 1)  # (M, K, obs_dim)
+        last = len(self._mats) - 1
+        for i, (w, b) in enumerate(zip(self._mats, self._adds, strict=True)):
+            x = torch.baddbmm(b, x, w)
+            x = x.tanh_() if i == last else x.relu_()
+        y = x.transpose(0, 1)  # (K, M, action_dim)
+        if self.order is not None:
+            y = torch.empty_like(y).index_copy_(1, self.order, y)
+        return y.reshape(*prefix, *self.slot_shape, self.action_dim)
+
+
+def _buffers(
+    m: int, dims: list[tuple[int, int]], device: torch.device, out: GatheredPolicies | None
+) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+    """Weight ``(m, out, in)`` and bias ``(m, out)`` buffers: ``out``'s when given (checked), else new ones."""
+    if out is None:
+        return (
+            [torch.empty(m, fan_out, fan_in, device=device) for fan_in, fan_out in dims],
+            [torch.empty(m, fan_out, device=device) for _, fan_out in dims],
+        )
+    if not isinstance(out, GatheredPolicies):
+        raise TypeError(f"out must be a GatheredPolicies or None, got {type(out).__name__}")
+    expected = [(m, fan_out, fan_in) for fan_in, fan_out in dims]
+    if [tuple(w.shape) for w in out.weights] != expected or out.weights[0].device != device:
+        raise ValueError(
+            f"out must hold {m} slots of layers {dims} on {device}, got {out.num_slots} slots of layers "
+            f"{[(w.shape[2], w.shape[1]) for w in out.weights]} on {out.weights[0].device}"
+        )
+    return out.weights, out.biases
+
+
+def _finish(
+    out: GatheredPolicies | None,
+    weights: list[torch.Tensor],
+    biases: list[torch.Tensor],
+    slot_shape: Sequence[int],
+    order: torch.Tensor | None,
+) -> GatheredPolicies:
+    if out is None:
+        return GatheredPolicies(weights, biases, slot_shape, order)
+    out.slot_shape = torch.Size(slot_shape)
+    out.order = order
+    return out
+
+
+class PolicyPool:
+    """All policies of one agent class, as one stacked parameter TensorDict with a vectorized forward.
+
+    Entries are addressed by int64 ids ``0 .. len(pool) - 1`` in order of addition; they are never removed, so an
+    id stays valid (archives and teams refer to policies by id). Each entry records the id of its ``parent``
+    (-1 for none), the lineage mutation creates. When an addition does not fit, the storage grows to
+    ``max(2 * capacity, needed)``: ``capacity`` is only the initial allocation.
+
+    Args:
+        cfg: architecture of every policy in the pool.
+        capacity: initial number of entries allocated (grows by doubling).
+        device: device of the parameters, and of ids returned and observations evaluated.
+        generator: source of randomness for :meth:`init_random`; the same seed gives the same pool. ``None``
+            uses torch's global RNG.
+
+    Attributes:
+        cfg: as given.
+        device: as given.
+        generator: as given.
+        num_params: P, the length of one policy's flat vector.
+
+    Examples:
+        >>> import torch
+        >>> from daim_torchrl.policies import ActorConfig, PolicyPool, module_to_flat
+        >>> pool = PolicyPool(ActorConfig(obs_dim=24), 8, generator=torch.Generator().manual_seed(0))
+        >>> ids = pool.init_random(5)
+        >>> child = pool.add(pool.get_flat(ids[:1]) + 0.01, parent=ids[:1])
+        >>> len(pool), pool.parent.tolist()
+        (6, [-1, -1, -1, -1, -1, 0])
+        >>> policy_ids = torch.randint(len(pool), (100, 12))  # 100 teams, 12 slots
+        >>> policies = pool.gather(policy_ids)  # once per episode
+        >>> policies(torch.randn(100, 12, 24)).shape  # every step
+        torch.Size([100, 12, 3])
+        >>> actor = pool.as_module(2)  # a TensorDictModule holding a copy of policy 2
+        >>> torch.equal(module_to_flat(actor), pool.get_flat(2)[0])
+        True
+    """
+
+    def __init__(
+        self,
+        cfg: ActorConfig,
+        capacity: int,
+        *,
+        device: torch.device | str = "cpu",
+        generator: torch.Generator | None = None,
+    ) -> None:
+        if not isinstance(cfg, ActorConfig):
+            raise TypeError(f"cfg must be an ActorConfig, got {type(cfg).__name__}")
+        if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
+            raise ValueError(f"capacity must be an integer >= 1, got {capacity!r}")
+        self.cfg = cfg
+        self.device = torch.device(device)
+        self.generator = generator
+        self.num_params = num_params(cfg)
+        self._template = params_template(cfg, device=self.device)
+        self._layer_keys = layer_keys(cfg)
+        self._params = self._template.expand(capacity).clone()
+        self._parent = torch.full((capacity,), -1, dtype=torch.int64, device=self.device)
+        self._size = 0
+
+    # ------------------------------------------------------------------ storage
+    def __len__(self) -> int:
+        return self._size
+
+    @property
+    def capacity(self) -> int:
+        """Entries currently allocated (``>= len(self)``)."""
+        return self._params.batch_size[0]
+
+    @property
+    def params(self) -> TensorDict:
+        """Stacked parameters of all entries, ``batch_size=(len(self),)``: a live view, valid until the next growth."""
+        return self._params[: self._size]
+
+    @property
+    def parent(self) -> torch.Tensor:
+        """``(len(self),)`` int64 id of each entry's parent, -1 for none (a live view)."""
+        return self._parent[: self._size]
+
+    def _reserve(self, n: int) -> None:
+        needed = self._size + n
+        if needed <= self.capacity:
+            return
+        new_capacity = max(2 * self.capacity, needed)
+        params = self._template.expand(new_capacity).clone()
+        params[: self._size] = self._params[: self._size]
+        parent = torch.full((new_capacity,), -1, dtype=torch.int64, device=self.device)
+        parent[: self._size] = self._parent[: self._size]
+        self._params, self._parent = params, parent
+
+    def _check_ids(self, ids: torch.Tensor, name: str) -> torch.Tensor:
+        ids = _check_index_tensor(ids, name).to(device=self.device, dtype=torch.int64)
+        if ids.numel() and bool(((ids < 0) | (ids >= self._size)).any()):
+            raise ValueError(
+                f"{name} must be in [0, {self._size}) (the pool's entries), got values in "
+                f"[{int(ids.min())}, {int(ids.max())}]"
+            )
+        return ids
+
+    def _as_index(self, ids: IdsLike, name: str = "ids") -> torch.Tensor:
+        """``ids`` as a validated ``(n,)`` int64 tensor on the pool's device."""
+        if not isinstance(ids, torch.Tensor):
+            items = list(ids) if isinstance(ids, Sequence) else [ids]
+            if any(isinstance(i, bool) or not hasattr(i, "__index__") for i in items):
+                raise ValueError(f"{name} must be an int, a sequence of ints or a 1-D tensor, got {ids!r}")
+            ids = torch.tensor([operator.index(i) for i in items], dtype=torch.int64)
+        ids = self._check_ids(ids, name)
+        if ids.dim() > 1:
+            raise ValueError(
+                f"{name} must be an int, a sequence of ints or a 1-D tensor, got shape {tuple(ids.shape)}"
+            )
+        return ids.reshape(-1)
+
+    def _as_params(self, value: TensorDictBase | torch.Tensor, name: str) -> TensorDictBase:
+        """``value`` (TensorDict (n, ...) / () or flat (n, P) / (P,)) as a detached (n, ...) TensorDict."""
+        if isinstance(value, TensorDictBase):
+            params = value.detach()
+            if params.batch_dims == 0:
+                params = params.unsqueeze(0)
+            if params.batch_dims != 1:
+                raise ValueError(f"{name} must have batch_size (n,) or (), got {tuple(value.batch_size)}")
+            expected = {k: tuple(v.shape) for k, v in self._template.items(True, True)}
+            got = {k: tuple(v.shape[1:]) for k, v in params.items(True, True)}
+            if got != expected:
+                raise ValueError(
+                    f"{name} does not match the actor's parameters: expected {expected}, got {got}"
+                )
+            params = params.to(self.device)
+        elif isinstance(value, torch.Tensor):
+            flat = value.detach()
+            if flat.dim() == 1:
+                flat = flat.unsqueeze(0)
+            if flat.dim() != 2 or flat.shape[1] != self.num_params or not flat.dtype.is_floating_point:
+                raise ValueError(
+                    f"{name} must be a float tensor of shape (n, {self.num_params}) or ({self.num_params},), "
+                    f"got {flat.dtype} {tuple(value.shape)}"
+                )
+            params = flat_to_params(flat.to(self.device), self._template, copy=False)
+        else:
+            raise TypeError(f"{name} must be a TensorDict or a tensor, got {type(value).__name__}")
+        finite = torch.stack([torch.isfinite(v).all() for v in params.values(True, True)]).all()
+        if not bool(finite):
+            raise ValueError(f"{name} holds non-finite parameters")
+        return params
+
+    def add(
+        self, params_or_flat: TensorDictBase | torch.Tensor, *, parent: IdsLike | None = None
+    ) -> torch.Tensor:
+        """Append one or many policies.
+
+        Args:
+            params_or_flat: stacked parameters, a TensorDict with ``batch_size`` ``(n,)`` (or ``()`` for one)
+                keyed like :attr:`params`, or flat vectors ``(n, P)`` (or ``(P,)``). Copied.
+            parent: id(s) of the parents in this pool, an int or ``(n,)``; -1 or ``None`` for none.
+
+        Returns:
+            ``(n,)`` int64 ids of the new entries.
+
+        Raises:
+            ValueError: wrong shape or keys, non-finite values, or parents that are not entries of the pool.
+        """
+        params = self._as_params(params_or_flat, "params_or_flat")
+        n = params.batch_size[0]
+        parents = torch.full((n,), -1, dtype=torch.int64, device=self.device)
+        if parent is not None:
+            given = torch.as_tensor(parent, device=self.device)
+            if not _is_integer(given) or given.numel() not in (1, n) or given.dim() > 1:
+                raise ValueError(
+                    f"parent must be an int or an integer tensor of shape ({n},), got {parent!r}"
+                )
+            if bool(((given < -1) | (given >= self._size)).any()):
+                raise ValueError(f"parent must be -1 or an id in [0, {self._size}), got {given.tolist()}")
+            parents[:] = given.to(torch.int64)
+        self._reserve(n)
+        start = self._size
+        self._params[start : start + n] = params
+        self._parent[start : start + n] = parents
+        self._size += n
+        return torch.arange(start, start + n, device=self.device)
+
+    def init_random(self, n: int) -> torch.Tensor:
+        """Append ``n`` freshly initialised policies, drawn from :attr:`generator`.
+
+        Same distribution as ``torch.nn.Linear``'s default initialisation: every weight and bias of a layer with
+        ``fan_in`` inputs uniform in ``[-1/sqrt(fan_in), 1/sqrt(fan_in)]``.
+
+        Returns:
+            ``(n,)`` int64 ids of the new entries.
+        """
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise ValueError(f"n must be an integer >= 1, got {n!r}")
+        g = self.generator
+        gen_device = g.device if g is not None else self.device
+        params = self._template.expand(n).clone()
+        for (wk, bk), (fan_in, fan_out) in zip(self._layer_keys, layer_dims(self.cfg), strict=True):
+            bound = 1.0 / math.sqrt(fan_in)
+            for key, shape in ((wk, (n, fan_out, fan_in)), (bk, (n, fan_out))):
+                value = torch.empty(shape, device=gen_device).uniform_(-bound, bound, generator=g)
+                params.set_(key, value.to(self.device))
+        return self.add(params)
+
+    def get_flat(self, ids: IdsLike) -> torch.Tensor:
+        """``(n, P)`` copy of the flat vectors of ``ids`` (an int, a sequence of ints or ``(n,)``)."""
+        return params_to_flat(self._params[self._as_index(ids)])
+
+    def set_flat(self, ids: IdsLike, flat: torch.Tensor) -> None:
+        """Overwrite entries ``ids`` (n distinct) with flat vectors ``(n, P)`` (or ``(P,)`` for one id)."""
+        self._set(ids, flat, "flat")
+
+    def get_params(self, ids: IdsLike) -> TensorDict:
+        """Copy of the stacked parameters of ``ids``, ``batch_size=(n,)``."""
+        return self._params[self._as_index(ids)]
+
+    def set_params(self, ids: IdsLike, params: TensorDictBase) -> None:
+        """Overwrite entries ``ids`` (n distinct) with stacked parameters ``(n, ...)``."""
+        self._set(ids, params, "params")
+
+    def _set(self, ids: IdsLike, value: TensorDictBase | torch.Tensor, name: str) -> None:
+        idx = self._as_index(ids)
+        if idx.unique().numel() != idx.numel():
+            raise ValueError(f"ids must be distinct, got {idx.tolist()}")
+        params = self._as_params(value, name)
+        if params.batch_size[0] != idx.numel():
+            raise ValueError(f"{name} holds {params.batch_size[0]} policies for {idx.numel()} ids")
+        self._params[idx] = params
+
+    def get(self, id: int) -> TensorDict:
+        """Copy of one policy's parameters, ``batch_size=()``: ``pool.get(i).to_module(actor)`` loads it."""
+        return self._params[int(self._as_index(id)[0])].clone()
+
+    # ------------------------------------------------------------------ modules
+    def load_module(self, id: int, module: torch.nn.Module) -> torch.nn.Module:
+        """Copy policy ``id``'s weights into ``module`` (an actor of this architecture) in place; returns it."""
+        return flat_to_module(self.get_flat(id)[0], module)
+
+    def from_module(self, module: torch.nn.Module, *, parent: int = -1) -> int:
+        """Append a copy of ``module``'s weights (an actor of this architecture); returns the new id."""
+        flat = module_to_flat(module)
+        if flat.numel() != self.num_params:
+            raise ValueError(f"module has {flat.numel()} parameters, this pool's actor has {self.num_params}")
+        return int(self.add(flat, parent=parent)[0])
+
+    def as_module(self, id: int) -> TensorDictModule:
+        """A new actor (:func:`~daim_torchrl.policies.actor.make_actor`) holding a copy of policy ``id``."""
+        return self.load_module(id, make_actor(self.cfg, device=self.device))  # type: ignore[return-value]
+
+    # ------------------------------------------------------------------ evaluation
+    def _gather_into(
+        self, ids: torch.Tensor, weights: list[torch.Tensor], biases: list[torch.Tensor], start: int = 0
+    ) -> None:
+        """Copy the layers of ``ids`` (n,) (unchecked) into rows ``start : start + n`` of the buffers."""
+        stop = start + ids.numel()
+        for (wk, bk), w, b in zip(self._layer_keys, weights, biases, strict=True):
+            torch.index_select(self._params.get(wk), 0, ids, out=w[start:stop])
+            torch.index_select(self._params.get(bk), 0, ids, out=b[start:stop])
+
+    def gather(self, policy_ids: torch.Tensor, *, out: GatheredPolicies | None = None) -> GatheredPolicies:
+        """Gather the weights of an assignment of policies to slots, once.
+
+        Args:
+            policy_ids: ``(*slot_shape)`` int64 ids into this pool, e.g. ``(num_envs, team_size)``.
+            out: an earlier result with the same number of slots and architecture, whose buffers are overwritten
+                and which is returned (saves the allocation when a rollout gathers every episode).
+
+        Returns:
+            A :class:`GatheredPolicies` mapping obs ``(..., *slot_shape, obs_dim)`` to actions
+            ``(..., *slot_shape, action_dim)``; a copy, unaffected by later changes to the pool.
+        """
+        ids = self._check_ids(policy_ids, "policy_ids")
+        weights, biases = _buffers(ids.numel(), layer_dims(self.cfg), self.device, out)
+        self._gather_into(ids.reshape(-1), weights, biases)
+        return _finish(out, weights, biases, ids.shape, None)
+
+    def forward(self, obs: torch.Tensor, policy_ids: torch.Tensor) -> torch.Tensor:
+        """Evaluate each slot with its own policy: ``self.gather(policy_ids)(obs)``.
+
+        Args:
+            obs: ``(..., *slot_shape, obs_dim)``, e.g. ``(num_envs, n_slots, obs_dim)``.
+            policy_ids: ``(*slot_shape)`` int64 ids into this pool.
+
+        Returns:
+            ``(..., *slot_shape, action_dim)`` actions in [-1, 1].
+        """
+        _check_obs_dim(obs, self.cfg.obs_dim)
+        return self.gather(policy_ids)(obs)
+
+    __call__ = forward
+
+    def subset(self, ids: IdsLike) -> PolicyPool:
+        """A new pool holding copies of entries ``ids`` (in that order) as entries ``0 .. len(ids) - 1``.
+
+        Used to compact a pool to the policies still in use. Parents are remapped to positions in ``ids``
+        where the parent is kept, else -1. The generator is shared with this pool.
+        """
+        index = self._as_index(ids)
+        out = PolicyPool(self.cfg, max(1, index.numel()), device=self.device, generator=self.generator)
+        if index.numel():
+            out._params[: index.numel()] = self._params[index]
+            remap = torch.full((self._size,), -1, dtype=torch.int64, device=self.device)
+            remap[index] = torch.arange(index.numel(), device=self.device)
+            parent = self._parent[index]
+            out._parent[: index.numel()] = torch.where(parent >= 0, remap[parent.clamp(min=0)], -1)
+            out._size = index.numel()
+        return out
+
+    # ------------------------------------------------------------------ checkpointing
+    def state_dict(self) -> dict[str, Any]:
+        """A copy of the entries as plain tensors (``torch.load(..., weights_only=True)`` reads it back).
+
+        Returns:
+            ``{"cfg": dict of the ActorConfig fields, "flat": (n, P), "parent": (n,) int64,
+            "generator": generator state (uint8 tensor) or None}``.
+        """
+        return {
+            "cfg": dataclasses.asdict(self.cfg),
+            "flat": params_to_flat(self.params).clone(),
+            "parent": self.parent.clone(),
+            "generator": None if self.generator is None else self.generator.get_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Replace all entries (and the generator state) with those of ``state`` from :meth:`state_dict`.
+
+        Raises:
+            ValueError: ``state`` comes from a pool of another architecture, or its entries are inconsistent.
+        """
+        if state["cfg"] != dataclasses.asdict(self.cfg):
+            raise ValueError(f"state holds a pool of {state['cfg']}, this pool has {self.cfg}")
+        flat, parent = state["flat"], state["parent"].to(device=self.device, dtype=torch.int64)
+        if flat.shape != (parent.numel(), self.num_params):
+            raise ValueError(
+                f"state['flat'] must have shape ({parent.numel()}, {self.num_params}), got {tuple(flat.shape)}"
+            )
+        if bool(((parent < -1) | (parent >= torch.arange(parent.numel(), device=self.device))).any()):
+            raise ValueError("state['parent'] must hold -1 or ids of earlier entries")
+        params = self._as_params(flat, "state['flat']")
+        n = parent.numel()
+        self._size = 0
+        self._reserve(n)
+        self._params[:n] = params
+        self._parent[:n] = parent
+        self._parent[n:] = -1
+        self._size = n
+        if self.generator is not None and state["generator"] is not None:
+            self.generator.set_state(state["generator"])
+
+
+def _check_obs_dim(obs: Any, obs_dim: int) -> None:
+    if not isinstance(obs, torch.Tensor) or obs.dim() < 1 or obs.shape[-1] != obs_dim:
+        shape = tuple(obs.shape) if isinstance(obs, torch.Tensor) else type(obs).__name__
+        raise ValueError(f"obs must have last dimension obs_dim={obs_dim} (the pools' actors), got {shape}")
+
+
+def gather_slots(
+    pools: Sequence[PolicyPool | None],
+    class_ids: torch.Tensor,
+    policy_ids: torch.Tensor,
+    *,
+    out: GatheredPolicies | None = None,
+) -> GatheredPolicies:
+    """Gather the weights of a multi-class assignment once: slot j runs ``pools[class_ids[j]]``'s policy
+    ``policy_ids[j]``.
+
+    Loops over the classes, never over slots; the result evaluates all slots of all classes in one batched
+    matmul per layer, so the pools used must share one architecture (same :class:`ActorConfig` layer sizes).
+
+    Args:
+        pools: one pool per class, indexed by class id; ``None`` for a class without a pool.
+        class_ids: ``(*slot_shape)`` integer class of every slot, e.g. ``(num_envs, team_size)``.
+        policy_ids: ``(*slot_shape)`` integer id of every slot's policy in its class's pool.
+        out: an earlier result with the same number of slots and architecture, whose buffers are overwritten
+            and which is returned.
+
+    Returns:
+        A :class:`GatheredPolicies` over ``slot_shape`` (a copy of the weights).
+
+    Raises:
+        ValueError: a class id without a pool, a policy id out of range for its class, shapes that differ, or
+            pools of different architectures.
+
+    Examples:
+        >>> import torch
+        >>> from daim_torchrl.policies import ActorConfig, PolicyPool, gather_slots
+        >>> g = torch.Generator().manual_seed(0)
+        >>> pools = [PolicyPool(ActorConfig(obs_dim=24), 4, generator=g) for _ in range(3)]
+        >>> for pool in pools:
+        ...     _ = pool.init_random(4)
+        >>> class_ids = torch.tensor([0, 0, 0, 0, 1, 1, 1, 1, 2, 2, 2, 2]).expand(100, 12)
+        >>> policies = gather_slots(pools, class_ids, torch.randint(4, (100, 12)))
+        >>> policies(torch.randn(100, 12, 24)).shape
+        torch.Size([100, 12, 3])
+    """
+    class_ids = _check_index_tensor(class_ids, "class_ids")
+    policy_ids = _check_index_tensor(policy_ids, "policy_ids")
+    if class_ids.shape != policy_ids.shape:
+        raise ValueError(
+            f"policy_ids must have the shape of class_ids {tuple(class_ids.shape)}, got {tuple(policy_ids.shape)}"
+        )
+    available = [c for c, pool in enumerate(pools) if pool is not None]
+    if not available:
+        raise ValueError("pools must hold at least one PolicyPool")
+    for c in available:
+        if not isinstance(pools[c], PolicyPool):
+            raise TypeError(f"pools[{c}] must be a PolicyPool or None, got {type(pools[c]).__name__}")
+    device = pools[available[0]].device  # type: ignore[union-attr]
+    classes = class_ids.reshape(-1).to(device=device, dtype=torch.int64)
+    ids = policy_ids.reshape(-1).to(device=device, dtype=torch.int64)
+    if classes.numel() and bool(((classes < 0) | (classes >= len(pools))).any()):
+        raise ValueError(
+            f"class_ids must be in [0, {len(pools)}) (one pool per class), got {classes.unique().tolist()}"
+        )
+    counts = torch.bincount(classes, minlength=len(pools)).tolist()
+    used = [c for c, count in enumerate(counts) if count]
+    missing = [c for c in used if pools[c] is None]
+    if missing:
+        raise ValueError(f"class_ids refers to classes {missing}, which have no pool")
+    ref: PolicyPool = pools[used[0] if used else available[0]]  # type: ignore[assignment]
+    for c in used:
+        pool: PolicyPool = pools[c]  # type: ignore[assignment]
+        if layer_dims(pool.cfg) != layer_dims(ref.cfg) or pool.device != device:
+            raise ValueError(
+                f"pools must share one architecture and device: pools[{c}] has {pool.cfg} on {pool.device}, "
+                f"pools[{used[0]}] has {ref.cfg} on {ref.device}"
+            )
+    # Rows are grouped by class so that each pool copies into one contiguous block of the buffers.
+    order = torch.argsort(classes, stable=True)
+    weights, biases = _buffers(classes.numel(), layer_dims(ref.cfg), device, out)
+    start = 0
+    for c in used:
+        pool = pools[c]  # type: ignore[assignment]
+        count = counts[c]
+        rows = ids[order[start : start + count]]
+        pool._gather_into(pool._check_ids(rows, f"policy_ids (class {c})"), weights, biases, start)
+        start += count
+    in_order = bool((order == torch.arange(order.numel(), device=device)).all())
+    return _finish(out, weights, biases, class_ids.shape, None if in_order else order)
+
+
+def forward_slots(
+    pools: Sequence[PolicyPool | None], obs: torch.Tensor, class_ids: torch.Tensor, policy_ids: torch.Tensor
+) -> torch.Tensor:
+    """Actions of a multi-class assignment in one call: ``gather_slots(pools, class_ids, policy_ids)(obs)``.
+
+    Args:
+        pools: one pool per class (``None`` for a class without one).
+        obs: ``(..., *slot_shape, obs_dim)``.
+        class_ids: ``(*slot_shape)`` integer class of every slot.
+        policy_ids: ``(*slot_shape)`` integer policy id of every slot in its class's pool.
+
+    Returns:
+        ``(..., *slot_shape, action_dim)`` actions in [-1, 1].
+    """
+    first = next((p for p in pools if p is not None), None)
+    if first is not None:
+        _check_obs_dim(obs, first.cfg.obs_dim)
+    return gather_slots(pools, class_ids, policy_ids)(obs)
+
+
+class TeamActor(TensorDictModuleBase):
+    """A fixed assignment of pool policies to slots as a TorchRL policy, gathered once at construction.
+
+    Reads ``keys.OBSERVATION`` ``(*batch, *slot_shape, obs_dim)``, writes ``keys.ACTION`` and
+    ``keys.POLICY_ID`` (the slots' policy ids, so a rollout records which policy acted). For a batched env,
+    ``slot_shape`` is ``(num_envs, team_size)``.
+
+    Args:
+        pools: one pool per class (``None`` for a class without one).
+        class_ids: ``(*slot_shape)`` integer class of every slot.
+        policy_ids: ``(*slot_shape)`` integer policy id of every slot in its class's pool.
+
+    Examples:
+        >>> import torch
+        >>> from daim_torchrl import keys
+        >>> from daim_torchrl.envs import make_env
+        >>> from daim_torchrl.policies import ActorConfig, PolicyPool, TeamActor
+        >>> env = make_env("common_interest_mining", num_envs=4, seed=0)
+        >>> pools = [PolicyPool(ActorConfig(obs_dim=24), 4) for _ in range(3)]
+        >>> for pool in pools:
+        ...     _ = pool.init_random(4)
+        >>> class_ids = env.reset()[keys.AGENT_CLASS]
+        >>> actor = TeamActor(pools, class_ids, torch.randint(4, class_ids.shape))
+        >>> env.rollout(5, actor)[keys.ACTION].shape
+        torch.Size([4, 5, 12, 3])
+    """
+
+    def __init__(
+        self, pools: Sequence[PolicyPool | None], class_ids: torch.Tensor, policy_ids: torch.Tensor
+    ) -> None:
+        super().__init__()
+        self.in_keys = [keys.OBSERVATION]
+        self.out_keys = [keys.ACTION, keys.POLICY_ID]
+        self.policies = gather_slots(pools, class_ids, policy_ids)
+        self.policy_ids = policy_ids.to(device=self.policies.weights[0].device, dtype=torch.int64)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        obs = tensordict.get(keys.OBSERVATION)
+        tensordict.set(keys.ACTION, self.policies(obs))
+        tensordict.set(keys.POLICY_ID, self.policy_ids.expand(obs.shape[:-1]))
+        return tensordict
