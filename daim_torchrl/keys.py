@@ -60,4 +60,5 @@ POLICY_UID = (AGENTS, "policy_uid")
 # Per team results of ``rollout.evaluate_teams``.
 PHI = "phi"
 FRAMES = "frames"
+DENSE_RETURN = "dense_return"
 TRAJECTORIES = "trajectories"

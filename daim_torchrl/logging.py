@@ -6,7 +6,6 @@ logged against the global frame counter (one frame = one team-environment step).
 
 from __future__ import annotations
 
-import csv
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Literal
@@ -55,45 +54,36 @@ def log_metrics(logger: Logger | None, metrics: Mapping[str, float], step: int) 
         logger.log_scalar(name, float(value), step=int(step))
 
 
-def read_scalars(scalar_dir: str | Path) -> dict[str, tuple[list[int], list[float]]]:
-    """Read TorchRL CSVLogger scalars (``<name>.csv`` files of ``step,value`` rows, nested by ``/``)."""
-    root = Path(scalar_dir)
-    out = {}
-    for path in sorted(root.rglob("*.csv")):
-        name = path.relative_to(root).with_suffix("").as_posix()
-        steps, values = [], []
-        with path.open() as fh:
-            for row in csv.reader(fh):
-                if len(row) == 2:
-                    steps.append(int(float(row[0])))
-                    values.append(float(row[1]))
-        out[name] = (steps, values)
-    return out
+def _flatten(data: Mapping, prefix: str = ""):
+    for key, value in data.items():
+        if isinstance(value, Mapping):
+            yield from _flatten(value, f"{prefix}{key}.")
+        elif isinstance(value, bool | int | float | str):
+            yield f"{prefix}{key}", value
+        else:  # None, tuples, lists: TensorBoard's hparams only take scalars and strings
+            yield f"{prefix}{key}", str(value)
 
 
-def plot_fitness(
-    scalars: Mapping[str, tuple[list[int], list[float]]],
-    path: str | Path,
-    *,
-    title: str,
-    names: tuple[str, ...] = ("mainland/best_phi", "mainland/mean_phi"),
-) -> Path:
-    """Plot the given scalars against frames to a PNG (best and mean phi by default)."""
+def plot_series(
+    history: list[dict[str, float]], names: list[str], path: str | Path, *, title: str, ylabel: str
+) -> Path | None:
+    """Plot metrics of ``history`` (dicts with a "frames" entry) named in ``names`` against frames."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    present = [n for n in names if any(n in h for h in history)]
+    if not present:
+        return None
     fig, ax = plt.subplots(figsize=(6, 3.6))
-    for name in names:
-        if name in scalars:
-            steps, values = scalars[name]
-            ax.plot(steps, values, label=name)
+    for name in present:
+        pts = [(h["frames"], h[name]) for h in history if name in h and "frames" in h]
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], label=name.split("/")[-1], marker="." if len(pts) < 30 else None)
     ax.set_xlabel("frames (team-environment steps)")
-    ax.set_ylabel("team fitness phi")
-    ax.set_ylim(-0.02, 1.02)
+    ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3)
-    ax.legend()
+    ax.legend(fontsize=8)
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
     path = Path(path)
@@ -102,9 +92,40 @@ def plot_fitness(
     return path
 
 
-def _flatten(data: Mapping, prefix: str = ""):
-    for key, value in data.items():
-        if isinstance(value, Mapping):
-            yield from _flatten(value, f"{prefix}{key}.")
-        else:
-            yield f"{prefix}{key}", value
+def plot_behavior_spaces(islands, class_names: tuple[str, ...], path: str | Path, *, title: str) -> Path | None:
+    """Figure 6 style: each class's elite archive in its 2-D behavior space, colored by Phi."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    shown = [i for i in islands if len(i.elite) > 0]
+    if not shown:
+        return None
+    fig, axes = plt.subplots(1, len(shown), figsize=(3.4 * len(shown), 3.2), squeeze=False)
+    for ax, island in zip(axes[0], shown, strict=True):
+        d = island.elite.descriptors.detach().cpu()
+        phi = island.elite.phi.detach().cpu()
+        y = d[:, 1] if d.shape[1] > 1 else d[:, 0] * 0
+        top = float(phi.max())
+        sc = ax.scatter(d[:, 0], y, c=phi, cmap="viridis", vmin=0.0, vmax=top if top > 0 else 1.0, s=12)
+        ax.set_title(f"{class_names[island.cls]} ({len(island.elite)} elites)", fontsize=9)
+        ax.set_xticks([])
+        ax.set_yticks([])
+        fig.colorbar(sc, ax=ax, fraction=0.046, label="Phi")
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def save_gif(frames, path: str | Path, *, fps: int = 8) -> Path:
+    """Write (T, H, W, 3) uint8 frames as an animated GIF (Pillow)."""
+    from PIL import Image
+
+    images = [Image.fromarray(f) for f in frames]
+    path = Path(path)
+    images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
+    return path

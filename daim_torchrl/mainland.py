@@ -41,8 +41,11 @@ class MainlandConfig:
     """m_p: probability that a policy of a new team is mutated (paper 4.4.2)."""
     mutation_frac: float = 0.15
     """m_f: each parameter of a mutated policy is perturbed with this probability (paper 4.4.2)."""
-    mutation_std: float = 0.1
-    """Standard deviation of the Gaussian perturbation. Paper: not given; MERL's ``mut_strength`` 0.1."""
+    mutation_std: float = 0.02
+    """Standard deviation of the additive Gaussian perturbation. Paper: "Gaussian noise", scale not given.
+    MERL's code uses 0.1 * |w| (``mut_strength`` 0.1, proportional), about 0.01 for our weights. Measured on CIM
+    c=3 (CCEA, 1M frames, seed 0): mean phi of the population at the end 0.041 with 0.02, 0.0025 with 0.1 (which
+    destroys working policies), 0.023 with MERL's proportional 0.1; see docs/mainland.md."""
     noise: Literal["additive", "proportional"] = "additive"
     """"additive": w + N(0, mutation_std^2) (the paper's "Gaussian noise"). "proportional": MERL's code,
     w + N(0, (mutation_std * |w|)^2)."""
@@ -223,16 +226,21 @@ class Mainland:
         composition: Sequence[int] | torch.Tensor,
         *,
         num_classes: int = 3,
+        shared_init: bool = False,
         device: torch.device | str = "cpu",
         generator: torch.Generator | None = None,
     ) -> Mainland:
-        """A population of randomly initialised teams; every slot of every team has its own policy.
+        """A population of randomly initialised teams (Algorithm 2 lines 2 and 6).
 
         Args:
             config: mainland settings.
             actor: architecture of every policy.
             composition: (team_size,) class of each slot shared by all teams, or (population_size, team_size).
             num_classes: number of classes (pools).
+            shared_init: False: every slot of every team gets its own random policy. True: within a team, all
+                slots of a class start with the same random policy (the paper does not say how the initial
+                populations fill teams; sharing makes a class's agents move together, so random teams can meet
+                the coupling by chance, see docs/mainland.md).
             device: device of the pools.
             generator: randomness for initial weights and for the mainland.
         """
@@ -245,10 +253,18 @@ class Mainland:
             raise ValueError(f"composition has class ids outside [0, {num_classes})")
         pools, ids = [], torch.empty_like(classes)
         flat_cls = classes.reshape(-1)
+        P = classes.shape[0]
         for c in range(num_classes):
             slots = (flat_cls == c).nonzero().squeeze(1)
             pool = PolicyPool(actor, max(1, slots.numel()), device=device, generator=generator)
-            if slots.numel():
+            if shared_init:
+                teams_with_c = torch.unique(slots // classes.shape[1])
+                new_ids = pool.init_random(teams_with_c.numel()) if teams_with_c.numel() else None
+                if new_ids is not None:
+                    per_team = torch.full((P,), -1, dtype=torch.long, device=device)
+                    per_team[teams_with_c] = new_ids.to(device)
+                    ids.view(-1)[slots] = per_team[slots // classes.shape[1]]
+            elif slots.numel():
                 ids.view(-1)[slots] = pool.init_random(slots.numel()).to(ids.device)
             pools.append(pool)
         return cls(config, pools, TeamBatch(classes, ids), generator=generator)
@@ -261,11 +277,14 @@ class Mainland:
         self._asked = True
         return self.population
 
-    def tell(self, phi: torch.Tensor) -> dict[str, float]:
+    def tell(self, phi: torch.Tensor, tie_break: torch.Tensor | None = None) -> dict[str, float]:
         """Take the fitness of the asked teams and make the next generation (Algorithm 3 lines 4-11).
 
         Args:
             phi: (population_size,) team fitness of the teams returned by :meth:`ask`, in that order.
+            tie_break: optional (population_size,) or (population_size, k) secondary keys, most important
+                first: teams with equal phi are ranked by them lexicographically (e.g. the number of ore
+                transitions, then the dense-reward return). ``None`` ranks by phi alone, as Algorithm 3 line 4.
 
         Returns:
             summary: ``best_phi``, ``mean_phi``, ``mutated`` (policies created), ``generation``.
@@ -278,10 +297,21 @@ class Mainland:
             raise ValueError(f"tell: phi must have population_size={P} values, got {phi.numel()}")
         if not bool(torch.isfinite(phi).all()):
             raise ValueError("tell: phi contains NaN or inf")
+        if tie_break is not None:
+            tie_break = torch.as_tensor(tie_break, device=self.device).float()
+            tie_break = tie_break.reshape(P, -1) if tie_break.numel() % P == 0 else tie_break
+            if tie_break.dim() != 2 or tie_break.shape[0] != P or not bool(torch.isfinite(tie_break).all()):
+                raise ValueError(f"tell: tie_break must be finite, of shape (population_size={P},) or ({P}, k)")
         self._asked = False
         self.last_phi = phi
         g = self.generator
-        order = torch.argsort(phi, descending=True, stable=True)  # line 4: rank by phi
+        # Line 4: rank by phi (then by tie_break): a stable sort on the secondary key, then on phi.
+        order = torch.arange(P, device=self.device)
+        keys_last_first = [] if tie_break is None else list(tie_break.unbind(1))[::-1]
+        for key in [*keys_last_first, phi]:  # stable sorts, least important key first: lexicographic
+            order = order[torch.argsort(key[order], descending=True, stable=True)]
+        rank = torch.empty_like(order)
+        rank[order] = torch.arange(P, device=self.device)  # 0 = best
         elite_idx, rest_idx = order[:e], order[e:]
         pop = self.population
         self.elites = pop[elite_idx]
@@ -294,7 +324,7 @@ class Mainland:
         parents_pool = elite_idx if e > 0 else order  # with no elites, crossover within the population
         t_x = parents_pool[torch.randint(parents_pool.numel(), (n_new,), generator=g, device=self.device)]
         draws = rest_idx[torch.randint(rest_idx.numel(), (n_new, self.config.tournament_size), generator=g, device=self.device)]
-        t_y = draws.gather(1, phi[draws].argmax(1, keepdim=True)).squeeze(1)
+        t_y = draws.gather(1, rank[draws].argmin(1, keepdim=True)).squeeze(1)
         cut = torch.randint(1, S, (n_new, 1), generator=g, device=self.device) if S > 1 else torch.ones(n_new, 1, dtype=torch.long, device=self.device)
         from_x = torch.arange(S, device=self.device).unsqueeze(0) < cut  # (n_new, S)
         child_cls = torch.where(from_x, pop.classes[t_x], pop.classes[t_y])
@@ -302,32 +332,28 @@ class Mainland:
         # Line 9: mutate every policy of the new teams; mutated policies become new pool entries.
         new_ids = child_ids.clone()
         created = 0
-        new_flats: list[torch.Tensor | None] = []
-        parents: list[torch.Tensor | None] = []
+        new: list = []
         for c, pool in enumerate(self.pools):
             slots = (child_cls == c).nonzero(as_tuple=True)
-            if slots[0].numel() == 0:
-                new_flats.append(None)
-                parents.append(None)
-                continue
             chosen = torch.rand(slots[0].numel(), generator=g, device=self.device) < self.config.mutation_prob
             rows = chosen.nonzero().squeeze(1)
             if rows.numel() == 0:
-                new_flats.append(None)
-                parents.append(None)
+                new.append(None)
                 continue
             children, ok = perturb(pool.get_flat(child_ids[slots][rows]), self.config, g)
             mutated = torch.zeros_like(chosen)
             mutated[rows[ok]] = True
             m_slots = (slots[0][mutated], slots[1][mutated])
-            new_flats.append(children[ok])
-            parents.append(child_ids[slots][mutated])
+            n_mut = int(mutated.sum())
+            child_uids = self._new_uids(n_mut)
+            self.record_lineage(child_uids, self.uids[c][child_ids[slots][mutated]], c, self.generation + 1)
+            new.append((children[ok], child_uids) if n_mut else None)
             # Placeholder ids -1 - k mark the k-th new policy of this class until compaction assigns ids.
-            new_ids[m_slots] = -1 - torch.arange(int(mutated.sum()), device=self.device)
-            created += int(mutated.sum())
+            new_ids[m_slots] = -1 - torch.arange(n_mut, device=self.device)
+            created += n_mut
         next_cls = torch.cat([self.elites.classes, child_cls])
         next_ids = torch.cat([self.elites.policy_ids, new_ids])
-        self._compact(next_cls, next_ids, new_flats, parents)  # line 11: T <- S u E
+        self._compact(next_cls, next_ids, new)  # line 11: T <- S u E
         self.generation += 1
         return self._summary(phi, created)
 
@@ -339,47 +365,93 @@ class Mainland:
             "generation": float(self.generation),
         }
 
-    def _compact(self, classes, ids, new_flats, parents) -> None:
-        """Rebuild each class's pool from the policies the next population uses, plus the new mutants."""
+    def _compact(self, classes: torch.Tensor, ids: torch.Tensor, new: list) -> None:
+        """Rebuild each class's pool from the policies the next population uses, plus new entries.
+
+        Args:
+            classes, ids: (P, S) next population; ids >= 0 index the current pools, ids = -1 - k the k-th new
+                entry of that slot's class.
+            new: per class ``None`` or ``(flat (m, P), uids (m,))``.
+        """
         pools, uids = [], []
-        born = {k: [] for k in self.lineage}
         for c, pool in enumerate(self.pools):
             in_class = classes == c
-            old_ids = ids[in_class & (ids >= 0)]
-            keep = torch.unique(old_ids)  # sorted
+            keep = torch.unique(ids[in_class & (ids >= 0)])  # sorted
             remap = torch.full((len(pool),), -1, dtype=torch.long, device=self.device)
             remap[keep] = torch.arange(keep.numel(), device=self.device)
-            flat_new = new_flats[c]
-            n_new = 0 if flat_new is None else flat_new.shape[0]
             fresh = pool.subset(keep)  # pool-local parents only survive where kept; uids always do
             class_uids = self.uids[c][keep]
-            if n_new:
-                parent_new = remap[parents[c]]  # parents were live: their ids map into the fresh pool
-                fresh.add(flat_new, parent=torch.where(parent_new >= 0, parent_new, -1))
-                child_uids = self._new_uids(n_new)
-                class_uids = torch.cat([class_uids, child_uids])
-                born["uid"].append(child_uids)
-                born["parent_uid"].append(self.uids[c][parents[c]])
-                born["cls"].append(torch.full((n_new,), c, dtype=torch.long, device=self.device))
-                born["generation"].append(torch.full((n_new,), self.generation + 1, dtype=torch.long, device=self.device))
-            # Remap the population's ids for this class.
+            if new[c] is not None:
+                flat_new, uid_new = new[c]
+                fresh.add(flat_new)
+                class_uids = torch.cat([class_uids, uid_new.to(self.device)])
             sel = in_class & (ids >= 0)
             ids = torch.where(sel, remap[torch.where(sel, ids, 0)], ids)
             sel_new = in_class & (ids < 0)
             ids = torch.where(sel_new, keep.numel() + (-1 - ids), ids)
             pools.append(fresh)
             uids.append(class_uids)
-        for k, parts in born.items():
-            if parts:
-                self.lineage[k] = torch.cat([self.lineage[k], *parts])
         self.pools = pools
         self.uids = uids
         self.population = TeamBatch(classes, ids)
+
+    def new_uids(self, n: int) -> torch.Tensor:
+        """(n,) fresh policy uids; islands draw from the same counter so that uids never collide."""
+        return self._new_uids(n)
 
     def _new_uids(self, n: int) -> torch.Tensor:
         out = torch.arange(self._next_uid, self._next_uid + n, dtype=torch.long, device=self.device)
         self._next_uid += n
         return out
+
+    def record_lineage(self, uids: torch.Tensor, parent_uids: torch.Tensor, cls: int, generation: int | None = None) -> None:
+        """Append policies created outside ``tell`` (island products) to :attr:`lineage`."""
+        n = uids.numel()
+        gen = self.generation if generation is None else generation
+        part = {
+            "uid": uids.reshape(-1).to(self.device),
+            "parent_uid": parent_uids.reshape(-1).to(self.device),
+            "cls": torch.full((n,), cls, dtype=torch.long, device=self.device),
+            "generation": torch.full((n,), gen, dtype=torch.long, device=self.device),
+        }
+        for k, v in part.items():
+            self.lineage[k] = torch.cat([self.lineage[k], v])
+
+    def replace_non_elites(self, classes: torch.Tensor, policies: list) -> None:
+        """Replace every team after the elites by new teams (Algorithm 2 lines 14-15: T <- T[0:e] u T').
+
+        Args:
+            classes: (P - e, S) compositions of the new teams.
+            policies: per class ``None`` or ``(flat (m, P), uids (m,))``: the policies of that class's slots in
+                row-major slot order (e.g. drawn from the elite archives). Repeated uids share one pool entry.
+        """
+        e = self.config.num_elites
+        P = self.config.population_size
+        classes = classes.to(self.device).long()
+        if classes.shape != (P - e, self.population.team_size):
+            raise ValueError(f"classes must have shape ({P - e}, {self.population.team_size}), got {tuple(classes.shape)}")
+        if self._asked:
+            raise RuntimeError("replace_non_elites() between ask() and tell(): tell the asked teams first")
+        ids = torch.zeros_like(classes)
+        new = []
+        for c in range(len(self.pools)):
+            mask = classes == c
+            if policies[c] is None or not bool(mask.any()):
+                if bool(mask.any()):
+                    raise ValueError(f"replace_non_elites: class {c} has slots but no policies")
+                new.append(None)
+                continue
+            flat, uid = policies[c]
+            if flat.shape[0] != int(mask.sum()):
+                raise ValueError(f"replace_non_elites: class {c} has {int(mask.sum())} slots but {flat.shape[0]} policies")
+            unique, inverse = torch.unique(uid.to(self.device), return_inverse=True)
+            first = torch.full((unique.numel(),), -1, dtype=torch.long, device=self.device)
+            first.scatter_reduce_(0, inverse, torch.arange(inverse.numel(), device=self.device), "amin", include_self=False)
+            ids[mask] = -1 - inverse
+            new.append((flat.to(self.device)[first], unique))
+        self._compact(
+            torch.cat([self.population.classes[:e], classes]), torch.cat([self.population.policy_ids[:e], ids]), new
+        )
 
     def team_uids(self, teams: TeamBatch) -> torch.Tensor:
         """(num_teams, team_size) uid of the policy in every slot of ``teams`` (ids into the current pools)."""

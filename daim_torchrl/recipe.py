@@ -17,7 +17,16 @@ import torch
 from daim_torchrl.algorithms import ALGORITHMS, load_checkpoint, run, save_checkpoint
 from daim_torchrl.algorithms.base import CHECKPOINT_NAME
 from daim_torchrl.config import from_dict, to_dict
-from daim_torchrl.logging import LOGGERS, log_metrics, make_logger, plot_fitness, read_scalars
+from daim_torchrl.envs import MiningEnv
+from daim_torchrl.logging import (
+    LOGGERS,
+    log_metrics,
+    make_logger,
+    plot_behavior_spaces,
+    plot_series,
+    save_gif,
+)
+from daim_torchrl.rollout import render_team
 
 
 @dataclass
@@ -63,6 +72,28 @@ def recipe_schema(algorithm: str) -> dict[str, Any]:
     return {"name": algorithm, "algorithm": to_dict(config_cls()), "run": to_dict(RunConfig())}
 
 
+#: Recipe scripts in ``recipes/``: name -> (algorithm, problem).
+RECIPES = {
+    "daim_cim": ("daim", "common_interest_mining"),
+    "daim_cm": ("daim", "cooperative_mining"),
+    "ccea_cim": ("ccea", "common_interest_mining"),
+    "ccea_cm": ("ccea", "cooperative_mining"),
+}
+
+
+def register_hydra_configs() -> None:
+    """Register every algorithm's schema (``<algorithm>_schema``) and DA-IM's presets with hydra."""
+    from hydra.core.config_store import ConfigStore
+
+    from daim_torchrl.algorithms import PRESETS
+
+    store = ConfigStore.instance()
+    for algorithm in ALGORITHMS:
+        store.store(name=f"{algorithm}_schema", node=recipe_schema(algorithm))
+    for preset, make in PRESETS.items():
+        store.store(group="preset", name=preset, node={"algorithm": to_dict(make())}, package="_global_")
+
+
 def parse(algorithm: str, data: dict[str, Any]):
     """Validate a recipe config dict. Raises ValueError naming the first bad key, before any work."""
     if algorithm not in ALGORITHMS:
@@ -79,14 +110,18 @@ def parse(algorithm: str, data: dict[str, Any]):
 
 
 def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
-    """Build, run (or resume), log, checkpoint and plot. Returns the run directory."""
+    """Build, run (or resume), log, checkpoint and plot. Returns the run directory.
+
+    Ctrl-C stops the run: the latest complete checkpoint stays valid (checkpoints are written atomically) and
+    every logged scalar is already flushed to disk.
+    """
     name, algo_cfg, run_cfg = parse(algorithm, data)
     torch.set_num_threads(run_cfg.threads)
     run_dir = Path(run_cfg.out_dir) / name
     algo_cls, _ = ALGORITHMS[algorithm]
     saved = {"name": name, "algorithm": to_dict(algo_cfg)}
     algo = algo_cls(algo_cfg)
-    logger_state = None
+    logger_state, history = None, []
     if run_cfg.resume:
         resume = Path(run_cfg.resume)
         config_file = (resume if resume.is_dir() else resume.parent) / "config.json"
@@ -96,33 +131,73 @@ def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
                 diff = _diff(before.get("algorithm", {}), saved["algorithm"], "algorithm.")
                 raise ValueError(f"resume: config differs from the saved run at {diff}")
         extra = load_checkpoint(resume, algo)
-        logger_state = extra.get("logger")
+        logger_state, history = extra.get("logger"), list(extra.get("history", []))
         run_dir = resume if resume.is_dir() else resume.parent
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.json").write_text(json.dumps(saved, indent=2))
     logger = make_logger(run_cfg.logger, run_dir, name, config=saved, state_dict=logger_state)
-    algo.hooks.append(lambda a, metrics: log_metrics(logger, metrics, a.frames))
+
+    def record(a, metrics: dict) -> None:
+        history.append(dict(metrics))
+        log_metrics(logger, {k: v for k, v in metrics.items() if k != "frames"}, a.frames)
+
+    algo.hooks.append(record)
+    if hasattr(algo, "generation_hooks"):
+        algo.generation_hooks.append(record)
 
     def checkpoint() -> None:
-        extra = {"logger": logger.state_dict()} if logger is not None and hasattr(logger, "state_dict") else {}
+        extra = {"history": history}
+        if logger is not None and hasattr(logger, "state_dict"):
+            extra["logger"] = logger.state_dict()
         save_checkpoint(run_dir / CHECKPOINT_NAME, algo, extra)
 
-    run(
-        algo,
-        max_frames=run_cfg.max_frames,
-        max_iterations=run_cfg.max_iterations,
-        progress=run_cfg.progress,
-        on_checkpoint=checkpoint,
-        checkpoint_every=run_cfg.checkpoint_every,
-    )
-    if run_cfg.plots and run_cfg.logger == "csv":
-        scalars = read_scalars(run_dir / name / "scalars")
-        plot_fitness(scalars, run_dir / "fitness.png", title=f"{name}: {algo_cfg.env.name}, c={algo_cfg.env.coupling}")
+    try:
+        run(
+            algo,
+            max_frames=run_cfg.max_frames,
+            max_iterations=run_cfg.max_iterations,
+            progress=run_cfg.progress,
+            on_checkpoint=checkpoint,
+            checkpoint_every=run_cfg.checkpoint_every,
+        )
+    except KeyboardInterrupt:
+        print(f"interrupted: the last checkpoint in {run_dir} is complete; resume with run.resume={run_dir}")
+        raise
+    if run_cfg.plots:
+        write_plots(algo, name, history, run_dir, logger)
     if logger is not None and run_cfg.logger == "wandb":
         import wandb
 
         wandb.finish()
     return run_dir
+
+
+def write_plots(algo, name: str, history: list[dict], run_dir: Path, logger) -> list[Path]:
+    """The end-of-run figures (and, for W&B, the same as images plus a video of the best team)."""
+    env_cfg = algo.config.env
+    title = f"{name}: {env_cfg.name}, c={env_cfg.coupling}"
+    names = algo.env.config.class_names
+    fitness = [h for h in history if "mainland/mean_phi" in h]
+    paths = [
+        plot_series(fitness, ["mainland/best_phi", "mainland/mean_phi"], run_dir / "fitness.png", title=title, ylabel="team fitness phi"),
+        plot_series(history, [f"alignment/mu/{n}" for n in names], run_dir / "mu.png", title=title, ylabel="mu (team composition)"),
+        plot_series(history, [f"eval/eav/{n}" for n in names], run_dir / "eav.png", title=title, ylabel="EAV"),
+    ]
+    if hasattr(algo, "islands"):
+        paths.append(plot_behavior_spaces(algo.islands, names, run_dir / "behavior_space.png", title=title))
+    paths = [p for p in paths if p is not None]
+    video = None
+    if algo.mainland.elites is not None:
+        env = MiningEnv(algo.env.config, num_envs=1, device=algo.env.device, seed=0)
+        video = render_team(env, algo.mainland.pools, algo.mainland.elites[0])
+        paths.append(save_gif(video, run_dir / "best_team.gif"))
+    if logger is not None and type(logger).__name__ == "WandbLogger":
+        import wandb
+
+        logger.experiment.log({f"plots/{p.stem}": wandb.Image(str(p)) for p in paths if p.suffix == ".png"})
+    if logger is not None and video is not None and type(logger).__name__ in ("WandbLogger", "TensorboardLogger"):
+        logger.log_video("eval/best_team", torch.from_numpy(video).permute(0, 3, 1, 2).unsqueeze(0), step=algo.frames)
+    return paths
 
 
 def _diff(a: dict, b: dict, prefix: str) -> list[str]:
@@ -136,4 +211,4 @@ def _diff(a: dict, b: dict, prefix: str) -> list[str]:
     return out
 
 
-__all__ = ["RunConfig", "parse", "recipe_schema", "run_recipe"]
+__all__ = ["RECIPES", "RunConfig", "parse", "recipe_schema", "register_hydra_configs", "run_recipe", "write_plots"]

@@ -50,6 +50,8 @@ def evaluate_teams(
         * ``"phi_episodes"`` (num_teams, E);
         * ``("team", "class_fitness")`` (num_teams, 3): f_i, mean over episodes (Algorithm 2 line 13);
         * ``"frames"`` (num_teams,) int64: team-environment steps used (one frame = one team step);
+        * ``"dense_return"`` (num_teams,): the episode's sum of the dense island reward r_d, averaged over the
+          team's agents (and episodes);
         * ``("agents", "class")``, ``("agents", "policy_id")`` (num_teams, team_size);
         * ``"trajectories"`` (if recorded), batch dims (num_teams, E, team_size, T) with ``T = max_steps``:
           ``("agents", "observation")``, ``("agents", "action")``, ``("next", "agents", "observation")``,
@@ -86,6 +88,7 @@ def evaluate_teams(
             "phi_episodes": out.get(keys.PHI),
             keys.CLASS_FITNESS: out.get(keys.CLASS_FITNESS).mean(1),
             keys.FRAMES: out.get(keys.FRAMES).sum(1),
+            keys.DENSE_RETURN: out.get(keys.DENSE_RETURN).mean(1),
             keys.AGENT_CLASS: teams.classes.to(env.device),
             keys.POLICY_ID: teams.policy_ids.to(env.device),
         },
@@ -114,6 +117,7 @@ def _run_episode(
     phi = torch.zeros(B, device=env.device)
     class_fitness = torch.zeros(B, 3, device=env.device)
     frames = torch.zeros(B, dtype=torch.long, device=env.device)
+    dense_return = torch.zeros(B, device=env.device)
     obs_seq, act_seq, next_obs_seq, reward_seq, done_seq, term_seq, valid_seq = [], [], [], [], [], [], []
     for _ in range(T):
         obs = td.get(keys.OBSERVATION)
@@ -124,6 +128,7 @@ def _run_episode(
         frames += alive.long()
         phi = torch.where(alive, nxt.get(keys.TEAM_FITNESS).squeeze(-1), phi)
         class_fitness = torch.where(alive.unsqueeze(-1), nxt.get(keys.CLASS_FITNESS), class_fitness)
+        dense_return += alive * nxt.get(keys.AGENT_REWARD).squeeze(-1).mean(-1)
         if record:
             obs_seq.append(obs)
             act_seq.append(action)
@@ -137,7 +142,9 @@ def _run_episode(
         if not bool(alive.any()):
             break
     out = TensorDict(
-        {keys.PHI: phi, keys.CLASS_FITNESS: class_fitness, keys.FRAMES: frames}, batch_size=[B], device=env.device
+        {keys.PHI: phi, keys.CLASS_FITNESS: class_fitness, keys.FRAMES: frames, keys.DENSE_RETURN: dense_return},
+        batch_size=[B],
+        device=env.device,
     )
     if record:
         steps = len(obs_seq)
@@ -170,3 +177,30 @@ def _run_episode(
         )
         out.set(keys.TRAJECTORIES, traj)
     return out
+
+
+@torch.no_grad()
+def render_team(env: MiningEnv, pools: Sequence[PolicyPool], team: TeamBatch, *, size: int = 240):
+    """Frames (T + 1, size, size, 3) uint8 of one episode of ``team`` (one team) in row 0 of ``env``.
+
+    For videos of the best team; ``env`` must have ``num_envs == 1``.
+    """
+    import numpy as np
+
+    if env.num_envs != 1 or team.num_teams != 1:
+        raise ValueError("render_team needs an env with num_envs=1 and exactly one team")
+    teams = team.to(env.device)
+    override = TensorDict(
+        {keys.AGENTS: TensorDict({keys.AGENT_CLASS[1]: teams.classes}, batch_size=[1, env.team_size])}, batch_size=[1]
+    )
+    td = env.reset(override.to(env.device))
+    policies = gather_slots(pools, teams.classes, teams.policy_ids)
+    frames = [env.render(0, size=size)]
+    for _ in range(env.config.max_steps):
+        td.set(keys.ACTION, policies(td.get(keys.OBSERVATION)))
+        nxt = env.step(td).get(keys.NEXT)
+        frames.append(env.render(0, size=size))
+        if bool(nxt.get(keys.DONE).any()):
+            break
+        td = nxt
+    return np.stack(frames)

@@ -14,12 +14,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import hydra
-from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
-from daim_torchrl.recipe import recipe_schema, run_recipe
+from daim_torchrl.recipe import register_hydra_configs, run_recipe
 
-ConfigStore.instance().store(name="ccea_schema", node=recipe_schema("ccea"))
+register_hydra_configs()
 
 
 @hydra.main(version_base="1.3", config_path=str(Path(__file__).parent / "configs"), config_name="ccea_cm")

@@ -63,7 +63,7 @@ def save_strip(env, rollout, path: Path, frames: int = 6) -> None:
     video = render_rollout(env, rollout, index=0)  # (T, H, W, 3)
     picks = torch.linspace(0, video.shape[0] - 1, frames).round().long().tolist()
     fig, axes = plt.subplots(1, frames, figsize=(2.2 * frames, 2.4))
-    for ax, t in zip(axes, picks):
+    for ax, t in zip(axes, picks, strict=False):
         ax.imshow(video[t])
         ax.set_title(f"step {t}", fontsize=8)
         ax.axis("off")

@@ -1,6 +1,7 @@
 """Shared fixtures for the daim-torchrl test suite.
 
 * Tests marked ``@pytest.mark.gpu`` are skipped when ``torch.cuda.is_available()`` is False.
+* torch runs one intra-op thread per test process (see below).
 * ``preset`` parametrizes a test over both registered mining problems.
 * ``override_td``, ``action_sequence``, ``fire_policy`` and ``CENTRED`` build the small pieces most env tests
   need: a sparse reset-override TensorDict with the right nested batch sizes, a seeded random action sequence,
@@ -20,6 +21,10 @@ from tensordict.nn import TensorDictModule
 from daim_torchrl import keys
 
 PRESETS = ("cooperative_mining", "common_interest_mining")
+
+# One intra-op thread per test process: the suite runs under pytest-xdist with one worker per core, and
+# OpenMP threads that outnumber the cores spin against each other (measured: 20-50x slower kernels).
+torch.set_num_threads(1)
 
 #: Config overrides putting all agents and all ores on the world centre.
 CENTRED: dict = {"spawn_radius": 0.0, "ore_distance_range": (0.0, 0.0)}

@@ -252,3 +252,22 @@ def test_state_dict_round_trip_continues_identically():
     assert torch.equal(a.team_uids(a.population), b.team_uids(b.population))
     for pa, pb in zip(a.pools, b.pools, strict=True):
         assert torch.equal(pa.get_flat(torch.arange(len(pa))), pb.get_flat(torch.arange(len(pb))))
+
+
+def test_tie_break_ranks_equal_phi_lexicographically():
+    m = make(pop=6, elites=3)
+    uids = m.team_uids(m.population)
+    m.ask()
+    phi = torch.tensor([0.0, 0.5, 0.0, 0.0, 0.0, 0.0])
+    keys = torch.tensor([[1.0, 0.0], [0.0, 0.0], [2.0, 0.1], [2.0, 0.3], [0.0, 9.0], [1.0, 0.0]])
+    m.tell(phi, tie_break=keys)
+    # phi first (team 1), then transitions (teams 3 and 2 tie at 2; dense breaks it: 3 before 2)
+    expected = uids[torch.tensor([1, 3, 2])]
+    assert torch.equal(m.team_uids(m.population)[:3], expected)
+
+
+def test_tie_break_of_wrong_shape_raises():
+    m = make(pop=6, elites=3)
+    m.ask()
+    with pytest.raises(ValueError, match="tie_break"):
+        m.tell(torch.zeros(6), tie_break=torch.zeros(5))

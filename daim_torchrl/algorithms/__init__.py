@@ -2,8 +2,9 @@
 
 from daim_torchrl.algorithms.base import Algorithm, load_checkpoint, run, save_checkpoint, split_seeds
 from daim_torchrl.algorithms.ccea import CCEA, CCEAConfig, EnvConfig
+from daim_torchrl.algorithms.daim import DAIM, PRESETS, DAIMConfig
 
 #: Algorithm registry: name -> (class, config class).
-ALGORITHMS = {"ccea": (CCEA, CCEAConfig)}
+ALGORITHMS = {"ccea": (CCEA, CCEAConfig), "daim": (DAIM, DAIMConfig)}
 
-__all__ = ["ALGORITHMS", "CCEA", "Algorithm", "CCEAConfig", "EnvConfig", "load_checkpoint", "run", "save_checkpoint", "split_seeds"]
+__all__ = ["ALGORITHMS", "CCEA", "DAIM", "PRESETS", "Algorithm", "CCEAConfig", "DAIMConfig", "EnvConfig", "load_checkpoint", "run", "save_checkpoint", "split_seeds"]

@@ -148,7 +148,7 @@ def run(
             metrics = algorithm.step()
             history.append(metrics)
             bar.update(algorithm.frames - before)
-            best = metrics.get("mainland/best_phi")
+            best = metrics.get("mainland/best_phi_so_far", metrics.get("mainland/best_phi"))
             postfix = {"it": algorithm.iteration}
             if best is not None:
                 postfix["best_phi"] = f"{best:.3f}"

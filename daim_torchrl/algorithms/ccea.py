@@ -6,9 +6,11 @@ This is the first real learning loop and the ablation "DA-IM without islands".
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 import torch
 
+from daim_torchrl import keys
 from daim_torchrl.algorithms.base import Algorithm, split_seeds
 from daim_torchrl.envs import MiningConfig, MiningEnv
 from daim_torchrl.mainland import Mainland, MainlandConfig
@@ -47,13 +49,31 @@ class CCEAConfig:
     """Width of the actor's 3 hidden layers (paper: not given)."""
     episodes_per_team: int = 1
     """Episodes averaged into each team's phi."""
+    tie_break: Literal["none", "transitions", "transitions_dense"] = "none"
+    """How teams with equal phi are ranked. "none": phi alone (Algorithm 3 line 4). "transitions": then by the
+    number of ore transitions (sum of f_i). "transitions_dense": then also by the dense-reward return. Not in the
+    paper: with phi alone the mainland cannot start, as every random team has phi = 0 (docs/mainland.md)."""
+    shared_init: bool = True
+    """Start each team with one random policy per class (see ``Mainland.random``)."""
     seed: int = 0
     device: str = "cpu"
 
     def __post_init__(self) -> None:
+        if self.tie_break not in ("none", "transitions", "transitions_dense"):
+            raise ValueError(f"tie_break must be 'none', 'transitions' or 'transitions_dense', got {self.tie_break!r}")
         if not isinstance(self.episodes_per_team, int) or self.episodes_per_team < 1:
             raise ValueError(f"episodes_per_team must be an integer >= 1, got {self.episodes_per_team!r}")
         ActorConfig(obs_dim=1, hidden_dim=self.hidden_dim)
+
+
+def tie_break_keys(result, rule: str) -> torch.Tensor | None:
+    """Secondary ranking keys (num_teams, k) of an ``evaluate_teams`` result for tie-break ``rule``."""
+    if rule == "none":
+        return None
+    transitions = result[keys.CLASS_FITNESS].sum(-1)
+    if rule == "transitions":
+        return transitions.unsqueeze(-1)
+    return torch.stack([transitions, result[keys.DENSE_RETURN]], -1)
 
 
 class CCEA(Algorithm):
@@ -81,6 +101,7 @@ class CCEA(Algorithm):
             config.mainland,
             actor,
             self.env.config.default_classes,
+            shared_init=config.shared_init,
             device=config.device,
             generator=self.generator,
         )
@@ -96,9 +117,10 @@ class CCEA(Algorithm):
             record_trajectories=False,
             workspace=self._workspace,
         )
-        info = self.mainland.tell(result["phi"])
+        info = self.mainland.tell(result[keys.PHI], tie_break=tie_break_keys(result, self.config.tie_break))
         self.frames += int(result["frames"].sum())
         return {
+            "mainland/best_transitions": float(result[keys.CLASS_FITNESS].sum(-1).max()),
             "mainland/best_phi": info["best_phi"],
             "mainland/mean_phi": info["mean_phi"],
             "mainland/mutated": info["mutated"],

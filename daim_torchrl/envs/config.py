@@ -117,11 +117,13 @@ class MiningConfig:
     """Our choice: ores of each kind (CM: 4 ores; CIM: 2 iron, 2 calcite, 2 gold)."""
     ore_values: tuple[float, ...] = (1.0,)
     """Value v_k of each kind. CIM 5/5/20 as in the paper; CM 1 per ore (our choice: only ratios matter)."""
-    spawn_radius: float = 4.0
+    spawn_radius: float = 3.0
     """Our choice: agents start uniformly in a disc of this radius around the world centre."""
-    ore_distance_range: tuple[float, float] = (7.0, 16.0)
+    ore_distance_range: tuple[float, float] = (5.0, 10.0)
     """Our choice: ores lie at a distance from the world centre drawn uniformly in this range, at evenly
-    spread angles with jitter, so that ores are near the edge of, or just past, the agents' view at spawn."""
+    spread angles with jitter: mostly inside the agents' view (radius 8-12) at spawn, so that randomly
+    initialised teams occasionally meet the coupling (about 1 in 5 makes an ore transition) and evolution has
+    something to select from, while uniformly random actions still score about 0."""
     randomize_layout: bool = False
     """False: one ore map shared by all rows, drawn at construction and by ``set_seed``. True: a new map for
     every row at every reset."""

@@ -57,7 +57,7 @@ RTOL = ATOL = 1e-5
 #: In ``free`` mode, draws with a distance this close to a radius are discarded (see the module docstring).
 MARGIN = 1e-3
 SETTINGS = settings(
-    max_examples=60,
+    max_examples=100,
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.filter_too_much],
 )

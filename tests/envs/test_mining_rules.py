@@ -640,3 +640,15 @@ def test_override_positions_are_clamped_and_values_follow_kind():
     _, td = build(CIM, [(EXC, 5.0, 5.0)], [(50.0, 50.0, GOLD, 0, 2.0), (1.0, 50.0, IRON, 0, 3.0)])
     torch.testing.assert_close(td[keys.ORE_VALUE][0], torch.tensor([2.0, 3.0]))
     assert td[keys.CLASS_FITNESS].tolist() == [[0.0, 0.0, 0.0]]
+
+
+def test_reset_zeroes_class_fitness_and_step_count():
+    """A new reset starts class fitness at 0 and the step count at 0 (truncation counts from the reset)."""
+    env, td = build(CM, ring(ROVER, 2), [(50.0, 50.0, 0, 0)], max_steps=2)
+    td = step(env, td, [FIRE, FIRE])
+    assert class_fitness(td) == [1.0, 0.0, 0.0]
+    td = env.reset(td.exclude(keys.ORES))
+    assert class_fitness(td) == [0.0, 0.0, 0.0]
+    td = step(env, td, [IDLE, IDLE])
+    assert not td[keys.TRUNCATED].item()
+    assert step(env, td, [IDLE, IDLE])[keys.TRUNCATED].item()

@@ -1,0 +1,293 @@
+"""DA-IM, the Diversity Aligned Island Model (Algorithm 2), composed from the shared parts.
+
+One :meth:`DAIM.step` is one iteration of Algorithm 2's loop (lines 9-15)::
+
+    mainland for N generations, experience -> R_i and the episode store     (line 10)
+    island_i.step() for every class                                         (line 11)
+    elite teams' policies -> A^E_i, every played policy -> A^N_i           (line 12)
+    w <- w + alpha * sum_i grad mu(i) (f_i - nu log mu(i))                  (line 13)
+    T' ~ Categorical^S_{A^E}(mu); T <- T[0:e] u T'                          (lines 14-15)
+
+The mainland and the islands run one after the other here ("do in parallel" in the paper); the Ray backend
+will run them concurrently without changing this file's logic.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import torch
+from tensordict import TensorDict
+
+from daim_torchrl import keys
+from daim_torchrl.algorithms.base import Algorithm, split_seeds
+from daim_torchrl.algorithms.ccea import EnvConfig, tie_break_keys
+from daim_torchrl.alignment import AlignmentConfig, TeamComposition
+from daim_torchrl.behavior import BehaviorConfig
+from daim_torchrl.buffers import ClassReplayBuffers, EpisodeStore, ReplayConfig
+from daim_torchrl.es import ESConfig
+from daim_torchrl.island import EliteContext, Island, IslandConfig
+from daim_torchrl.learners import DDPGConfig
+from daim_torchrl.mainland import Mainland, MainlandConfig
+from daim_torchrl.metrics import eav_per_class, states_from_trajectories
+from daim_torchrl.policies import ActorConfig
+from daim_torchrl.rollout import evaluate_teams
+
+
+@dataclass
+class DAIMConfig:
+    """All of DA-IM. Defaults are the paper's where it gives them (N = 1000, alpha, nu, m_p, m_f); use
+    :meth:`laptop` for a run of about 10 minutes on 2 CPU cores."""
+
+    env: EnvConfig = field(default_factory=EnvConfig)
+    mainland: MainlandConfig = field(default_factory=MainlandConfig)
+    generations: int = 1000
+    """N mainland generations per DA-IM iteration (paper 4.4.2: 1000)."""
+    island: IslandConfig = field(default_factory=IslandConfig)
+    alignment: AlignmentConfig = field(default_factory=AlignmentConfig)
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+    hidden_dim: int = 64
+    """Actor width (paper: not given)."""
+    tie_break: str = "none"
+    """Mainland ranking of equal-phi teams, as in ``CCEAConfig.tie_break`` ("none": the paper's)."""
+    shared_init: bool = True
+    """Initial teams start with one random policy per class and team (``Mainland.random``)."""
+    eav_states: int = 256
+    """States sampled from the elite teams' trajectories for the per-iteration EAV (0 disables it)."""
+    seed: int = 0
+    device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        for name in ("generations", "eav_states"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < (1 if name == "generations" else 0):
+                raise ValueError(f"DAIMConfig.{name} must be an integer >= {1 if name == 'generations' else 0}, got {value!r}")
+        if self.tie_break not in ("none", "transitions", "transitions_dense"):
+            raise ValueError(f"tie_break must be 'none', 'transitions' or 'transitions_dense', got {self.tie_break!r}")
+        if self.mainland.num_elites < 1:
+            raise ValueError("DA-IM needs mainland.num_elites >= 1 (elite teams feed the archives and the islands)")
+
+    @classmethod
+    def paper(cls, **kwargs) -> DAIMConfig:
+        """The paper's settings (N = 1000 generations and island updates per iteration)."""
+        return cls(**kwargs)
+
+    @classmethod
+    def laptop(cls, **kwargs) -> DAIMConfig:
+        """A run of about 10 minutes on 2 CPU cores: smaller population, N = 20, short ES and fits."""
+        defaults = dict(
+            mainland=MainlandConfig(population_size=50, num_elites=5),
+            generations=10,
+            island=IslandConfig(
+                num_updates=100,
+                es_steps=5,
+                es=ESConfig(num_perturbations=8),
+                behavior=BehaviorConfig(epochs=3),
+                ddpg=DDPGConfig(),
+                elite_capacity=500,
+                novelty_capacity=2000,
+                product_episodes=2,
+            ),
+            replay=ReplayConfig(capacity=50_000, episode_capacity=1024),
+        )
+        defaults.update(kwargs)
+        return cls(**defaults)
+
+
+PRESETS: dict[str, Callable[..., DAIMConfig]] = {"laptop": DAIMConfig.laptop, "paper": DAIMConfig.paper}
+
+
+class DAIM(Algorithm):
+    """DA-IM (Algorithm 2). ``step()`` is one iteration: N generations, the islands, alignment.
+
+    Attributes:
+        env: the mainland's batched env (``population_size`` rows).
+        mainland: the CCEA (Algorithm 3).
+        islands: one :class:`Island` per class (Algorithm 4).
+        composition: mu(w) and team sampling (Algorithm 2 lines 6, 13, 14).
+        buffers: R_i. episodes: the autoencoder dataset.
+        generation_hooks: ``hook(daim, metrics)`` after every mainland generation (for learning curves).
+    """
+
+    kind = "daim"
+
+    def __init__(self, config: DAIMConfig) -> None:
+        super().__init__()
+        self.config = config
+        names = ("env", "mainland", "composition", "buffers", "metrics", "island0", "island1", "island2")
+        seeds = split_seeds(config.seed, names)
+        device = torch.device(config.device)
+        P = config.mainland.population_size
+        self.env = config.env.make(P, device=device, seed=seeds["env"])
+        mining = self.env.config
+        actor = ActorConfig(obs_dim=mining.obs_dim, hidden_dim=config.hidden_dim)
+        self.composition = TeamComposition.from_mining(
+            mining, config.alignment, device=device, generator=torch.Generator(device=device).manual_seed(seeds["composition"])
+        )
+        # Lines 1-6: initial populations and teams drawn from mu.
+        self.mainland_generator = torch.Generator(device=device).manual_seed(seeds["mainland"])
+        classes = self.composition.sample_compositions(P)
+        self.mainland = Mainland.random(
+            config.mainland, actor, classes, shared_init=config.shared_init, device=device, generator=self.mainland_generator
+        )
+        # Line 4: cyclic replay buffers R_i; the episode store feeds the autoencoders.
+        num_classes = 3
+        self.buffers = ClassReplayBuffers(num_classes, config.replay, device=device, seed=seeds["buffers"])
+        self.episodes = EpisodeStore(num_classes, config.replay, device=device, seed=seeds["buffers"])
+        # Lines 1, 3: islands with their archives.
+        self.islands = [
+            Island(
+                c, config.island, actor=actor, env_config=mining, replay=self.buffers[c], episodes=self.episodes,
+                new_uids=self.mainland.new_uids, device=device, seed=seeds[f"island{c}"],
+            )
+            for c in range(num_classes)
+        ]
+        self.metrics_generator = torch.Generator(device=device).manual_seed(seeds["metrics"])
+        self.generation_hooks: list[Callable[[DAIM, dict], None]] = []
+        self._workspace: dict = {}
+        self.best_phi = 0.0
+
+    # ------------------------------------------------------------------ Algorithm 2
+    def _step(self) -> dict[str, float]:
+        cfg = self.config
+        timings = {}
+        t0 = time.perf_counter()
+        last, last_pools = self._mainland(cfg.generations)  # line 10
+        timings["time/mainland"] = time.perf_counter() - t0
+        elites = self.mainland.elites
+        context = EliteContext(elites, self.mainland.pools)
+        metrics: dict[str, float] = {}
+        names = self.env.config.class_names
+        for island in self.islands:  # line 11
+            if not bool((elites.classes == island.cls).any()):
+                continue
+            t1 = time.perf_counter()
+            frames_before = island.frames
+            out = island.step(context)
+            self.frames += island.frames - frames_before
+            self._record_products(island)
+            timings[f"time/island/{names[island.cls]}"] = time.perf_counter() - t1
+            metrics.update({f"island/{names[island.cls]}/{k}": v for k, v in out.items()})
+        self._archive_mainland(last, last_pools)  # line 12
+        elite_rows = torch.argsort(last[keys.PHI], descending=True, stable=True)[: cfg.mainland.num_elites]
+        update = self.composition.update(last[keys.CLASS_FITNESS][elite_rows])  # line 13
+        metrics.update({f"alignment/mu/{names[c]}": float(update["mu"][c]) for c in range(3)})
+        metrics["alignment/entropy"] = update["entropy"]
+        self._replace_non_elites()  # lines 14-15
+        if cfg.eav_states:
+            metrics.update(self._eav(last))
+        metrics.update(timings)
+        metrics["mainland/best_phi"] = float(last[keys.PHI].max())
+        metrics["mainland/best_phi_so_far"] = self.best_phi
+        return metrics
+
+    def _mainland(self, generations: int) -> tuple[TensorDict, list]:
+        """Line 10: N generations of Algorithm 3, every rollout's experience into R_i and the episode store.
+
+        Returns the last generation's ``evaluate_teams`` result and the pools its policy ids index."""
+        last = None
+        for _ in range(generations):
+            teams = self.mainland.ask()
+            result = evaluate_teams(self.env, self.mainland.pools, teams, workspace=self._workspace)
+            trajectories = result[keys.TRAJECTORIES]
+            self.buffers.extend(trajectories)
+            uids = self.mainland.team_uids(teams)
+            self.episodes.extend(trajectories, policy_uid=uids.unsqueeze(1))
+            result.set(keys.POLICY_UID, uids)
+            last = (result, self.mainland.pools)  # the pools the result's policy ids index
+            info = self.mainland.tell(result[keys.PHI], tie_break=tie_break_keys(result, self.config.tie_break))
+            self.frames += int(result[keys.FRAMES].sum())
+            self.best_phi = max(self.best_phi, info["best_phi"])
+            gen_metrics = {
+                "mainland/best_phi": info["best_phi"],
+                "mainland/mean_phi": info["mean_phi"],
+                "mainland/generation": float(self.mainland.generation),
+                "frames": float(self.frames),
+            }
+            for hook in self.generation_hooks:
+                hook(self, gen_metrics)
+        assert last is not None
+        return last
+
+    def _archive_mainland(self, last: TensorDict, pools: list) -> None:
+        """Line 12: elite teams' policies to A^E and A^N; every policy of the last generation to A^N."""
+        phi = last[keys.PHI]
+        elite_rows = torch.argsort(phi, descending=True, stable=True)[: self.config.mainland.num_elites]
+        is_elite = torch.zeros_like(phi, dtype=torch.bool)
+        is_elite[elite_rows] = True
+        trajectories = last[keys.TRAJECTORIES][:, 0]  # (T, S, steps)
+        classes, ids, uids = last[keys.AGENT_CLASS], last[keys.POLICY_ID], last[keys.POLICY_UID]
+        for island in self.islands:
+            mask = classes == island.cls
+            if not bool(mask.any()):
+                continue
+            team_of_slot = torch.arange(phi.numel(), device=phi.device).unsqueeze(1).expand_as(mask)[mask]
+            episodes = trajectories[mask].select(*EpisodeStore.EPISODE_KEYS)
+            flat = pools[island.cls].get_flat(ids[mask])
+            for elite in (True, False):
+                rows = is_elite[team_of_slot] if elite else torch.ones_like(team_of_slot, dtype=torch.bool)
+                island.add_policies(
+                    flat[rows], episodes[rows], phi[team_of_slot][rows], uids[mask][rows], elite=elite
+                )
+
+    def _record_products(self, island: Island) -> None:
+        n = 2  # theta^pg and theta^n are the newest two entries of the elite archive when they were stored
+        uids = island.elite.uids
+        if len(island.elite) >= n:
+            new = uids[-n:]
+            parents = island.elite.parent_uids[-n:]
+            known = torch.isin(new, self.mainland.lineage["uid"])
+            if not bool(known.all()):
+                self.mainland.record_lineage(new[~known], parents[~known], island.cls)
+
+    def _replace_non_elites(self) -> None:
+        """Lines 14-15: T' ~ Categorical^S_{A^E}(mu), drawn from the elite archives; T <- T[0:e] u T'."""
+        n = self.config.mainland.population_size - self.config.mainland.num_elites
+        archives = [island.elite for island in self.islands]
+        if n == 0 or any(len(a) == 0 for a in archives):
+            return  # an empty elite archive (first iterations): keep the mainland's own children
+        sampled = self.composition.sample_teams(n, archives)
+        policies = [None if d is None or d.flat.shape[0] == 0 else (d.flat, d.uids) for d in sampled.draws]
+        self.mainland.replace_non_elites(sampled.classes, policies)
+
+    def _eav(self, last: TensorDict) -> dict[str, float]:
+        """Per-class EAV of the elite archives on states from the elite teams' trajectories (Table 1)."""
+        phi = last[keys.PHI]
+        elite_rows = torch.argsort(phi, descending=True, stable=True)[: self.config.mainland.num_elites]
+        trajectories = last[keys.TRAJECTORIES][elite_rows]
+        names = self.env.config.class_names
+        states = []
+        for c in range(3):
+            try:
+                states.append(states_from_trajectories(trajectories, c, self.config.eav_states, self.metrics_generator))
+            except ValueError:
+                states.append(torch.zeros(0, self.env.config.obs_dim, device=phi.device))
+        eav = eav_per_class([i.elite for i in self.islands], self.islands[0].actor, states, generator=self.metrics_generator)
+        return {f"eval/eav/{names[c]}": float(eav[c]) for c in range(3)}
+
+    # ------------------------------------------------------------------ checkpointing
+    def state_dict(self) -> dict:
+        return {
+            "mainland": self.mainland.state_dict(),
+            "islands": [i.state_dict() for i in self.islands],
+            "composition": self.composition.state_dict(),
+            "buffers": self.buffers.state_dict(),
+            "episodes": self.episodes.state_dict(),
+            "env": self.env.get_rng_state(),
+            "metrics_generator": self.metrics_generator.get_state(),
+            "best_phi": self.best_phi,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.mainland.load_state_dict(state["mainland"])
+        for island, s in zip(self.islands, state["islands"], strict=True):
+            island.load_state_dict(s)
+            island.new_uids = self.mainland.new_uids
+        self.composition.load_state_dict(state["composition"])
+        self.buffers.load_state_dict(state["buffers"])
+        self.episodes.load_state_dict(state["episodes"])
+        self.env.set_rng_state(state["env"])
+        self.metrics_generator.set_state(state["metrics_generator"])
+        self.best_phi = state["best_phi"]

@@ -1,0 +1,814 @@
+"""Elite and novelty archives of one island (paper section 3.2, Figure 2 D/E, Algorithm 4, Algorithm 2 line 12).
+
+Each island ``i`` keeps two instances of its learned behavior space:
+
+* :class:`EliteArchive` (``A^E``): policies from the mainland's elite teams and the island's own products
+  (``theta^pg``, ``theta^n``), each with its fitness ``Phi`` = mean team fitness ``phi`` of the teams it took part
+  in. :meth:`EliteArchive.sample` draws ES starting points with probability proportional to ``Phi``
+  (Algorithm 4 line 3).
+* :class:`NoveltyArchive` (``A^N``): every policy that played on the mainland; :meth:`NoveltyArchive.novelty`
+  is the novelty score ``psi`` of equation 1, the mean Euclidean distance to the ``K`` nearest stored
+  descriptors, used as the ES objective (Algorithm 4 line 5).
+
+Both store, per entry, the flat parameter vector ``(P,)`` (archives trade flat vectors, see
+:mod:`daim_torchrl.policies.flat`), one representative episode (so that the archive can re-project itself
+when the autoencoder is retrained, Algorithm 4 line 2, :meth:`Archive.update_projection`), its descriptor
+``(latent_dim,)``, ``Phi``, the number of team evaluations ``Phi`` averages over (``visits``), the policy
+``uid`` and its ``parent_uid``. Storage is preallocated with a fixed ``capacity``; every operation is
+vectorized over entries (no Python loop over entries).
+
+Eviction rules (the paper's archives are unbounded; ours are bounded, see each class):
+
+* :class:`EliteArchive`: when full, the lowest-``Phi`` entries are evicted; among equal ``Phi`` the least
+  recently seen entry goes first. An incoming policy whose ``Phi`` is below every stored ``Phi`` is rejected.
+* :class:`NoveltyArchive`: when full, the least recently seen entries are evicted (a sliding window over the
+  mainland's history, refreshed whenever a policy plays again).
+
+"Seen" means added or given a fitness update (:meth:`Archive.add` of a stored uid, :meth:`Archive.update_fitness`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, ClassVar, Protocol, runtime_checkable
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+
+__all__ = [
+    "ARCHIVES",
+    "Archive",
+    "EliteArchive",
+    "Encoder",
+    "NoveltyArchive",
+    "knn_mean_distance",
+]
+
+#: Slack allowed above 1 on ``phi`` for floating-point rounding of the normalized team fitness; values in
+#: ``(1, 1 + PHI_SLACK]`` are clamped to 1.
+PHI_SLACK = 1e-5
+
+#: Largest number of query-entry distances held at once by the kNN (queries are processed in chunks of
+#: ``_KNN_CHUNK_ELEMENTS // archive_size`` rows): 4M float32 distances = 16 MiB.
+_KNN_CHUNK_ELEMENTS = 1 << 22
+
+
+@runtime_checkable
+class Encoder(Protocol):
+    """Anything that maps a batch of episodes to behavior descriptors.
+
+    :class:`daim_torchrl.behavior.BehaviorSpace` is one; tests use small fakes.
+    """
+
+    def encode(self, episodes: TensorDictBase) -> torch.Tensor:
+        """Map episodes with batch size ``(n, ...)`` to descriptors ``(n, latent_dim)``."""
+        ...
+
+
+def _is_integer(t: torch.Tensor) -> bool:
+    return not (t.dtype.is_floating_point or t.dtype.is_complex or t.dtype == torch.bool)
+
+
+def _tensor(value: Any, name: str, shape: tuple[int | None, ...], *, integer: bool = False) -> torch.Tensor:
+    """``value`` as a tensor of ``shape`` (``None`` = any size), finite if floating; ValueError naming ``name``."""
+    if not isinstance(value, torch.Tensor):
+        try:
+            value = torch.as_tensor(value)
+        except (TypeError, ValueError, RuntimeError) as err:
+            raise ValueError(f"{name} must be a tensor, got {type(value).__name__}") from err
+    if value.dim() != len(shape) or any(
+        s is not None and s != v for s, v in zip(shape, value.shape, strict=True)
+    ):
+        want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
+        raise ValueError(f"{name} must have shape {want}, got {tuple(value.shape)}")
+    if integer:
+        if not _is_integer(value):
+            raise ValueError(f"{name} must be an integer tensor, got dtype {value.dtype}")
+    elif value.dtype.is_complex or value.dtype == torch.bool:
+        raise ValueError(f"{name} must be a real tensor, got dtype {value.dtype}")
+    elif value.dtype.is_floating_point and not bool(torch.isfinite(value).all()):
+        raise ValueError(f"{name} contains NaN or inf")
+    return value
+
+
+def _check_k(k: Any) -> int:
+    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+        raise ValueError(f"k must be an integer >= 1, got {k!r}")
+    return k
+
+
+def knn_mean_distance(
+    queries: torch.Tensor, points: torch.Tensor, k: int, *, exclude_self: bool = False
+) -> torch.Tensor:
+    """Mean Euclidean distance of each query to its ``k`` nearest ``points`` (equation 1 without the archive).
+
+    Vectorized ``torch.cdist`` + ``topk``, in chunks of queries so that at most ``2**22`` distances are held
+    at once. Distances are computed directly (``compute_mode="donot_use_mm_for_euclid_dist"``), not via the
+    matrix-product expansion, so a query identical to a point is at distance exactly 0.
+
+    Args:
+        queries: ``(m, d)`` descriptors to score.
+        points: ``(N, d)`` reference descriptors.
+        k: number of neighbours ``K >= 1``. With fewer than ``k`` candidates, all candidates are used (the mean
+            is over the candidates, not divided by ``k``).
+        exclude_self: drop, for each query, one point at distance exactly 0 (the query's own copy when the
+            queries are the points themselves); queries with no exact match are unaffected. Further exact
+            duplicates still count, at distance 0.
+
+    Returns:
+        ``(m,)`` mean distances, dtype of ``points``. A query with no candidate (``N == 0``, or ``N == 1`` and
+        excluded) scores 0.
+    """
+    k = _check_k(k)
+    m, n = queries.shape[0], points.shape[0]
+    out = torch.zeros(m, dtype=points.dtype, device=points.device)
+    if m == 0 or n == 0:
+        return out
+    queries = queries.to(dtype=points.dtype, device=points.device)
+    k_eff = min(k, n)
+    chunk = max(1, _KNN_CHUNK_ELEMENTS // n)
+    for start in range(0, m, chunk):
+        dist = torch.cdist(
+            queries[start : start + chunk], points, compute_mode="donot_use_mm_for_euclid_dist"
+        )
+        if exclude_self:
+            zero = dist == 0
+            first = zero.to(torch.uint8).argmax(dim=1, keepdim=True)
+            own = zero.gather(1, first)
+            dist.scatter_(1, first, torch.where(own, math.inf, dist.gather(1, first)))
+        nearest = torch.topk(dist, k_eff, dim=1, largest=False, sorted=False).values
+        finite = torch.isfinite(nearest)
+        count = finite.sum(dim=1)
+        total = torch.where(finite, nearest, 0.0).sum(dim=1)
+        out[start : start + chunk] = torch.where(count > 0, total / count.clamp(min=1), 0.0)
+    return out
+
+
+class Archive:
+    """Common storage of :class:`EliteArchive` and :class:`NoveltyArchive`; not used on its own.
+
+    Entries occupy slots ``0 .. len(archive) - 1`` of preallocated tensors of leading size ``capacity``; the
+    accessors (:attr:`flat`, :attr:`descriptors`, :attr:`phi`, ...) return views of the occupied slots, in slot
+    order (an entry keeps its slot until it is evicted). Do not write into them.
+
+    ``Phi`` of an entry is the mean team fitness of the teams it took part in, kept as a running mean over
+    ``visits`` team evaluations: adding a stored uid (or :meth:`update_fitness`) with ``phi`` over ``v`` teams
+    sets ``Phi <- (Phi * visits + phi * v) / (visits + v)`` and ``visits <- visits + v``. A row with
+    ``visits = 0`` carries a prior ``Phi`` (e.g. for an island product that has not played yet): it is replaced
+    by the first real evaluation and never changes a measured ``Phi``.
+
+    Args:
+        num_params: length ``P`` of the flat parameter vectors.
+        latent_dim: size of the behavior descriptors (>= 1).
+        capacity: maximum number of entries (>= 1).
+        device: storage device.
+        dtype: floating dtype of parameters and descriptors (``Phi`` is kept in float64 so that long running
+            means do not drift).
+    """
+
+    #: Registry name (``ARCHIVES[name]``).
+    name: ClassVar[str] = "archive"
+    #: Default ``capacity``; each subclass states where its value comes from.
+    default_capacity: ClassVar[int] = 1000
+
+    def __init__(
+        self,
+        num_params: int,
+        latent_dim: int,
+        *,
+        capacity: int | None = None,
+        device: torch.device | str = "cpu",
+        dtype: torch.dtype = torch.float32,
+    ) -> None:
+        capacity = self.default_capacity if capacity is None else capacity
+        for field, value in (("num_params", num_params), ("latent_dim", latent_dim), ("capacity", capacity)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{type(self).__name__}.{field} must be an integer >= 1, got {value!r}")
+        if not dtype.is_floating_point:
+            raise ValueError(f"{type(self).__name__}.dtype must be a floating dtype, got {dtype}")
+        self._capacity, self._num_params, self._latent_dim = capacity, num_params, latent_dim
+        self.device, self.dtype = torch.device(device), dtype
+        self._flat = torch.zeros(capacity, num_params, dtype=dtype, device=self.device)
+        self._descriptors = torch.zeros(capacity, latent_dim, dtype=dtype, device=self.device)
+        self._phi = torch.zeros(capacity, dtype=torch.float64, device=self.device)
+        self._visits = torch.zeros(capacity, dtype=torch.long, device=self.device)
+        self._uids = torch.full((capacity,), -1, dtype=torch.long, device=self.device)
+        self._parent_uids = torch.full((capacity,), -1, dtype=torch.long, device=self.device)
+        self._last_seen = torch.zeros(capacity, dtype=torch.long, device=self.device)
+        self._episodes: TensorDict | None = None
+        self._size = 0
+        self._clock = 0
+
+    # ------------------------------------------------------------------ accessors
+    def __len__(self) -> int:
+        return self._size
+
+    @property
+    def capacity(self) -> int:
+        """Maximum number of entries."""
+        return self._capacity
+
+    @property
+    def num_params(self) -> int:
+        """Length ``P`` of the flat parameter vectors."""
+        return self._num_params
+
+    @property
+    def latent_dim(self) -> int:
+        """Size of the descriptors."""
+        return self._latent_dim
+
+    @property
+    def flat(self) -> torch.Tensor:
+        """``(len, P)`` flat parameter vectors."""
+        return self._flat[: self._size]
+
+    @property
+    def descriptors(self) -> torch.Tensor:
+        """``(len, latent_dim)`` behavior descriptors under the current projection."""
+        return self._descriptors[: self._size]
+
+    @property
+    def phi(self) -> torch.Tensor:
+        """``(len,)`` float64 fitness ``Phi``: mean team fitness of the teams each entry took part in."""
+        return self._phi[: self._size]
+
+    @property
+    def visits(self) -> torch.Tensor:
+        """``(len,)`` number of team evaluations ``Phi`` averages over."""
+        return self._visits[: self._size]
+
+    @property
+    def uids(self) -> torch.Tensor:
+        """``(len,)`` int64 policy uids (unique within the archive)."""
+        return self._uids[: self._size]
+
+    @property
+    def parent_uids(self) -> torch.Tensor:
+        """``(len,)`` int64 uid of each entry's parent, ``-1`` for none."""
+        return self._parent_uids[: self._size]
+
+    @property
+    def last_seen(self) -> torch.Tensor:
+        """``(len,)`` int64 logical time of each entry's last add or fitness update (larger = more recent)."""
+        return self._last_seen[: self._size]
+
+    @property
+    def episodes(self) -> TensorDict | None:
+        """Representative episodes, batch size ``(len, ...)``; ``None`` before the first :meth:`add`."""
+        return None if self._episodes is None else self._episodes[: self._size]
+
+    def slots_of(self, uids: torch.Tensor) -> torch.Tensor:
+        """Slot of each uid, ``-1`` where the uid is not stored.
+
+        Args:
+            uids: ``(n,)`` integer uids.
+
+        Returns:
+            ``(n,)`` int64 slots (indices into the accessors).
+        """
+        uids = _tensor(uids, "uids", (None,), integer=True).to(device=self.device, dtype=torch.long)
+        if self._size == 0:
+            return torch.full_like(uids, -1)
+        stored, order = torch.sort(self._uids[: self._size])
+        pos = torch.searchsorted(stored, uids).clamp(max=self._size - 1)
+        return torch.where(stored[pos] == uids, order[pos], -1)
+
+    # ------------------------------------------------------------------ eviction rule
+    def _keep_priority(self, phi: torch.Tensor) -> torch.Tensor:
+        """Primary eviction key of entries with fitness ``phi`` (higher is kept); ties go to ``last_seen``."""
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ writing
+    def _allocate_episodes(self, like: TensorDictBase) -> TensorDict:
+        """Zero storage for ``capacity`` episodes with the keys, per-episode shapes and dtypes of ``like``."""
+        return like.apply(
+            lambda v: torch.zeros((self._capacity, *v.shape[1:]), dtype=v.dtype, device=self.device),
+            batch_size=[self._capacity, *like.batch_size[1:]],
+        )
+
+    def _validate_episodes(self, episodes: Any, n: int) -> TensorDictBase:
+        if not isinstance(episodes, TensorDictBase):
+            raise ValueError(f"episodes must be a TensorDict, got {type(episodes).__name__}")
+        if episodes.batch_dims < 1 or episodes.batch_size[0] != n:
+            raise ValueError(f"episodes must have batch size (n={n}, ...), got {tuple(episodes.batch_size)}")
+        leaves = dict(episodes.items(include_nested=True, leaves_only=True))
+        if not leaves:
+            raise ValueError("episodes holds no tensors")
+        for key, leaf in leaves.items():
+            if not isinstance(leaf, torch.Tensor):
+                raise ValueError(f"episodes[{key!r}] must be a tensor, got {type(leaf).__name__}")
+            if leaf.dtype.is_floating_point and not bool(torch.isfinite(leaf).all()):
+                raise ValueError(f"episodes[{key!r}] contains NaN or inf")
+        if self._episodes is not None:
+            if episodes.batch_size[1:] != self._episodes.batch_size[1:]:
+                raise ValueError(
+                    f"episodes must have batch size (n, {', '.join(map(str, self._episodes.batch_size[1:]))}) "
+                    f"like the stored episodes, got {tuple(episodes.batch_size)}"
+                )
+            stored = dict(self._episodes.items(include_nested=True, leaves_only=True))
+            if set(stored) != set(leaves):
+                raise ValueError(
+                    f"episodes must have the stored keys {sorted(map(str, stored))}, got {sorted(map(str, leaves))}"
+                )
+            for key, leaf in leaves.items():
+                if leaf.shape[1:] != stored[key].shape[1:] or leaf.dtype != stored[key].dtype:
+                    raise ValueError(
+                        f"episodes[{key!r}] must have per-episode shape {tuple(stored[key].shape[1:])} and dtype "
+                        f"{stored[key].dtype}, got {tuple(leaf.shape[1:])} {leaf.dtype}"
+                    )
+        return episodes
+
+    def _validate_phi(self, phi: Any, n: int, visits: Any) -> tuple[torch.Tensor, torch.Tensor]:
+        phi = _tensor(phi, "phi", (n,)).to(device=self.device, dtype=torch.float64)
+        if bool((phi < 0).any()) or bool((phi > 1 + PHI_SLACK).any()):
+            raise ValueError(
+                f"phi must lie in [0, 1] (normalized team fitness, paper 4.4.3), got min {float(phi.min()):g} "
+                f"max {float(phi.max()):g}"
+            )
+        if visits is None:
+            visits = torch.ones(n, dtype=torch.long, device=self.device)
+        else:
+            visits = _tensor(visits, "visits", (n,), integer=True).to(device=self.device, dtype=torch.long)
+            if bool((visits < 0).any()):
+                raise ValueError("visits must be >= 0")
+        return phi.clamp(max=1.0), visits
+
+    def _merge(
+        self, uids: torch.Tensor, phi: torch.Tensor, visits: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Merge repeated uids of one call: (unique uids, inverse, last row, visit sum, merged phi)."""
+        unique, inverse = torch.unique(uids, return_inverse=True)
+        u = unique.shape[0]
+        rows = torch.arange(uids.shape[0], device=self.device)
+        last = torch.full((u,), -1, dtype=torch.long, device=self.device)
+        last = last.scatter_reduce(0, inverse, rows, reduce="amax")
+        visit_sum = torch.zeros(u, dtype=torch.long, device=self.device).index_add_(0, inverse, visits)
+        weighted = torch.zeros(u, dtype=torch.float64, device=self.device).index_add_(
+            0, inverse, phi * visits
+        )
+        # All rows of a uid priors (visits 0): the latest prior stands.
+        merged = torch.where(visit_sum > 0, weighted / visit_sum.clamp(min=1), phi[last])
+        return unique, inverse, last, visit_sum, merged
+
+    def _apply_fitness(self, slots: torch.Tensor, visit_sum: torch.Tensor, merged: torch.Tensor) -> None:
+        old_visits = self._visits[slots]
+        total = old_visits + visit_sum
+        mean = (self._phi[slots] * old_visits + merged * visit_sum) / total.clamp(min=1)
+        self._phi[slots] = torch.where(total > 0, mean, merged)
+        self._visits[slots] = total
+
+    def add(
+        self,
+        flat: torch.Tensor,
+        episodes: TensorDictBase,
+        descriptors: torch.Tensor,
+        phi: torch.Tensor,
+        uids: torch.Tensor,
+        parent_uids: torch.Tensor | None = None,
+        *,
+        visits: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """Add policies, or update the stored entries of known uids (``add_to_archives``, Algorithm 2 line 12,
+        Algorithm 4 line 7).
+
+        A row whose uid is not stored becomes a new entry (subject to the eviction rule of the class when the
+        archive is full). A row whose uid is stored updates that entry: its ``Phi`` running mean and ``visits``
+        (see the class docstring), its episode and its descriptor; its parameters and ``parent_uid`` are kept (a
+        uid names one parameter vector). Rows repeating a uid within one call are merged: their ``phi`` are
+        averaged with their visit weights, and the last row's parameters, episode and descriptor are used.
+
+        Everything is validated before anything is written: on a ``ValueError`` the archive is unchanged.
+
+        Args:
+            flat: ``(n, P)`` flat parameter vectors.
+            episodes: one representative episode per row, batch size ``(n, ...)`` (``(n,)`` as
+                :meth:`daim_torchrl.buffers.EpisodeStore.episodes` returns them, or ``(n, T)``); after the first
+                add, the same keys, per-episode shapes and dtypes.
+            descriptors: ``(n, latent_dim)`` behavior descriptors of the episodes under the current projection.
+            phi: ``(n,)`` team fitness in ``[0, 1]`` (normalized, paper 4.4.3), mean over ``visits`` teams.
+            uids: ``(n,)`` integer policy uids.
+            parent_uids: ``(n,)`` integer parent uids; default ``-1`` (none).
+            visits: ``(n,)`` integers >= 0, the number of teams each ``phi`` averages over; default 1. ``0``
+                marks ``phi`` as a prior (see the class docstring).
+
+        Returns:
+            ``(n,)`` int64 slot of each row after the call, ``-1`` for a row that is not stored (rejected or
+            evicted by the eviction rule).
+
+        Raises:
+            ValueError: a shape, dtype or range is wrong or an input is not finite; the message names the
+                argument.
+        """
+        flat = _tensor(flat, "flat", (None, self._num_params))
+        n = flat.shape[0]
+        episodes = self._validate_episodes(episodes, n)
+        descriptors = _tensor(descriptors, "descriptors", (n, self._latent_dim))
+        phi, visits = self._validate_phi(phi, n, visits)
+        uids = _tensor(uids, "uids", (n,), integer=True).to(device=self.device, dtype=torch.long)
+        if parent_uids is None:
+            parent_uids = torch.full((n,), -1, dtype=torch.long, device=self.device)
+        else:
+            parent_uids = _tensor(parent_uids, "parent_uids", (n,), integer=True)
+            parent_uids = parent_uids.to(device=self.device, dtype=torch.long)
+        if n == 0:
+            return torch.empty(0, dtype=torch.long, device=self.device)
+        flat = flat.to(device=self.device, dtype=self.dtype)
+        descriptors = descriptors.to(device=self.device, dtype=self.dtype)
+        episodes = episodes.to(self.device)
+        if self._episodes is None:
+            self._episodes = self._allocate_episodes(episodes)
+
+        unique, inverse, last, visit_sum, merged = self._merge(uids, phi, visits)
+        seen = self._clock + last
+        slots = self.slots_of(unique)
+        known = slots >= 0
+
+        # Stored uids: running mean of Phi, newest episode and descriptor.
+        if bool(known.any()):
+            ks, kr = slots[known], last[known]
+            self._apply_fitness(ks, visit_sum[known], merged[known])
+            self._episodes[ks] = episodes[kr]
+            self._descriptors[ks] = descriptors[kr]
+            self._last_seen[ks] = seen[known]
+
+        # New uids: append, or compete with the stored entries when the archive would overflow.
+        new = (~known).nonzero().squeeze(1)
+        size = self._size
+        if size + new.numel() <= self._capacity:
+            dest = torch.arange(size, size + new.numel(), device=self.device)
+            enter = new
+        else:
+            priority = torch.cat([self._keep_priority(self._phi[:size]), self._keep_priority(merged[new])])
+            recency = torch.cat([self._last_seen[:size], seen[new]])
+            # Lexicographic (priority desc, recency desc): sort by the secondary key, then stably by the primary.
+            order = torch.argsort(recency, descending=True, stable=True)
+            order = order[torch.argsort(priority[order], descending=True, stable=True)]
+            kept = torch.zeros(size + new.numel(), dtype=torch.bool, device=self.device)
+            kept[order[: self._capacity]] = True
+            evicted = (~kept[:size]).nonzero().squeeze(1)
+            enter = new[kept[size:]]
+            dest = torch.cat([evicted, torch.arange(size, self._capacity, device=self.device)])
+            if size:
+                slots = torch.where(known & ~kept[:size][slots.clamp(min=0)], -1, slots)
+        if enter.numel():
+            rows = last[enter]
+            self._flat[dest] = flat[rows]
+            self._episodes[dest] = episodes[rows]
+            self._descriptors[dest] = descriptors[rows]
+            self._phi[dest] = merged[enter]
+            self._visits[dest] = visit_sum[enter]
+            self._uids[dest] = unique[enter]
+            self._parent_uids[dest] = parent_uids[rows]
+            self._last_seen[dest] = seen[enter]
+            slots[enter] = dest
+        self._size = min(self._capacity, size + new.numel())
+        self._clock += n
+        return slots[inverse]
+
+    def update_fitness(
+        self, uids: torch.Tensor, phi: torch.Tensor, *, visits: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Fold new team fitness into the ``Phi`` running means of stored entries (repeated uids all count).
+
+        Use it when stored policies play again on the mainland: ``Phi`` stays the mean team fitness of every
+        team the policy took part in. Uids that are not stored are ignored.
+
+        Args:
+            uids: ``(n,)`` integer uids.
+            phi: ``(n,)`` team fitness in ``[0, 1]``, each the mean over ``visits`` teams.
+            visits: ``(n,)`` integers >= 0; default 1.
+
+        Returns:
+            ``(n,)`` bool, True where the uid is stored (and was updated).
+        """
+        uids = _tensor(uids, "uids", (None,), integer=True).to(device=self.device, dtype=torch.long)
+        phi, visits = self._validate_phi(phi, uids.shape[0], visits)
+        if uids.numel() == 0:
+            return torch.zeros(0, dtype=torch.bool, device=self.device)
+        unique, inverse, last, visit_sum, merged = self._merge(uids, phi, visits)
+        slots = self.slots_of(unique)
+        known = slots >= 0
+        self._apply_fitness(slots[known], visit_sum[known], merged[known])
+        self._last_seen[slots[known]] = self._clock + last[known]
+        self._clock += uids.numel()
+        return known[inverse]
+
+    def update_projection(self, encoder: Encoder) -> None:
+        """Re-encode every stored episode with ``encoder`` in one batched call (Algorithm 4 line 2).
+
+        After the autoencoder is retrained the behavior space moves; this replaces every descriptor by
+        ``encoder.encode(self.episodes)`` (under ``torch.no_grad()``). An empty archive is a no-op (the encoder
+        is not called).
+
+        Args:
+            encoder: any object with ``encode(episodes) -> (n, latent_dim)`` (:class:`Encoder`).
+
+        Raises:
+            TypeError: ``encoder`` has no ``encode`` method.
+            ValueError: the encoder's output is not a finite ``(len, latent_dim)`` tensor; nothing is written.
+        """
+        if not isinstance(encoder, Encoder):
+            raise TypeError(f"encoder must have an encode(episodes) method, got {type(encoder).__name__}")
+        if self._size == 0:
+            return
+        with torch.no_grad():
+            out = encoder.encode(self.episodes)
+        out = _tensor(out, "encoder.encode(episodes)", (self._size, self._latent_dim))
+        self._descriptors[: self._size] = out.detach().to(device=self.device, dtype=self.dtype)
+
+    # ------------------------------------------------------------------ statistics
+    def coverage(
+        self,
+        *,
+        bounds: tuple[Any, Any] | None = None,
+        cells: int = 10,
+        descriptors: torch.Tensor | None = None,
+    ) -> float:
+        """Fraction of occupied cells of a uniform grid over the behavior space.
+
+        The box ``[low, high]`` is cut into ``cells`` equal intervals per dimension (``cells ** latent_dim``
+        cells, the upper edge belonging to the last cell); coverage is the number of cells holding at least one
+        descriptor divided by the number of cells. Descriptors outside the box are not counted. With fixed
+        ``bounds`` and no eviction, coverage never decreases as entries are added: pass the same ``bounds`` to
+        compare an archive over time (e.g. before and after ES on novelty). The default bounds, the bounding box
+        of the descriptors themselves, make the value scale-free but not comparable across times.
+
+        Args:
+            bounds: ``(low, high)``, each a float or a ``(latent_dim,)`` tensor; default the descriptors'
+                bounding box. A zero-width dimension puts every descriptor in its first cell.
+            cells: intervals per dimension (>= 1).
+            descriptors: ``(m, latent_dim)`` to measure instead of the stored ones.
+
+        Returns:
+            coverage in ``[0, 1]``; 0 for no descriptors.
+        """
+        if isinstance(cells, bool) or not isinstance(cells, int) or cells < 1:
+            raise ValueError(f"cells must be an integer >= 1, got {cells!r}")
+        points = (
+            self.descriptors
+            if descriptors is None
+            else _tensor(descriptors, "descriptors", (None, self._latent_dim)).to(self.device, self.dtype)
+        )
+        if points.shape[0] == 0:
+            return 0.0
+        if bounds is None:
+            low, high = points.min(0).values, points.max(0).values
+        else:
+            low, high = (
+                torch.as_tensor(b, dtype=self.dtype, device=self.device).expand(self._latent_dim)
+                for b in bounds
+            )
+            if not bool((high >= low).all()) or not bool(
+                torch.isfinite(low).all() & torch.isfinite(high).all()
+            ):
+                raise ValueError(f"bounds must be finite with high >= low, got {bounds!r}")
+        inside = ((points >= low) & (points <= high)).all(1)
+        width = (high - low).clamp(min=torch.finfo(self.dtype).tiny)
+        index = ((points[inside] - low) / width * cells).floor().long().clamp(0, cells - 1)
+        occupied = torch.unique(index, dim=0).shape[0] if index.shape[0] else 0
+        return occupied / float(cells) ** self._latent_dim
+
+    def mean_pairwise_distance(self) -> float:
+        """Mean Euclidean distance between the descriptors of distinct entries (a bound-free spread statistic).
+
+        ``O(len^2)`` distances, computed in chunks of rows. 0 with fewer than two entries.
+        """
+        n = self._size
+        if n < 2:
+            return 0.0
+        points = self.descriptors.double()
+        chunk = max(1, _KNN_CHUNK_ELEMENTS // n)
+        total = sum(
+            float(
+                torch.cdist(points[s : s + chunk], points, compute_mode="donot_use_mm_for_euclid_dist").sum()
+            )
+            for s in range(0, n, chunk)
+        )
+        return total / (n * (n - 1))
+
+    # ------------------------------------------------------------------ checkpointing
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to restore the archive (copies of the occupied slots)."""
+        s = self._size
+        return {
+            "name": self.name,
+            "capacity": self._capacity,
+            "num_params": self._num_params,
+            "latent_dim": self._latent_dim,
+            "size": s,
+            "clock": self._clock,
+            "flat": self._flat[:s].clone(),
+            "descriptors": self._descriptors[:s].clone(),
+            "phi": self._phi[:s].clone(),
+            "visits": self._visits[:s].clone(),
+            "uids": self._uids[:s].clone(),
+            "parent_uids": self._parent_uids[:s].clone(),
+            "last_seen": self._last_seen[:s].clone(),
+            "episodes": None if self._episodes is None else self._episodes[:s].clone(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore a :meth:`state_dict` of an archive of the same class, capacity, ``P`` and ``latent_dim``."""
+        for field, mine in (
+            ("name", self.name),
+            ("capacity", self._capacity),
+            ("num_params", self._num_params),
+            ("latent_dim", self._latent_dim),
+        ):
+            if state.get(field) != mine:
+                raise ValueError(f"state_dict has {field}={state.get(field)!r}, this archive has {mine!r}")
+        s = int(state["size"])
+        fields = ("flat", "descriptors", "phi", "visits", "uids", "parent_uids", "last_seen")
+        for field in fields:
+            if state[field].shape[0] != s:
+                raise ValueError(f"state_dict {field} must have {s} rows, got {state[field].shape[0]}")
+        episodes = state["episodes"]
+        if (episodes is None) != (s == 0) or (episodes is not None and episodes.batch_size[0] != s):
+            raise ValueError(f"state_dict episodes must have {s} rows")
+        for field in fields:
+            getattr(self, f"_{field}")[:s] = state[field].to(self.device)
+        self._episodes = None
+        if episodes is not None:
+            self._episodes = self._allocate_episodes(episodes)
+            self._episodes[:s] = episodes.to(self.device)
+        self._size, self._clock = s, int(state["clock"])
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(len={self._size}, capacity={self._capacity}, num_params={self._num_params}, "
+            f"latent_dim={self._latent_dim}, device={self.device})"
+        )
+
+
+class EliteArchive(Archive):
+    """Elite archive ``A^E``: policies of elite teams and island products, sampled by fitness.
+
+    Filled by the mainland's elite teams (Algorithm 2 line 12) and the island's ``theta^pg`` and ``theta^n``
+    (Algorithm 4 line 7); :meth:`sample` draws the ES starting point ``theta^n`` (Algorithm 4 line 3) and the
+    mainland draws new teams from it (Algorithm 2 line 14).
+
+    Eviction: when an add would overflow ``capacity``, stored and incoming entries are ranked by ``Phi``
+    (highest kept), ties broken by recency (most recently seen kept), and the lowest-ranked are evicted. The
+    archive thus keeps the best ``capacity`` policies by the quantity :meth:`sample` favours, so eviction
+    removes exactly the entries least likely to be sampled. Recency breaks ties because early in a run most
+    ``Phi`` are 0: the archive then keeps refreshing with the newest policies instead of freezing on the
+    first ones. An incoming policy whose ``Phi`` is below every stored ``Phi`` of a full archive is rejected
+    (``add`` returns ``-1`` for it).
+
+    Default ``capacity`` 1000: the paper gives none. The archive gains at most the class's policies of the
+    ``e`` elite teams plus 2 island products per DA-IM iteration (10 elites x 4 agents of a class + 2 = 42 with
+    the mainland's defaults), so 1000 holds roughly the last 25 iterations' best.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> archive = EliteArchive(num_params=3, latent_dim=2, capacity=4)
+        >>> episodes = TensorDict({"x": torch.zeros(2, 5, 1)}, batch_size=[2, 5])
+        >>> archive.add(torch.randn(2, 3), episodes, torch.randn(2, 2), phi=torch.tensor([0.0, 0.5]),
+        ...             uids=torch.tensor([7, 8]))
+        tensor([0, 1])
+        >>> indices, flat = archive.sample(1000, generator=torch.Generator().manual_seed(0))
+        >>> indices.unique().tolist(), flat.shape   # Phi = 0 is never drawn while another entry has Phi > 0
+        ([1], torch.Size([1000, 3]))
+        >>> archive.add(torch.randn(1, 3), episodes[:1], torch.randn(1, 2), phi=torch.tensor([1.0]),
+        ...             uids=torch.tensor([7]))    # uid 7 played again: Phi running mean (0 + 1) / 2
+        tensor([0])
+        >>> archive.phi.tolist(), archive.visits.tolist()
+        ([0.5, 0.5], [2, 1])
+    """
+
+    name = "elite"
+    default_capacity = 1000
+
+    def _keep_priority(self, phi: torch.Tensor) -> torch.Tensor:
+        return phi
+
+    def sample(self, n: int, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Draw ``n`` entries with replacement, ``P(x) = Phi(x) / sum_y Phi(y)`` (Algorithm 4 line 3).
+
+        Uses ``torch.multinomial`` (TorchRL's ``PrioritizedSampler`` does not work here, TORCHRL-NOTES). When
+        every ``Phi`` is 0 (no stored policy has been in a team that scored yet) the draw is uniform, the limit
+        of the paper's distribution with every ``Phi`` equal. Entries with ``Phi = 0`` are never drawn while
+        some ``Phi > 0``. Negative ``Phi`` cannot occur: :meth:`add` rejects ``phi`` outside ``[0, 1]``.
+
+        Args:
+            n: number of draws (>= 1).
+            generator: random generator on the archive's device (seed it for reproducible draws).
+
+        Returns:
+            ``(indices, flat)``: ``(n,)`` int64 slots and ``(n, P)`` copies of their parameter vectors (look up
+            ``archive.uids[indices]`` for the parents of the ES products).
+
+        Raises:
+            ValueError: the archive is empty, or ``n < 1``.
+        """
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise ValueError(f"n must be an integer >= 1, got {n!r}")
+        if self._size == 0:
+            raise ValueError(
+                "EliteArchive.sample: the archive is empty; add policies first (Algorithm 2 line 12)"
+            )
+        weights = self.phi
+        if not bool((weights > 0).any()):
+            weights = torch.ones_like(weights)
+        indices = torch.multinomial(weights, n, replacement=True, generator=generator)
+        return indices, self._flat[indices]
+
+
+class NoveltyArchive(Archive):
+    """Novelty archive ``A^N``: every policy that played on the mainland; scores novelty (equation 1).
+
+    Filled like the elite archive (Algorithm 2 line 12, Algorithm 4 line 7; the paper says it "retains all
+    policies that have participated on the mainland"). :meth:`novelty` is the ES objective ``psi``.
+
+    Eviction: when an add would overflow ``capacity``, the least recently seen entries (oldest last add or
+    fitness update) are evicted, whatever their ``Phi``: the archive is a sliding window over the mainland's
+    history, and a policy that keeps playing keeps its place. Not least-novel eviction: novelty is measured in
+    a behavior space that is re-learned every iteration, so an entry's novelty at insertion goes stale, and
+    evicting the least novel would hollow out the dense regions where the mainland currently plays, making
+    their novelty look higher than it is; it would also cost an ``O(N^2)`` kNN per add. Not fitness-based:
+    the novelty archive measures where the population has been, not how well it did.
+
+    Default ``capacity`` 10000: the paper's archive is unbounded. The kNN costs ``O(queries x capacity)``; at
+    10000 entries the novelty of one ES population (tens of queries) takes about a millisecond on 2 CPU threads
+    and 1000 queries a few hundred ms (``benchmarks/archive_knn.py``).
+
+    Args:
+        k: default number of neighbours ``K`` of :meth:`novelty`. The paper gives none; 10 is NS-ES's value
+            (Conti et al. 2018).
+        **kwargs: see :class:`Archive`.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> archive = NoveltyArchive(num_params=3, latent_dim=2, capacity=3, k=2)
+        >>> archive.novelty(torch.zeros(1, 2))            # empty archive: novelty 0
+        tensor([0.])
+        >>> corners = torch.tensor([[0.0, 0.0], [3.0, 0.0], [0.0, 4.0]])
+        >>> episodes = TensorDict({"x": torch.zeros(3, 5, 1)}, batch_size=[3, 5])
+        >>> archive.add(torch.zeros(3, 3), episodes, corners, phi=torch.zeros(3), uids=torch.arange(3))
+        tensor([0, 1, 2])
+        >>> archive.novelty(torch.tensor([[0.0, 0.0]]))    # (0 + 3) / 2
+        tensor([1.5000])
+        >>> archive.novelty(torch.tensor([[0.0, 0.0]]), k=10)   # k > len: all 3 entries, (0 + 3 + 4) / 3
+        tensor([2.3333])
+        >>> archive.novelty(corners, exclude_self=True)    # each corner against the other two
+        tensor([3.5000, 4.0000, 4.5000])
+        >>> archive.add(torch.zeros(1, 3), episodes[:1], torch.ones(1, 2), phi=torch.zeros(1),
+        ...             uids=torch.tensor([3]))            # full: the least recently seen (uid 0) is evicted
+        tensor([0])
+        >>> archive.uids.tolist()
+        [3, 1, 2]
+    """
+
+    name = "novelty"
+    default_capacity = 10_000
+
+    def __init__(self, num_params: int, latent_dim: int, *, k: int = 10, **kwargs: Any) -> None:
+        super().__init__(num_params, latent_dim, **kwargs)
+        if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+            raise ValueError(f"NoveltyArchive.k must be an integer >= 1, got {k!r}")
+        self.k = k
+
+    def _keep_priority(self, phi: torch.Tensor) -> torch.Tensor:
+        return torch.zeros_like(phi)
+
+    def novelty(
+        self, descriptors: torch.Tensor, k: int | None = None, *, exclude_self: bool = False
+    ) -> torch.Tensor:
+        """Novelty ``psi`` of equation 1: mean distance to the ``K`` nearest stored descriptors.
+
+        ``psi(theta) = 1/K sum_{k=1..K} ||d_theta - d_k||_2`` over the ``K`` nearest neighbours ``d_k`` of
+        ``d_theta`` in the archive (paper section 2.3). Vectorized: :func:`knn_mean_distance`.
+
+        * ``k`` larger than the archive: every stored entry is used (the mean over ``len`` entries).
+        * Empty archive: every query scores 0. Zeros rather than ``+inf`` keep the ES arithmetic finite (an
+          infinite fitness turns ``sum F_i eps_i`` into inf/NaN); with all novelty equal the ES step is a
+          no-op. The island fills the archive from the mainland before the first ES step, so this only guards
+          against misuse.
+        * ``exclude_self=True`` scores archive members against the others: for each query, one stored entry at
+          distance exactly 0 (its own copy) is left out, so ``k`` real neighbours are used. Leave it False for
+          ES candidates, which are not in the archive (a candidate that lands exactly on a stored behavior is
+          then correctly scored with a 0 distance).
+
+        Args:
+            descriptors: ``(m, latent_dim)`` descriptors to score.
+            k: number of neighbours ``K >= 1``; default :attr:`k`.
+            exclude_self: see above.
+
+        Returns:
+            ``(m,)`` novelty scores, in the archive's dtype.
+        """
+        k = self.k if k is None else _check_k(k)
+        descriptors = _tensor(descriptors, "descriptors", (None, self._latent_dim))
+        return knn_mean_distance(
+            descriptors.to(device=self.device, dtype=self.dtype),
+            self.descriptors,
+            k,
+            exclude_self=exclude_self,
+        )
+
+
+#: Every archive class by registry name (contract tests run over all of them).
+ARCHIVES: dict[str, type[Archive]] = {cls.name: cls for cls in (EliteArchive, NoveltyArchive)}

@@ -1,0 +1,341 @@
+"""The island of one agent class (paper section 3.2, Figure 2, Algorithm 4).
+
+An island holds, for one class i: the class's replay buffer R_i (shared with the mainland's rollouts), a DDPG
+learner, a behavior space (trajectory autoencoder), an elite archive A^E, a novelty archive A^N and an
+OpenAI-ES. :meth:`Island.step` runs Algorithm 4:
+
+1. ``update_projection``: refit the behavior space on the class's episodes, re-encode both archives (line 2);
+2. draw a start policy theta^n from the elite archive with probability proportional to Phi (line 3);
+3. N ES steps on novelty psi (equation 1): every perturbation is rolled out in place of a class-i slot of an
+   elite team, all Z perturbations in one batched env call, its episode encoded and scored against A^N (line 5);
+4. N DDPG minibatches from R_i on the dense reward (line 6);
+5. theta^pg and theta^n are evaluated in elite teams and added to both archives (line 7).
+
+The ES rollouts are the only environment use of an island; they go through
+:func:`daim_torchrl.rollout.evaluate_teams`, and their frames are counted in ``Island.frames``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import torch
+from tensordict import TensorDict
+
+from daim_torchrl import keys
+from daim_torchrl.archives import EliteArchive, NoveltyArchive
+from daim_torchrl.behavior import BehaviorConfig, BehaviorSpace
+from daim_torchrl.buffers import EpisodeStore
+from daim_torchrl.envs import MiningConfig, MiningEnv
+from daim_torchrl.es import ESConfig, OpenAIES
+from daim_torchrl.learners import DDPGConfig, DDPGLearner
+from daim_torchrl.policies import ActorConfig, PolicyPool
+from daim_torchrl.rollout import evaluate_teams
+from daim_torchrl.teams import TeamBatch
+
+
+@dataclass
+class IslandConfig:
+    """Hyperparameters of one island."""
+
+    num_updates: int = 1000
+    """N of Algorithm 4: DDPG minibatches per island step (paper 4.4.2: 1000)."""
+    es_steps: int | None = None
+    """ES gradient steps per island step; ``None`` means ``num_updates`` (the paper uses N for both)."""
+    novelty_k: int = 10
+    """K of equation 1 (paper: not given; 10 as in NS-ES, Conti et al. 2018)."""
+    es: ESConfig = field(default_factory=lambda: ESConfig(rank_normalize=True, antithetic=True))
+    """The island's ES. ``ESConfig``'s own defaults are Algorithm 1 as written; the island turns on centred
+    ranks and antithetic pairs because novelty is positive and its scale changes with every refit of the
+    behavior space: measured psi gain of theta^n over its start, 6 CIM seeds, 20 steps, Z = 8: positive for 6/6
+    seeds (0.40 to 1.64) against 5/6 with plain Algorithm 1 (-0.001 to 1.71)."""
+    ddpg: DDPGConfig = field(default_factory=DDPGConfig)
+    behavior: BehaviorConfig = field(default_factory=BehaviorConfig)
+    elite_capacity: int = 1000
+    """Policies kept in the elite archive (lowest Phi evicted; see ``archives.py``)."""
+    novelty_capacity: int = 10_000
+    """Policies kept in the novelty archive (least recently seen evicted)."""
+    product_episodes: int = 2
+    """Elite teams each island product (theta^pg, theta^n) is evaluated in to get its Phi and episode."""
+
+    def __post_init__(self) -> None:
+        for name in ("num_updates", "novelty_k", "elite_capacity", "novelty_capacity", "product_episodes"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < (0 if name == "num_updates" else 1):
+                raise ValueError(f"IslandConfig.{name} must be a positive integer, got {value!r}")
+        if self.es_steps is not None and (not isinstance(self.es_steps, int) or self.es_steps < 0):
+            raise ValueError(f"IslandConfig.es_steps must be a non-negative integer or None, got {self.es_steps!r}")
+
+    @property
+    def num_es_steps(self) -> int:
+        return self.num_updates if self.es_steps is None else self.es_steps
+
+
+@dataclass
+class EliteContext:
+    """Teams the island plays its candidates in: the mainland's elite teams and the pools they index."""
+
+    teams: TeamBatch
+    pools: Sequence[PolicyPool]
+
+
+class IslandError(RuntimeError):
+    """A component of an island produced non-finite values; nothing was written to the archives."""
+
+
+class Island:
+    """One class's island (Algorithm 4).
+
+    Args:
+        cls: the agent class i.
+        config: island settings.
+        actor: architecture of the class's policies.
+        env_config: the mining problem (the ES evaluation env is built from it).
+        replay: R_i, the class's replay buffer (a TorchRL replay buffer filled by the mainland).
+        episodes: the episode store the behavior space trains on (class ``cls`` is used).
+        new_uids: ``n -> (n,)`` int64 fresh policy uids (shared with the mainland so uids never collide).
+        device: device of every component.
+        seed: the island's seed (split into learner, behavior space, ES, env and sampling seeds).
+    """
+
+    def __init__(
+        self,
+        cls: int,
+        config: IslandConfig,
+        *,
+        actor: ActorConfig,
+        env_config: MiningConfig,
+        replay,
+        episodes: EpisodeStore,
+        new_uids: Callable[[int], torch.Tensor],
+        device: torch.device | str = "cpu",
+        seed: int = 0,
+    ) -> None:
+        from daim_torchrl.algorithms.base import split_seeds
+
+        self.cls = cls
+        self.config = config
+        self.actor = actor
+        self.device = torch.device(device)
+        self.replay = replay
+        self.episode_store = episodes
+        self.new_uids = new_uids
+        seeds = split_seeds(seed, ("ddpg", "behavior", "es", "env", "sample"))
+        self.learner = DDPGLearner(actor, config.ddpg, device=device, seed=seeds["ddpg"])
+        self.behavior = BehaviorSpace(
+            actor.obs_dim, actor.action_dim, env_config.max_steps, config.behavior, device=device, seed=seeds["behavior"]
+        )
+        P = self.learner.actor_flat().numel()
+        latent = config.behavior.latent_dim
+        self.elite = EliteArchive(P, latent, capacity=config.elite_capacity, device=device)
+        self.novelty = NoveltyArchive(P, latent, capacity=config.novelty_capacity, device=device)
+        self.es_env = MiningEnv(env_config, num_envs=config.es.num_perturbations, device=device, seed=seeds["env"])
+        self.generator = torch.Generator(device=self.device).manual_seed(seeds["sample"])
+        self.es_generator = torch.Generator(device=self.device).manual_seed(seeds["es"])
+        self.frames = 0
+        self.iterations = 0
+        self.ddpg_uid = int(new_uids(1)[0])  # the DDPG actor is one lineage; each archived copy gets a new uid
+        self._workspace: dict = {}
+
+    # ------------------------------------------------------------------ Algorithm 4
+    def step(self, context: EliteContext) -> dict[str, float]:
+        """One island iteration (Algorithm 4). Returns its metrics (``island/<i>/...`` names are the caller's).
+
+        Args:
+            context: the elite teams (each must contain at least one slot of this class) and their pools.
+
+        Raises:
+            ValueError: no elite team has a slot of this class.
+            IslandError: a non-finite loss, ES parameter vector or descriptor; names the component and the
+                iteration. Nothing is added to the archives then.
+        """
+        cfg = self.config
+        teams = self._teams_with_class(context.teams)
+        metrics: dict[str, float] = {}
+        frames_before = self.frames
+        # Line 2: update_projection.
+        if len(self.episode_store[self.cls]) > 0:
+            fit = self.behavior.fit(self.episode_store.episodes(self.cls))
+            metrics["behavior_loss"] = float(fit["loss"])
+            self.elite.update_projection(self.behavior)
+            self.novelty.update_projection(self.behavior)
+        # Line 3: theta^n ~ Categorical(Phi / sum Phi) over A^E; the DDPG actor if A^E is still empty.
+        if len(self.elite) > 0:
+            index, theta = self.elite.sample(1, generator=self.generator)
+            parent_uid = int(self.elite.uids[index[0]])
+            theta = theta[0]
+        else:
+            theta, parent_uid = self.learner.actor_flat(), self.ddpg_uid
+        # Lines 4-5: N ES steps on novelty.
+        if cfg.num_es_steps and self.behavior.fitted:
+            theta, es_metrics = self.diversity_search(theta, EliteContext(teams, context.pools))
+            metrics.update(es_metrics)
+        # Line 6: N DDPG minibatches from R_i (a documented no-op while R_i is empty).
+        if cfg.num_updates and len(self.replay) > 0:
+            try:
+                stats = self.learner.update(self.replay, cfg.num_updates)
+            except (FloatingPointError, RuntimeError) as err:
+                raise IslandError(f"island {self.cls}, iteration {self.iterations}: DDPG failed: {err}") from err
+            metrics.update({"ddpg_loss_actor": stats["loss_actor"], "ddpg_loss_value": stats["loss_value"]})
+        # Line 7: add theta^pg and theta^n to both archives.
+        products = torch.stack([self.learner.actor_flat(), theta])
+        if not bool(torch.isfinite(products).all()):
+            raise IslandError(f"island {self.cls}, iteration {self.iterations}: non-finite ES or DDPG parameters")
+        phi, episodes = self.evaluate_policies(products, teams, context.pools)
+        if self.behavior.fitted:
+            descriptors = self.behavior.encode(episodes)
+            if not bool(torch.isfinite(descriptors).all()):
+                raise IslandError(f"island {self.cls}, iteration {self.iterations}: non-finite descriptors")
+            uids = self.new_uids(2).to(self.device)
+            parents = torch.tensor([self.ddpg_uid, parent_uid], device=self.device)
+            for archive in (self.elite, self.novelty):
+                archive.add(products, episodes, descriptors, phi, uids, parents)
+            metrics["product_phi_pg"], metrics["product_phi_es"] = float(phi[0]), float(phi[1])
+        metrics["elite_size"] = float(len(self.elite))
+        metrics["novelty_size"] = float(len(self.novelty))
+        metrics["frames"] = float(self.frames - frames_before)
+        self.iterations += 1
+        return metrics
+
+    def _teams_with_class(self, teams: TeamBatch) -> TeamBatch:
+        has = (teams.classes == self.cls).any(1)
+        if not bool(has.any()):
+            raise ValueError(f"island {self.cls}: no elite team has a slot of class {self.cls}")
+        return teams[has.nonzero().squeeze(1)]
+
+    def _candidate_teams(self, n: int, teams: TeamBatch, pools: Sequence[PolicyPool]):
+        """``n`` teams drawn from ``teams``, each with one class slot replaced by candidate k (k = 0..n-1).
+
+        Returns the teams (indices into compact per-call pools), the pools (class ``cls`` holds the team-mates
+        of that class first, then ``n`` candidate entries) and the (n,) candidate slot of each team.
+        """
+        g = self.generator
+        pick = torch.randint(teams.num_teams, (n,), generator=g, device=self.device)
+        chosen = teams.to(self.device)[pick]
+        is_cls = (chosen.classes == self.cls).float()
+        slot = torch.multinomial(is_cls, 1, generator=g).squeeze(1)  # a uniform class slot of each team
+        local_pools, ids = [], chosen.policy_ids.clone()
+        for c, pool in enumerate(pools):
+            mask = chosen.classes == c
+            used = torch.unique(chosen.policy_ids[mask]) if bool(mask.any()) else torch.zeros(1, dtype=torch.long)
+            local = pool.subset(used.to(pool.device))
+            remap = torch.full((len(pool),), -1, dtype=torch.long, device=self.device)
+            remap[used.to(self.device)] = torch.arange(used.numel(), device=self.device)
+            ids = torch.where(mask, remap[torch.where(mask, ids, 0)], ids)
+            local_pools.append(local)
+        candidates = local_pools[self.cls]
+        first = len(candidates)
+        candidates.add(torch.zeros(n, candidates.num_params, device=self.device))
+        rows = torch.arange(n, device=self.device)
+        ids[rows, slot] = first + rows
+        return TeamBatch(chosen.classes, ids), local_pools, slot, first
+
+    def _slot_episodes(self, trajectories: TensorDict, slot: torch.Tensor) -> TensorDict:
+        """Episode (n, T) of the candidate slot of each team from trajectories (n, E=1, S, T)."""
+        rows = torch.arange(slot.numel(), device=self.device)
+        picked = trajectories[:, 0][rows, slot]  # (n, T)
+        return picked.select(*EpisodeStore.EPISODE_KEYS)
+
+    def diversity_search(self, theta: torch.Tensor, context: EliteContext) -> tuple[torch.Tensor, dict]:
+        """N OpenAI-ES steps from ``theta`` (P,) on novelty psi (Algorithm 4 lines 4-5; Algorithm 1).
+
+        The Z perturbations replace one class slot each of Z teams drawn from ``context`` (drawn once per call),
+        run in one batched env call per ES step; each is scored by equation 1 against the novelty archive in
+        the current behavior space.
+
+        Returns:
+            theta^n (P,) and ``{"es_novelty": mean psi over the steps}``.
+        """
+        cfg = self.config
+        teams, pools = self._teams_with_class(context.teams), context.pools
+        Z = cfg.es.num_perturbations
+        es = OpenAIES(theta.to(self.device), cfg.es, generator=self.es_generator)
+        # One set of elite teams per island step: candidates replace one class slot of each.
+        es_teams, local_pools, slot, first = self._candidate_teams(Z, teams, pools)
+        ids = torch.arange(first, first + Z, device=self.device)
+        novelty_sum = 0.0
+        k = cfg.novelty_k
+        for step in range(cfg.num_es_steps):
+            candidates = es.ask()
+            if not bool(torch.isfinite(candidates).all()):
+                raise IslandError(f"island {self.cls}, iteration {self.iterations}: ES step {step} is non-finite")
+            local_pools[self.cls].set_flat(ids, candidates)
+            result = evaluate_teams(self.es_env, local_pools, es_teams, workspace=self._workspace)
+            self.frames += int(result[keys.FRAMES].sum())
+            descriptors = self.behavior.encode(self._slot_episodes(result[keys.TRAJECTORIES], slot))
+            psi = self.novelty.novelty(descriptors, k)  # equation 1
+            es.tell(psi)
+            novelty_sum += float(psi.mean())
+        theta = es.theta
+        return theta, {"es_novelty": novelty_sum / max(1, cfg.num_es_steps)}
+
+    def evaluate_policies(self, products: torch.Tensor, teams: TeamBatch, pools: Sequence[PolicyPool]):
+        """Phi (n,) and one episode (n, T) of policies ``products`` (n, P) of this class, each played in
+        ``product_episodes`` teams drawn from ``teams`` (its Phi is the mean over them)."""
+        E = self.config.product_episodes
+        n = products.shape[0] * E
+        es_teams, local_pools, slot, first = self._candidate_teams(n, teams, pools)
+        ids = torch.arange(first, first + n, device=self.device)
+        local_pools[self.cls].set_flat(ids, products.repeat_interleave(E, 0))
+        env = self.es_env
+        result = evaluate_teams(env, local_pools, es_teams, workspace=self._workspace)
+        self.frames += int(result[keys.FRAMES].sum())
+        phi = result[keys.PHI].view(-1, E).mean(1)
+        episodes = self._slot_episodes(result[keys.TRAJECTORIES], slot)[::E]
+        return phi, episodes
+
+    # ------------------------------------------------------------------ archives fed by the mainland
+    def add_policies(
+        self,
+        flat: torch.Tensor,
+        episodes: TensorDict,
+        phi: torch.Tensor,
+        uids: torch.Tensor,
+        parent_uids: torch.Tensor | None = None,
+        *,
+        elite: bool,
+    ) -> None:
+        """Add mainland policies of this class (Algorithm 2 line 12): to A^N always, to A^E if ``elite``.
+
+        Args:
+            flat: (n, P) parameters. episodes: (n, T) one episode each. phi: (n,) team fitness of the team it
+            played in. uids, parent_uids: (n,) int64.
+        """
+        if flat.shape[0] == 0 or not self.behavior.fitted:
+            return
+        descriptors = self.behavior.encode(episodes)
+        archives = (self.elite, self.novelty) if elite else (self.novelty,)
+        for archive in archives:
+            archive.add(flat, episodes, descriptors, phi, uids, parent_uids)
+
+    # ------------------------------------------------------------------ checkpointing
+    def state_dict(self) -> dict:
+        return {
+            "learner": self.learner.state_dict(),
+            "behavior": self.behavior.state_dict(),
+            "elite": self.elite.state_dict(),
+            "novelty": self.novelty.state_dict(),
+            "env": self.es_env.get_rng_state(),
+            "generator": self.generator.get_state(),
+            "es_generator": self.es_generator.get_state(),
+            "frames": self.frames,
+            "iterations": self.iterations,
+            "ddpg_uid": self.ddpg_uid,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.learner.load_state_dict(state["learner"])
+        self.behavior.load_state_dict(state["behavior"])
+        self.elite.load_state_dict(state["elite"])
+        self.novelty.load_state_dict(state["novelty"])
+        self.es_env.set_rng_state(state["env"])
+        self.generator.set_state(state["generator"])
+        self.es_generator.set_state(state["es_generator"])
+        self.frames = state["frames"]
+        self.iterations = state["iterations"]
+        self.ddpg_uid = state["ddpg_uid"]
+
+
+__all__ = ["EliteContext", "Island", "IslandConfig", "IslandError"]
+

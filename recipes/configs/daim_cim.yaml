@@ -1,0 +1,19 @@
+# DA-IM on common interest mining. Defaults come from the Python dataclasses: daim_schema is DAIMConfig(),
+# the preset group (laptop | paper) is DAIMConfig.laptop() / DAIMConfig.paper(); this file only names the
+# problem and the run.
+defaults:
+  - daim_schema
+  - preset: laptop
+  - _self_
+
+name: daim_cim
+algorithm:
+  env:
+    name: common_interest_mining
+
+hydra:
+  run:
+    dir: ${run.out_dir}/${name}/hydra
+  output_subdir: null
+  job:
+    chdir: false

@@ -1,0 +1,33 @@
+"""DA-IM (Algorithm 2) on cooperative mining.
+
+    python recipes/daim_cm.py                                  # laptop preset: about 10 minutes on 2 cores
+    python recipes/daim_cm.py preset=paper                     # the paper's N = 1000 (hours on a laptop)
+    python recipes/daim_cm.py algorithm.env.coupling=6 algorithm.seed=3 run.logger=wandb
+    python recipes/daim_cm.py run.resume=runs/daim_cm         # continue a stopped run
+
+Writes ``runs/<name>/``: ``config.json``, ``checkpoint.pt``, the logger's files, ``fitness.png``, ``mu.png``,
+``eav.png``, ``behavior_space.png`` and ``best_team.gif``. Every field of ``DAIMConfig``
+(``daim_torchrl/algorithms/daim.py``) and ``RunConfig`` (``daim_torchrl/recipe.py``) can be overridden as
+``algorithm.<field>=...`` / ``run.<field>=...``; an unknown key stops the run before any work.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+from daim_torchrl.recipe import register_hydra_configs, run_recipe
+
+register_hydra_configs()
+
+
+@hydra.main(version_base="1.3", config_path=str(Path(__file__).parent / "configs"), config_name="daim_cm")
+def main(cfg: DictConfig) -> None:
+    run_dir = run_recipe("daim", OmegaConf.to_container(cfg, resolve=True))
+    print(f"run written to {run_dir}/")
+
+
+if __name__ == "__main__":
+    main()

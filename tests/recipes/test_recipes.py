@@ -1,0 +1,216 @@
+"""Recipes end to end at tiny budgets: smoke runs in subprocesses, exact resume, crash safety, bad config."""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from daim_torchrl.algorithms import CCEA, CCEAConfig, load_checkpoint, save_checkpoint
+from daim_torchrl.mainland import MainlandConfig
+from daim_torchrl.recipe import run_recipe
+
+ROOT = Path(__file__).resolve().parents[2]
+
+TINY_DAIM = [
+    "algorithm.mainland.population_size=6",
+    "algorithm.mainland.num_elites=2",
+    "algorithm.generations=1",
+    "algorithm.island.num_updates=2",
+    "algorithm.island.es_steps=1",
+    "algorithm.island.es.num_perturbations=2",
+    "algorithm.island.behavior.epochs=1",
+    "algorithm.island.product_episodes=1",
+    "algorithm.eav_states=16",
+]
+TINY_CCEA = ["algorithm.mainland.population_size=6", "algorithm.mainland.num_elites=2"]
+
+
+def tiny_daim_dict(**run) -> dict:
+    island = {"num_updates": 2, "es_steps": 1, "es": {"num_perturbations": 2}, "behavior": {"epochs": 1},
+              "product_episodes": 1}
+    algorithm = {"mainland": {"population_size": 6, "num_elites": 2}, "generations": 1, "island": island,
+                 "eav_states": 16, "replay": {"capacity": 2000, "episode_capacity": 64}}
+    return {"name": "resume", "algorithm": algorithm, "run": {"progress": False, **run}}
+
+
+def run_script(recipe: str, out: Path, *overrides: str, env_extra: dict | None = None, check=True):
+    env = {**os.environ, "WANDB_MODE": "offline", "MPLBACKEND": "Agg", **(env_extra or {})}
+    cmd = [sys.executable, str(ROOT / "recipes" / f"{recipe}.py"), f"run.out_dir={out}", "run.progress=false",
+           "run.threads=1", *overrides]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600, cwd=out)
+    if check:
+        assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
+    return proc
+
+
+def read_scalar(path: Path) -> list[tuple[float, float]]:
+    with path.open() as fh:
+        return [(float(a), float(b)) for a, b in csv.reader(fh)]
+
+
+@pytest.mark.parametrize(
+    "recipe,logger",
+    [("daim_cim", "csv"), ("daim_cm", "csv"), ("ccea_cim", "csv"), ("ccea_cm", "csv"),
+     ("daim_cim", "tensorboard"), ("daim_cim", "wandb"), ("daim_cim", "none")],
+)
+def test_recipe_smoke(tmp_path, recipe, logger):
+    tiny = TINY_DAIM if recipe.startswith("daim") else TINY_CCEA
+    run_script(recipe, tmp_path, *tiny, "run.max_iterations=2", f"run.logger={logger}", f"name={recipe}")
+    run_dir = tmp_path / recipe
+    for name in ("config.json", "checkpoint.pt", "fitness.png", "best_team.gif"):
+        assert (run_dir / name).is_file(), name
+    if recipe.startswith("daim"):
+        for name in ("mu.png", "eav.png", "behavior_space.png"):
+            assert (run_dir / name).is_file(), name
+    if logger == "csv":
+        scalars = run_dir / recipe / "scalars"
+        best = read_scalar(scalars / "mainland" / "best_phi.csv")
+        steps = [s for s, _ in best]
+        assert len(steps) >= 2 and all(b > a for a, b in itertools.pairwise(steps)), steps
+        assert all(0.0 <= v <= 1.0 for _, v in best)
+        expected = {"mainland/best_phi", "mainland/mean_phi", "iteration"}
+        if recipe.startswith("daim"):
+            expected |= {"alignment/mu/refiner", "alignment/entropy", "eval/eav/refiner", "time/mainland",
+                         "mainland/best_phi_so_far"}
+        found = {p.relative_to(scalars).with_suffix("").as_posix() for p in scalars.rglob("*.csv")}
+        assert expected <= found, expected - found
+    elif logger == "tensorboard":
+        assert list(run_dir.rglob("events.out.tfevents.*"))
+    elif logger == "wandb":
+        assert list(run_dir.rglob("offline-run-*"))
+
+
+def test_unknown_key_fails_before_any_work(tmp_path):
+    proc = run_script("daim_cim", tmp_path, "algorithm.bogus=1", check=False)
+    assert proc.returncode != 0
+    assert "bogus" in proc.stderr
+    assert not (tmp_path / "runs").exists() and not (tmp_path / "daim_cim" / "checkpoint.pt").exists()
+
+
+def test_out_of_range_value_names_the_key(tmp_path):
+    proc = run_script("ccea_cim", tmp_path, "algorithm.mainland.num_elites=500", check=False)
+    assert proc.returncode != 0
+    assert "num_elites" in proc.stderr
+    assert not (tmp_path / "ccea_cim" / "checkpoint.pt").exists()
+
+
+def test_resume_gives_the_metrics_of_the_uninterrupted_run(tmp_path):
+    torch.manual_seed(0)
+    full = run_recipe("daim", {**tiny_daim_dict(max_iterations=3, out_dir=str(tmp_path / "a"), plots=False)})
+    run_recipe("daim", {**tiny_daim_dict(max_iterations=1, out_dir=str(tmp_path / "b"), plots=False)})
+    resumed = run_recipe(
+        "daim", tiny_daim_dict(max_iterations=3, out_dir=str(tmp_path / "b"), plots=False, resume=str(tmp_path / "b" / "resume"))
+    )
+    hist_a = torch.load(full / "checkpoint.pt", weights_only=False)["extra"]["history"]
+    hist_b = torch.load(resumed / "checkpoint.pt", weights_only=False)["extra"]["history"]
+
+    def strip(history):
+        return [{k: v for k, v in h.items() if not k.startswith("time/")} for h in history]
+
+    assert len(hist_a) == len(hist_b) > 3
+    assert strip(hist_a) == strip(hist_b)
+    # the CSV of the resumed run continues the same files, with rising steps
+    steps = [s for s, _ in read_scalar(resumed / "resume" / "scalars" / "mainland" / "best_phi.csv")]
+    assert all(b > a for a, b in itertools.pairwise(steps))
+
+
+def test_resume_with_a_different_config_is_refused(tmp_path):
+    run_recipe("daim", tiny_daim_dict(max_iterations=1, out_dir=str(tmp_path), plots=False))
+    changed = tiny_daim_dict(max_iterations=2, out_dir=str(tmp_path), plots=False, resume=str(tmp_path / "resume"))
+    changed["algorithm"]["generations"] = 2
+    with pytest.raises(ValueError, match=r"algorithm\.generations"):
+        run_recipe("daim", changed)
+
+
+def _small_ccea() -> CCEA:
+    return CCEA(CCEAConfig(mainland=MainlandConfig(population_size=4, num_elites=1)))
+
+
+def test_corrupt_checkpoint_is_a_clear_error(tmp_path):
+    path = tmp_path / "checkpoint.pt"
+    path.write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="corrupt"):
+        load_checkpoint(path, _small_ccea())
+    save_checkpoint(path, _small_ccea())
+
+    class Other(CCEA):
+        kind = "other"
+
+    with pytest.raises(ValueError, match="algorithm 'ccea', not 'other'"):
+        load_checkpoint(path, Other(CCEAConfig(mainland=MainlandConfig(population_size=4, num_elites=1))))
+    before = path.read_bytes()
+    with pytest.raises(ValueError):
+        load_checkpoint(path, Other(CCEAConfig(mainland=MainlandConfig(population_size=4, num_elites=1))))
+    assert path.read_bytes() == before  # a refused load leaves the checkpoint intact
+
+
+KILL_SCRIPT = """
+import sys, time, torch
+from pathlib import Path
+from daim_torchrl.algorithms import CCEA, CCEAConfig, save_checkpoint
+from daim_torchrl.mainland import MainlandConfig
+algo = CCEA(CCEAConfig(mainland=MainlandConfig(population_size=4, num_elites=1)))
+path = Path(sys.argv[1])
+save_checkpoint(path, algo)                      # checkpoint 1: iteration 0
+algo.step()
+real_save = torch.save
+def slow_save(obj, fh, *a, **k):
+    fh.write(b"partial bytes of checkpoint 2")
+    fh.flush()
+    Path(sys.argv[2]).write_text("writing")     # tell the parent we are mid-write
+    time.sleep(60)
+torch.save = slow_save
+save_checkpoint(path, algo)
+"""
+
+
+def test_sigkill_during_checkpoint_write_keeps_the_previous_one(tmp_path):
+    path, marker = tmp_path / "checkpoint.pt", tmp_path / "marker"
+    proc = subprocess.Popen([sys.executable, "-c", KILL_SCRIPT, str(path), str(marker)])
+    try:
+        deadline = time.time() + 120
+        while not marker.exists():
+            assert proc.poll() is None and time.time() < deadline, "writer did not reach the checkpoint write"
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    algo = _small_ccea()
+    load_checkpoint(path, algo)
+    assert algo.iteration == 0 and algo.frames == 0
+
+
+def test_ctrl_c_leaves_a_valid_checkpoint_and_flushed_csv(tmp_path):
+    cmd = [sys.executable, str(ROOT / "recipes" / "ccea_cim.py"), f"run.out_dir={tmp_path}", "run.progress=false",
+           "run.threads=1", *TINY_CCEA, "run.max_iterations=100000", "run.checkpoint_every=1", "name=stop"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "MPLBACKEND": "Agg"})
+    ckpt = tmp_path / "stop" / "checkpoint.pt"
+    try:
+        deadline = time.time() + 180
+        while not ckpt.exists():
+            assert proc.poll() is None and time.time() < deadline, proc.stderr.read() if proc.poll() is not None else "timeout"
+            time.sleep(0.2)
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGINT)
+        _, _err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode != 0
+    algo = CCEA(CCEAConfig(mainland=MainlandConfig(population_size=6, num_elites=2)))
+    load_checkpoint(ckpt, algo)
+    assert algo.iteration >= 1
+    rows = read_scalar(tmp_path / "stop" / "stop" / "scalars" / "mainland" / "best_phi.csv")
+    assert len(rows) >= algo.iteration
