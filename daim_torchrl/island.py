@@ -17,6 +17,7 @@ The ES rollouts are the only environment use of an island; they go through
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -154,12 +155,14 @@ class Island:
         teams = self._teams_with_class(context.teams)
         metrics: dict[str, float] = {}
         frames_before = self.frames
+        clock = time.perf_counter()
         # Line 2: update_projection.
         if len(self.episode_store[self.cls]) > 0:
             fit = self.behavior.fit(self.episode_store.episodes(self.cls))
             metrics["behavior_loss"] = float(fit["loss"])
             self.elite.update_projection(self.behavior)
             self.novelty.update_projection(self.behavior)
+        metrics["time_projection"], clock = time.perf_counter() - clock, time.perf_counter()
         # Line 3: theta^n ~ Categorical(Phi / sum Phi) over A^E; the DDPG actor if A^E is still empty.
         if len(self.elite) > 0:
             index, theta = self.elite.sample(1, generator=self.generator)
@@ -171,6 +174,7 @@ class Island:
         if cfg.num_es_steps and self.behavior.fitted:
             theta, es_metrics = self.diversity_search(theta, EliteContext(teams, context.pools))
             metrics.update(es_metrics)
+        metrics["time_es"], clock = time.perf_counter() - clock, time.perf_counter()
         # Line 6: N DDPG minibatches from R_i (a documented no-op while R_i is empty).
         if cfg.num_updates and len(self.replay) > 0:
             try:
@@ -178,6 +182,7 @@ class Island:
             except (FloatingPointError, RuntimeError) as err:
                 raise IslandError(f"island {self.cls}, iteration {self.iterations}: DDPG failed: {err}") from err
             metrics.update({"ddpg_loss_actor": stats["loss_actor"], "ddpg_loss_value": stats["loss_value"]})
+        metrics["time_ddpg"], clock = time.perf_counter() - clock, time.perf_counter()
         # Line 7: add theta^pg and theta^n to both archives.
         products = torch.stack([self.learner.actor_flat(), theta])
         if not bool(torch.isfinite(products).all()):
@@ -192,6 +197,7 @@ class Island:
             for archive in (self.elite, self.novelty):
                 archive.add(products, episodes, descriptors, phi, uids, parents)
             metrics["product_phi_pg"], metrics["product_phi_es"] = float(phi[0]), float(phi[1])
+        metrics["time_archive"] = time.perf_counter() - clock
         metrics["elite_size"] = float(len(self.elite))
         metrics["novelty_size"] = float(len(self.novelty))
         metrics["frames"] = float(self.frames - frames_before)
@@ -218,11 +224,11 @@ class Island:
         local_pools, ids = [], chosen.policy_ids.clone()
         for c, pool in enumerate(pools):
             mask = chosen.classes == c
-            used = torch.unique(chosen.policy_ids[mask]) if bool(mask.any()) else torch.zeros(1, dtype=torch.long)
+            used = torch.unique(chosen.policy_ids[mask])  # may be empty: the class is absent from these teams
             local = pool.subset(used.to(pool.device))
             remap = torch.full((len(pool),), -1, dtype=torch.long, device=self.device)
             remap[used.to(self.device)] = torch.arange(used.numel(), device=self.device)
-            ids = torch.where(mask, remap[torch.where(mask, ids, 0)], ids)
+            ids[mask] = remap[ids[mask]]  # masked: the pool may be empty
             local_pools.append(local)
         candidates = local_pools[self.cls]
         first = len(candidates)

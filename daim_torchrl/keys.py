@@ -56,6 +56,8 @@ NEXT_DONE = (NEXT, DONE)
 NEXT_TERMINATED = (NEXT, TERMINATED)
 VALID = "valid"
 POLICY_UID = (AGENTS, "policy_uid")
+#: Q(s, a) written by the DDPG critic, (N, 1).
+STATE_ACTION_VALUE = (AGENTS, "state_action_value")
 
 # Per team results of ``rollout.evaluate_teams``.
 PHI = "phi"

@@ -385,10 +385,11 @@ class Mainland:
                 flat_new, uid_new = new[c]
                 fresh.add(flat_new)
                 class_uids = torch.cat([class_uids, uid_new.to(self.device)])
+            ids = ids.clone()
             sel = in_class & (ids >= 0)
-            ids = torch.where(sel, remap[torch.where(sel, ids, 0)], ids)
+            ids[sel] = remap[ids[sel]]  # masked: a class may have no entries (remap of size 0)
             sel_new = in_class & (ids < 0)
-            ids = torch.where(sel_new, keep.numel() + (-1 - ids), ids)
+            ids[sel_new] = keep.numel() + (-1 - ids[sel_new])
             pools.append(fresh)
             uids.append(class_uids)
         self.pools = pools

@@ -8,6 +8,7 @@ writes goes to ``<run.out_dir>/<name>/``: ``config.yaml``, ``checkpoint.pt``, th
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -117,6 +118,7 @@ def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
     """
     name, algo_cfg, run_cfg = parse(algorithm, data)
     torch.set_num_threads(run_cfg.threads)
+    logging.getLogger("torchrl").setLevel(logging.WARNING)  # TorchRL logs every storage allocation at INFO
     run_dir = Path(run_cfg.out_dir) / name
     algo_cls, _ = ALGORITHMS[algorithm]
     saved = {"name": name, "algorithm": to_dict(algo_cfg)}

@@ -122,3 +122,15 @@ def test_state_dict_round_trip():
     assert torch.equal(other.elite.flat, island.elite.flat)
     assert torch.equal(other.learner.actor_flat(), island.learner.actor_flat())
     assert other.frames == island.frames
+
+
+def test_candidate_teams_tolerate_a_class_missing_from_every_team():
+    m, island = setup()
+    teams = m.elites
+    classes = teams.classes.clone()
+    classes[classes == 2] = 1  # no refiner in any elite team; pool 2 may even be empty
+    ids = teams.policy_ids.clone()
+    ids[teams.classes == 2] = 0
+    empty_refiners = [m.pools[0], m.pools[1], m.pools[2].subset(torch.empty(0, dtype=torch.long))]
+    out = island.step(EliteContext(TeamBatch(classes, ids), empty_refiners))
+    assert len(island.elite) == 2 and out["frames"] > 0

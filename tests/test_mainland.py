@@ -271,3 +271,17 @@ def test_tie_break_of_wrong_shape_raises():
     m.ask()
     with pytest.raises(ValueError, match="tie_break"):
         m.tell(torch.zeros(6), tie_break=torch.zeros(5))
+
+
+def test_a_class_can_vanish_from_the_population_without_breaking_compaction():
+    """Crossover of teams with different compositions can drop a class; its pool then empties."""
+    pools = [PolicyPool(TINY, 4) for _ in range(3)]
+    for p in pools:
+        p.init_random(4)
+    classes = torch.tensor([[0, 0, 1], [0, 1, 1], [0, 0, 0], [0, 0, 1]])
+    m = Mainland(MainlandConfig(population_size=4, num_elites=1), pools, TeamBatch(classes, torch.zeros(4, 3, dtype=torch.long)))
+    for _ in range(3):
+        m.ask()
+        m.tell(torch.tensor([1.0, 0.0, 0.0, 0.0]))
+    assert len(m.pools[2]) == 0  # class 2 never appears
+    m.population.validate([len(p) for p in m.pools])

@@ -100,6 +100,8 @@ class MiningEnv(EnvBase):
         self._quadrant_order = (
             torch.arange(config.obs_dim, device=self.device).view(-1, 4)[:, [0, 1, 3, 2]].reshape(-1)
         )
+        self._senses_flat = self.rules.senses.reshape(NUM_CLASSES, -1)  # (3, kinds * (stages + 1))
+        self._rewarded_flat = self.rules.rewarded.reshape(NUM_CLASSES, -1)
         self._default_classes = torch.tensor(config.default_classes, dtype=torch.long, device=self.device)
         self._make_specs()
         self._generator = torch.Generator(device=self.device)
@@ -390,11 +392,14 @@ class MiningEnv(EnvBase):
             geometry = self._geometry(pos, st["ore_position"])
         dx, dy, dist = geometry
 
-        kind_b = kind.unsqueeze(1).expand(B, S, -1)  # (B, S, K)
-        stage_b = stage.unsqueeze(1).expand(B, S, -1)
-        cls_b = cls.unsqueeze(-1).expand_as(kind_b)
+        K = kind.shape[1]
+        # Per-class tables looked up once per ore (3, B, K), then picked per agent by its class (B, S, K).
+        code = kind * (self.config.num_stages + 1) + stage  # (B, K)
+        cls_index = cls.unsqueeze(-1).expand(B, S, K)
+        sensed_ore = self._senses_flat[:, code].transpose(0, 1).gather(1, cls_index)
+        target = self._rewarded_flat[:, code].transpose(0, 1).gather(1, cls_index)
         # Equation 2 counts every other agent; equation 3 the ores at the stage the observer's class acts on.
-        sensed = torch.cat([self._not_self.expand(B, S, S), self.rules.senses[cls_b, kind_b, stage_b]], 2)
+        sensed = torch.cat([self._not_self.expand(B, S, S), sensed_ore], 2)
         seen = sensed & (dist <= radius.unsqueeze(-1))
         numerator = torch.cat([torch.ones_like(st["ore_value"][:, :1]).expand(B, S), st["ore_value"]], 1)
         weight = torch.where(seen, numerator.unsqueeze(1) / dist.clamp(min=1.0), 0.0)
@@ -407,7 +412,6 @@ class MiningEnv(EnvBase):
 
         # Dense reward r_d: closest ore the class can advance alone, whatever the observation radius.
         ore_dist = dist[..., S:]
-        target = self.rules.rewarded[cls_b, kind_b, stage_b]
         closest = torch.where(target, ore_dist, torch.inf).amin(-1, keepdim=True)
         dense = torch.where(torch.isfinite(closest), 1.0 / closest.clamp(min=1.0), 0.0)
         refined = stage == self.config.num_stages

@@ -35,20 +35,14 @@ from torchrl.modules import ValueOperator
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
 from daim_torchrl import keys
+from daim_torchrl.buffers import TRANSITION_KEYS
 from daim_torchrl.policies import ActorConfig, flat_to_module, make_actor, module_to_flat
 
-#: Key the critic writes: Q(s, a) per row, (N, 1). Local to the learner (only the loss reads it).
-STATE_ACTION_VALUE = (keys.AGENTS, "state_action_value")
+#: Key the critic writes: Q(s, a) per row, (N, 1).
+STATE_ACTION_VALUE = keys.STATE_ACTION_VALUE
 
-#: Keys a sampled replay batch must hold.
-REQUIRED_KEYS = (
-    keys.OBSERVATION,
-    keys.ACTION,
-    keys.NEXT_OBSERVATION,
-    keys.NEXT_AGENT_REWARD,
-    keys.NEXT_DONE,
-    keys.NEXT_TERMINATED,
-)
+#: Keys a sampled replay batch must hold: the replay row layout of ``daim_torchrl.buffers``.
+REQUIRED_KEYS = TRANSITION_KEYS
 
 LossFunction = Literal["l2", "l1", "smooth_l1"]
 

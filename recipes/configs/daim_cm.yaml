@@ -7,6 +7,8 @@ defaults:
   - _self_
 
 name: daim_cm
+run:
+  max_frames: 3000000  # the paper's budget (Figures 3 and 4 reach ~0.8 within 3M frames)
 algorithm:
   env:
     name: cooperative_mining
