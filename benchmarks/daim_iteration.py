@@ -41,9 +41,9 @@ def main(argv: list[str] | None = None) -> None:
         wall += elapsed
         totals["mainland"] += m["time/mainland"]
         for n in names:
-            totals["ES"] += m.get(f"island/{n}/time_es", 0.0)
-            totals["DDPG"] += m.get(f"island/{n}/time_ddpg", 0.0)
-            totals["autoencoder"] += m.get(f"island/{n}/time_projection", 0.0)
+            totals["ES"] += m.get(f"time/island/{n}/es", 0.0)
+            totals["DDPG"] += m.get(f"time/island/{n}/ddpg", 0.0)
+            totals["autoencoder"] += m.get(f"time/island/{n}/projection", 0.0)
         totals["archives + alignment + EAV"] = wall - sum(v for k, v in totals.items() if k != "archives + alignment + EAV")
     frames = algo.frames - frames0
     print(f"# DA-IM {args.preset} preset on {cfg.env.name} c={cfg.env.coupling}: population "

@@ -168,8 +168,13 @@ class DAIM(Algorithm):
             out = island.step(context)
             self.frames += island.frames - frames_before
             self._record_products(island)
-            timings[f"time/island/{names[island.cls]}"] = time.perf_counter() - t1
-            metrics.update({f"island/{names[island.cls]}/{k}": v for k, v in out.items()})
+            name = names[island.cls]
+            timings[f"time/island/{name}/total"] = time.perf_counter() - t1
+            for k, v in out.items():
+                if k.startswith("time_"):  # wall-clock: grouped under time/ (not reproducible across runs)
+                    timings[f"time/island/{name}/{k[len('time_'):]}"] = v
+                else:
+                    metrics[f"island/{name}/{k}"] = v
         self._archive_mainland(last, last_pools)  # line 12
         elite_rows = torch.argsort(last[keys.PHI], descending=True, stable=True)[: cfg.mainland.num_elites]
         update = self.composition.update(last[keys.CLASS_FITNESS][elite_rows])  # line 13
