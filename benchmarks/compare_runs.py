@@ -4,7 +4,7 @@
     python benchmarks/compare_runs.py runs/daim_cim --metric mainland/mean_phi --title "CIM c=3"
 
 Each run directory is what a recipe writes (``<out_dir>/<name>/``); the TorchRL CSV logger keeps one
-``scalars/<metric>.csv`` of ``frames,value`` rows per metric. Also prints a table of the metric's running
+``<name>/scalars/<metric>.csv`` of ``frames,value`` rows per metric. Also prints a table of the metric's running
 maximum at a few frame counts.
 """
 
@@ -16,8 +16,10 @@ from pathlib import Path
 
 
 def read(run: Path, metric: str) -> list[tuple[float, float]]:
-    path = run / run.name / "scalars" / f"{metric}.csv"
-    with path.open() as fh:
+    found = sorted(run.glob(f"*/scalars/{metric}.csv"))
+    if not found:
+        raise FileNotFoundError(f"no {metric}.csv under {run}/*/scalars/ (is {run} a run directory?)")
+    with found[0].open() as fh:
         return [(float(a), float(b)) for a, b in csv.reader(fh)]
 
 
