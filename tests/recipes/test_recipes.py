@@ -214,3 +214,12 @@ def test_ctrl_c_leaves_a_valid_checkpoint_and_flushed_csv(tmp_path):
     assert algo.iteration >= 1
     rows = read_scalar(tmp_path / "stop" / "stop" / "scalars" / "mainland" / "best_phi.csv")
     assert len(rows) >= algo.iteration
+
+
+def test_presets_compose(tmp_path):
+    """`preset=paper` swaps the laptop defaults for the paper's (hydra's --cfg job prints without running)."""
+    out = {}
+    for preset in ("laptop", "paper"):
+        proc = run_script("daim_cim", tmp_path, f"preset={preset}", "--cfg", "job")
+        out[preset] = proc.stdout
+    assert "generations: 1000" in out["paper"] and "generations: 10\n" in out["laptop"]
