@@ -137,6 +137,8 @@ class Island:
         self.frames = 0
         self.iterations = 0
         self.ddpg_uid = int(new_uids(1)[0])  # the DDPG actor is one lineage; each archived copy gets a new uid
+        #: (uids (2,), parent uids (2,)) of the theta^pg and theta^n archived by the last step, or None.
+        self.last_products: tuple[torch.Tensor, torch.Tensor] | None = None
         self._workspace: dict = {}
 
     # ------------------------------------------------------------------ Algorithm 4
@@ -155,6 +157,7 @@ class Island:
         teams = self._teams_with_class(context.teams)
         metrics: dict[str, float] = {}
         frames_before = self.frames
+        self.last_products = None
         clock = time.perf_counter()
         # Line 2: update_projection.
         if len(self.episode_store[self.cls]) > 0:
@@ -196,6 +199,7 @@ class Island:
             parents = torch.tensor([self.ddpg_uid, parent_uid], device=self.device)
             for archive in (self.elite, self.novelty):
                 archive.add(products, episodes, descriptors, phi, uids, parents)
+            self.last_products = (uids, parents)
             metrics["product_phi_pg"], metrics["product_phi_es"] = float(phi[0]), float(phi[1])
         metrics["time_archive"] = time.perf_counter() - clock
         metrics["elite_size"] = float(len(self.elite))

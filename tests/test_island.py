@@ -134,3 +134,11 @@ def test_candidate_teams_tolerate_a_class_missing_from_every_team():
     empty_refiners = [m.pools[0], m.pools[1], m.pools[2].subset(torch.empty(0, dtype=torch.long))]
     out = island.step(EliteContext(TeamBatch(classes, ids), empty_refiners))
     assert len(island.elite) == 2 and out["frames"] > 0
+
+
+def test_products_are_reported_for_the_lineage():
+    m, island = setup()
+    island.step(EliteContext(m.elites, m.pools))
+    uids, parents = island.last_products
+    assert uids.numel() == 2 and int(parents[0]) == island.ddpg_uid
+    assert torch.equal(island.elite.uids[island.elite.slots_of(uids) >= 0].sort().values, uids.sort().values)

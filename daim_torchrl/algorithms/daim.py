@@ -238,14 +238,10 @@ class DAIM(Algorithm):
                 )
 
     def _record_products(self, island: Island) -> None:
-        n = 2  # theta^pg and theta^n are the newest two entries of the elite archive when they were stored
-        uids = island.elite.uids
-        if len(island.elite) >= n:
-            new = uids[-n:]
-            parents = island.elite.parent_uids[-n:]
-            known = torch.isin(new, self.mainland.lineage["uid"])
-            if not bool(known.all()):
-                self.mainland.record_lineage(new[~known], parents[~known], island.cls)
+        """Island products join the mainland's lineage (Figure 5's phylogeny spans both)."""
+        if island.last_products is not None:
+            uids, parents = island.last_products
+            self.mainland.record_lineage(uids, parents, island.cls)
 
     def _replace_non_elites(self) -> None:
         """Lines 14-15: T' ~ Categorical^S_{A^E}(mu), drawn from the elite archives; T <- T[0:e] u T'."""
