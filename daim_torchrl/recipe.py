@@ -7,6 +7,7 @@ writes goes to ``<run.out_dir>/<name>/``: ``config.yaml``, ``checkpoint.pt``, th
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 from dataclasses import dataclass
@@ -45,6 +46,9 @@ class RunConfig:
     """Runs go to ``<out_dir>/<name>/``."""
     checkpoint_every: int = 10
     """Iterations between checkpoints (0: only at the end)."""
+    checkpoint_buffers: bool = True
+    """Save the replay buffers and the episode store in checkpoints (DA-IM). Needed for a resume that repeats the
+    uninterrupted run exactly; False makes checkpoints much smaller and a resumed run refills them."""
     resume: str | None = None
     """A run directory (or checkpoint file) to continue from; the config must match the saved one."""
     threads: int = 2
@@ -68,9 +72,14 @@ class RunConfig:
 
 
 def recipe_schema(algorithm: str) -> dict[str, Any]:
-    """The full default config of a recipe for ``algorithm`` as a plain dict (hydra's schema)."""
+    """The full default config of a recipe for ``algorithm`` as one flat dict (hydra's schema).
+
+    The algorithm's fields (``env``, ``mainland``, ``seed``, ...) and the run's fields (``max_frames``,
+    ``logger``, ``resume``, ...) share the top level (their names never collide), so overrides read
+    ``env.coupling=6 logger=wandb seed=3``.
+    """
     _, config_cls = ALGORITHMS[algorithm]
-    return {"name": algorithm, "algorithm": to_dict(config_cls()), "run": to_dict(RunConfig())}
+    return {"name": algorithm, **to_dict(config_cls()), **to_dict(RunConfig())}
 
 
 #: Recipe scripts in ``recipes/``: name -> (algorithm, problem).
@@ -92,22 +101,28 @@ def register_hydra_configs() -> None:
     for algorithm in ALGORITHMS:
         store.store(name=f"{algorithm}_schema", node=recipe_schema(algorithm))
     for preset, make in PRESETS.items():
-        store.store(group="preset", name=preset, node={"algorithm": to_dict(make())}, package="_global_")
+        store.store(group="preset", name=preset, node=to_dict(make()), package="_global_")
 
 
 def parse(algorithm: str, data: dict[str, Any]):
-    """Validate a recipe config dict. Raises ValueError naming the first bad key, before any work."""
+    """Validate a flat recipe config dict. Raises ValueError naming the first bad key, before any work.
+
+    Returns:
+        (name, algorithm config, RunConfig).
+    """
     if algorithm not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {algorithm!r}; registered: {sorted(ALGORITHMS)}")
-    data = dict(data)
-    unknown = sorted(set(data) - {"name", "algorithm", "run"})
-    if unknown:
-        raise ValueError(f"unknown config key(s) {unknown}; allowed: ['algorithm', 'name', 'run']")
     _, config_cls = ALGORITHMS[algorithm]
+    algo_fields = {f.name for f in dataclasses.fields(config_cls)}
+    run_fields = {f.name for f in dataclasses.fields(RunConfig)}
+    data = dict(data)
+    unknown = sorted(set(data) - algo_fields - run_fields - {"name"})
+    if unknown:
+        raise ValueError(f"unknown config key(s) {unknown}; allowed: {sorted(algo_fields | run_fields | {'name'})}")
     name = str(data.get("name", algorithm))
-    return name, from_dict(config_cls, data.get("algorithm"), path="algorithm."), from_dict(
-        RunConfig, data.get("run"), path="run."
-    )
+    algo = from_dict(config_cls, {k: v for k, v in data.items() if k in algo_fields})
+    run_cfg = from_dict(RunConfig, {k: v for k, v in data.items() if k in run_fields})
+    return name, algo, run_cfg
 
 
 def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
@@ -130,7 +145,7 @@ def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
         if config_file.is_file():
             before = json.loads(config_file.read_text())
             if before.get("algorithm") != saved["algorithm"]:
-                diff = _diff(before.get("algorithm", {}), saved["algorithm"], "algorithm.")
+                diff = _diff(before.get("algorithm", {}), saved["algorithm"], "")
                 raise ValueError(f"resume: config differs from the saved run at {diff}")
         extra = load_checkpoint(resume, algo)
         logger_state, history = extra.get("logger"), list(extra.get("history", []))
@@ -143,9 +158,11 @@ def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
         history.append(dict(metrics))
         log_metrics(logger, {k: v for k, v in metrics.items() if k != "frames"}, a.frames)
 
-    algo.hooks.append(record)
-    if hasattr(algo, "generation_hooks"):
-        algo.generation_hooks.append(record)
+    algo.on_iteration(record)
+    if hasattr(algo, "on_generation"):
+        algo.on_generation(record)
+    if hasattr(algo, "checkpoint_buffers"):
+        algo.checkpoint_buffers = run_cfg.checkpoint_buffers
 
     def checkpoint() -> None:
         extra = {"history": history}
@@ -163,7 +180,7 @@ def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
             checkpoint_every=run_cfg.checkpoint_every,
         )
     except KeyboardInterrupt:
-        print(f"interrupted: the last checkpoint in {run_dir} is complete; resume with run.resume={run_dir}")
+        print(f"interrupted: the last checkpoint in {run_dir} is complete; resume with resume={run_dir}")
         raise
     if run_cfg.plots:
         write_plots(algo, name, history, run_dir, logger)

@@ -1,11 +1,11 @@
 """CCEA (the mainland alone, Algorithm 3) on common interest mining, logging best and mean phi against frames.
 
     python recipes/ccea_cim.py                                   # defaults: c=3, 1M frames, CSV logger
-    python recipes/ccea_cim.py algorithm.env.coupling=6 algorithm.seed=3 run.max_frames=200000
-    python recipes/ccea_cim.py run.resume=runs/ccea_cim          # continue a stopped run
+    python recipes/ccea_cim.py env.coupling=6 seed=3 max_frames=200000
+    python recipes/ccea_cim.py resume=runs/ccea_cim          # continue a stopped run
 
 Every field of ``CCEAConfig`` (``daim_torchrl/algorithms/ccea.py``) and ``RunConfig``
-(``daim_torchrl/recipe.py``) can be overridden as ``algorithm.<field>=...`` and ``run.<field>=...``; an
+(``daim_torchrl/recipe.py``) can be overridden as ``<field>=...`` (nested: ``env.coupling=6``); an
 unknown key stops the run before any work.
 """
 

@@ -1,11 +1,11 @@
 """CCEA (the mainland alone, Algorithm 3) on cooperative mining, logging best and mean phi against frames.
 
     python recipes/ccea_cm.py                                   # defaults: c=3, 1M frames, CSV logger
-    python recipes/ccea_cm.py algorithm.env.coupling=6 algorithm.seed=3 run.max_frames=200000
-    python recipes/ccea_cm.py run.resume=runs/ccea_cm          # continue a stopped run
+    python recipes/ccea_cm.py env.coupling=6 seed=3 max_frames=200000
+    python recipes/ccea_cm.py resume=runs/ccea_cm          # continue a stopped run
 
 Every field of ``CCEAConfig`` (``daim_torchrl/algorithms/ccea.py``) and ``RunConfig``
-(``daim_torchrl/recipe.py``) can be overridden as ``algorithm.<field>=...`` and ``run.<field>=...``; an
+(``daim_torchrl/recipe.py``) can be overridden as ``<field>=...`` (nested: ``env.coupling=6``); an
 unknown key stops the run before any work.
 """
 

@@ -2,13 +2,13 @@
 
     python recipes/daim_cim.py                                  # laptop preset: about 10 minutes on 2 cores
     python recipes/daim_cim.py preset=paper                     # the paper's N = 1000 (hours on a laptop)
-    python recipes/daim_cim.py algorithm.env.coupling=6 algorithm.seed=3 run.logger=wandb
-    python recipes/daim_cim.py run.resume=runs/daim_cim         # continue a stopped run
+    python recipes/daim_cim.py env.coupling=6 seed=3 logger=wandb
+    python recipes/daim_cim.py resume=runs/daim_cim         # continue a stopped run
 
 Writes ``runs/<name>/``: ``config.json``, ``checkpoint.pt``, the logger's files, ``fitness.png``, ``mu.png``,
 ``eav.png``, ``behavior_space.png`` and ``best_team.gif``. Every field of ``DAIMConfig``
 (``daim_torchrl/algorithms/daim.py``) and ``RunConfig`` (``daim_torchrl/recipe.py``) can be overridden as
-``algorithm.<field>=...`` / ``run.<field>=...``; an unknown key stops the run before any work.
+``<field>=...`` (nested: ``env.coupling=6``, ``mainland.num_elites=20``); an unknown key stops the run before any work.
 """
 
 from __future__ import annotations

@@ -38,6 +38,11 @@ class Algorithm(ABC):
         self.iteration = 0
         self.hooks: list[Callable[[Algorithm, dict], None]] = []
 
+    def on_iteration(self, hook: Callable[[Algorithm, dict], None]) -> Callable[[Algorithm, dict], None]:
+        """Register ``hook(algorithm, metrics)``, called after every :meth:`step` (usable as a decorator)."""
+        self.hooks.append(hook)
+        return hook
+
     @abstractmethod
     def _step(self) -> dict[str, float]:
         """One iteration; must add the frames it used to ``self.frames``."""

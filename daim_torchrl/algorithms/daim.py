@@ -148,6 +148,13 @@ class DAIM(Algorithm):
         self.generation_hooks: list[Callable[[DAIM, dict], None]] = []
         self._workspace: dict = {}
         self.best_phi = 0.0
+        #: Include R_i and the episode store in ``state_dict`` (needed for an exact resume; the largest part).
+        self.checkpoint_buffers = True
+
+    def on_generation(self, hook: Callable[[DAIM, dict], None]) -> Callable[[DAIM, dict], None]:
+        """Register ``hook(daim, metrics)``, called after every mainland generation (for learning curves)."""
+        self.generation_hooks.append(hook)
+        return hook
 
     # ------------------------------------------------------------------ Algorithm 2
     def _step(self) -> dict[str, float]:
@@ -274,8 +281,8 @@ class DAIM(Algorithm):
             "mainland": self.mainland.state_dict(),
             "islands": [i.state_dict() for i in self.islands],
             "composition": self.composition.state_dict(),
-            "buffers": self.buffers.state_dict(),
-            "episodes": self.episodes.state_dict(),
+            "buffers": self.buffers.state_dict() if self.checkpoint_buffers else None,
+            "episodes": self.episodes.state_dict() if self.checkpoint_buffers else None,
             "env": self.env.get_rng_state(),
             "metrics_generator": self.metrics_generator.get_state(),
             "best_phi": self.best_phi,
@@ -287,8 +294,9 @@ class DAIM(Algorithm):
             island.load_state_dict(s)
             island.new_uids = self.mainland.new_uids
         self.composition.load_state_dict(state["composition"])
-        self.buffers.load_state_dict(state["buffers"])
-        self.episodes.load_state_dict(state["episodes"])
+        if state["buffers"] is not None:  # saved without buffers: they refill from the next generations
+            self.buffers.load_state_dict(state["buffers"])
+            self.episodes.load_state_dict(state["episodes"])
         self.env.set_rng_state(state["env"])
         self.metrics_generator.set_state(state["metrics_generator"])
         self.best_phi = state["best_phi"]

@@ -5,13 +5,12 @@ defaults:
   - _self_
 
 name: ccea_cim
-algorithm:
-  env:
-    name: common_interest_mining
+env:
+  name: common_interest_mining
 
 hydra:
   run:
-    dir: ${run.out_dir}/${name}/hydra
+    dir: ${out_dir}/${name}/hydra
   output_subdir: null
   job:
     chdir: false

@@ -5,13 +5,12 @@ defaults:
   - _self_
 
 name: ccea_cm
-algorithm:
-  env:
-    name: cooperative_mining
+env:
+  name: cooperative_mining
 
 hydra:
   run:
-    dir: ${run.out_dir}/${name}/hydra
+    dir: ${out_dir}/${name}/hydra
   output_subdir: null
   job:
     chdir: false

@@ -7,15 +7,13 @@ defaults:
   - _self_
 
 name: daim_cm
-run:
-  max_frames: 3000000  # the paper's budget (Figures 3 and 4 reach ~0.8 within 3M frames)
-algorithm:
-  env:
-    name: cooperative_mining
+max_frames: 3000000  # the paper's budget (Figures 3 and 4 reach ~0.8 within 3M frames)
+env:
+  name: cooperative_mining
 
 hydra:
   run:
-    dir: ${run.out_dir}/${name}/hydra
+    dir: ${out_dir}/${name}/hydra
   output_subdir: null
   job:
     chdir: false

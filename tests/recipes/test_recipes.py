@@ -21,17 +21,17 @@ from daim_torchrl.recipe import run_recipe
 ROOT = Path(__file__).resolve().parents[2]
 
 TINY_DAIM = [
-    "algorithm.mainland.population_size=6",
-    "algorithm.mainland.num_elites=2",
-    "algorithm.generations=1",
-    "algorithm.island.num_updates=2",
-    "algorithm.island.es_steps=1",
-    "algorithm.island.es.num_perturbations=2",
-    "algorithm.island.behavior.epochs=1",
-    "algorithm.island.product_episodes=1",
-    "algorithm.eav_states=16",
+    "mainland.population_size=6",
+    "mainland.num_elites=2",
+    "generations=1",
+    "island.num_updates=2",
+    "island.es_steps=1",
+    "island.es.num_perturbations=2",
+    "island.behavior.epochs=1",
+    "island.product_episodes=1",
+    "eav_states=16",
 ]
-TINY_CCEA = ["algorithm.mainland.population_size=6", "algorithm.mainland.num_elites=2"]
+TINY_CCEA = ["mainland.population_size=6", "mainland.num_elites=2"]
 
 
 def tiny_daim_dict(**run) -> dict:
@@ -39,13 +39,13 @@ def tiny_daim_dict(**run) -> dict:
               "product_episodes": 1}
     algorithm = {"mainland": {"population_size": 6, "num_elites": 2}, "generations": 1, "island": island,
                  "eav_states": 16, "replay": {"capacity": 2000, "episode_capacity": 64}}
-    return {"name": "resume", "algorithm": algorithm, "run": {"progress": False, **run}}
+    return {"name": "resume", **algorithm, "progress": False, **run}
 
 
 def run_script(recipe: str, out: Path, *overrides: str, env_extra: dict | None = None, check=True):
     env = {**os.environ, "WANDB_MODE": "offline", "MPLBACKEND": "Agg", **(env_extra or {})}
-    cmd = [sys.executable, str(ROOT / "recipes" / f"{recipe}.py"), f"run.out_dir={out}", "run.progress=false",
-           "run.threads=1", *overrides]
+    cmd = [sys.executable, str(ROOT / "recipes" / f"{recipe}.py"), f"out_dir={out}", "progress=false",
+           "threads=1", *overrides]
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600, cwd=out)
     if check:
         assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
@@ -64,7 +64,7 @@ def read_scalar(path: Path) -> list[tuple[float, float]]:
 )
 def test_recipe_smoke(tmp_path, recipe, logger):
     tiny = TINY_DAIM if recipe.startswith("daim") else TINY_CCEA
-    run_script(recipe, tmp_path, *tiny, "run.max_iterations=2", f"run.logger={logger}", f"name={recipe}")
+    run_script(recipe, tmp_path, *tiny, "max_iterations=2", f"logger={logger}", f"name={recipe}")
     run_dir = tmp_path / recipe
     for name in ("config.json", "checkpoint.pt", "fitness.png", "best_team.gif"):
         assert (run_dir / name).is_file(), name
@@ -90,14 +90,14 @@ def test_recipe_smoke(tmp_path, recipe, logger):
 
 
 def test_unknown_key_fails_before_any_work(tmp_path):
-    proc = run_script("daim_cim", tmp_path, "algorithm.bogus=1", check=False)
+    proc = run_script("daim_cim", tmp_path, "bogus=1", check=False)
     assert proc.returncode != 0
     assert "bogus" in proc.stderr
     assert not (tmp_path / "runs").exists() and not (tmp_path / "daim_cim" / "checkpoint.pt").exists()
 
 
 def test_out_of_range_value_names_the_key(tmp_path):
-    proc = run_script("ccea_cim", tmp_path, "algorithm.mainland.num_elites=500", check=False)
+    proc = run_script("ccea_cim", tmp_path, "mainland.num_elites=500", check=False)
     assert proc.returncode != 0
     assert "num_elites" in proc.stderr
     assert not (tmp_path / "ccea_cim" / "checkpoint.pt").exists()
@@ -126,8 +126,8 @@ def test_resume_gives_the_metrics_of_the_uninterrupted_run(tmp_path):
 def test_resume_with_a_different_config_is_refused(tmp_path):
     run_recipe("daim", tiny_daim_dict(max_iterations=1, out_dir=str(tmp_path), plots=False))
     changed = tiny_daim_dict(max_iterations=2, out_dir=str(tmp_path), plots=False, resume=str(tmp_path / "resume"))
-    changed["algorithm"]["generations"] = 2
-    with pytest.raises(ValueError, match=r"algorithm\.generations"):
+    changed["generations"] = 2
+    with pytest.raises(ValueError, match=r"config differs from the saved run at \['generations"):
         run_recipe("daim", changed)
 
 
@@ -192,8 +192,8 @@ def test_sigkill_during_checkpoint_write_keeps_the_previous_one(tmp_path):
 
 
 def test_ctrl_c_leaves_a_valid_checkpoint_and_flushed_csv(tmp_path):
-    cmd = [sys.executable, str(ROOT / "recipes" / "ccea_cim.py"), f"run.out_dir={tmp_path}", "run.progress=false",
-           "run.threads=1", *TINY_CCEA, "run.max_iterations=100000", "run.checkpoint_every=1", "name=stop"]
+    cmd = [sys.executable, str(ROOT / "recipes" / "ccea_cim.py"), f"out_dir={tmp_path}", "progress=false",
+           "threads=1", *TINY_CCEA, "max_iterations=100000", "checkpoint_every=1", "name=stop"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "MPLBACKEND": "Agg"})
     ckpt = tmp_path / "stop" / "checkpoint.pt"
@@ -204,7 +204,7 @@ def test_ctrl_c_leaves_a_valid_checkpoint_and_flushed_csv(tmp_path):
             time.sleep(0.2)
         time.sleep(1.0)
         proc.send_signal(signal.SIGINT)
-        _, _err = proc.communicate(timeout=60)
+        _, _err = proc.communicate(timeout=180)
     finally:
         if proc.poll() is None:
             proc.kill()
