@@ -194,8 +194,11 @@ def test_sigkill_during_checkpoint_write_keeps_the_previous_one(tmp_path):
 def test_ctrl_c_leaves_a_valid_checkpoint_and_flushed_csv(tmp_path):
     cmd = [sys.executable, str(ROOT / "recipes" / "ccea_cim.py"), f"out_dir={tmp_path}", "progress=false",
            "threads=1", *TINY_CCEA, "max_iterations=100000", "checkpoint_every=1", "name=stop"]
+    # A test runner started as a background job inherits SIGINT as ignored, and Python then installs no
+    # KeyboardInterrupt handler: give the child the default disposition, as a terminal would.
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "MPLBACKEND": "Agg"})
+                            env={**os.environ, "MPLBACKEND": "Agg"},
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     ckpt = tmp_path / "stop" / "checkpoint.pt"
     try:
         deadline = time.time() + 180
