@@ -11,25 +11,12 @@ from __future__ import annotations
 
 import argparse
 import math
-import statistics
-import time
-from collections.abc import Callable
 
 import torch
+from _timing import timeit  # benchmarks/_timing.py (scripts run from benchmarks/)
 from tensordict import TensorDict
 
 from daim_torchrl.archives import NoveltyArchive
-
-
-def timeit(fn: Callable[[], object], repeats: int) -> tuple[float, float]:
-    """(min, median) wall time of ``fn`` in ms over ``repeats`` calls, after one warm-up call."""
-    fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return 1e3 * min(times), 1e3 * statistics.median(times)
 
 
 def python_novelty(queries: list[list[float]], points: list[list[float]], k: int) -> list[float]:

@@ -16,28 +16,16 @@ Prints a table; asserts nothing. Run: ``python benchmarks/ddpg_update.py [--thre
 from __future__ import annotations
 
 import argparse
-import statistics
 import time
-from collections.abc import Callable
 
 import torch
+from _timing import timeit  # benchmarks/_timing.py (scripts run from benchmarks/)
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
 
 from daim_torchrl import keys
 from daim_torchrl.learners import DDPGConfig, DDPGLearner
 from daim_torchrl.policies import ActorConfig
-
-
-def timeit(fn: Callable[[], object], repeats: int) -> tuple[float, float]:
-    """(min, median) wall time of ``fn`` in ms over ``repeats`` calls, after one warm-up call."""
-    fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return 1e3 * min(times), 1e3 * statistics.median(times)
 
 
 def filled_buffer(rows: int, capacity: int, batch: int, obs_dim: int, seed: int) -> TensorDictReplayBuffer:

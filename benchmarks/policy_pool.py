@@ -14,24 +14,12 @@ Prints a table; asserts nothing. Run: ``python benchmarks/policy_pool.py [--team
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 from collections.abc import Callable
 
 import torch
+from _timing import timeit  # benchmarks/_timing.py (scripts run from benchmarks/)
 
 from daim_torchrl.policies import ActorConfig, PolicyPool, forward_slots, gather_slots
-
-
-def timeit(fn: Callable[[], object], repeats: int) -> tuple[float, float]:
-    """(min, median) wall time of ``fn`` in ms over ``repeats`` calls, after one warm-up call."""
-    fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return 1e3 * min(times), 1e3 * statistics.median(times)
 
 
 def main() -> None:

@@ -54,6 +54,25 @@ def log_metrics(logger: Logger | None, metrics: Mapping[str, float], step: int) 
         logger.log_scalar(name, float(value), step=int(step))
 
 
+def _pyplot():
+    """matplotlib's pyplot on the non-interactive Agg backend (plots are only ever written to files)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: str | Path) -> Path:
+    """Lay out, write as a 110 dpi PNG and close ``fig``."""
+    path = Path(path)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    _pyplot().close(fig)
+    return path
+
+
 def _flatten(data: Mapping, prefix: str = ""):
     for key, value in data.items():
         if isinstance(value, Mapping):
@@ -68,11 +87,7 @@ def plot_series(
     history: list[dict[str, float]], names: list[str], path: str | Path, *, title: str, ylabel: str
 ) -> Path | None:
     """Plot metrics of ``history`` (dicts with a "frames" entry) named in ``names`` against frames."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     present = [n for n in names if any(n in h for h in history)]
     if not present:
         return None
@@ -85,20 +100,12 @@ def plot_series(
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     ax.set_title(title, fontsize=9)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_behavior_spaces(islands, class_names: tuple[str, ...], path: str | Path, *, title: str) -> Path | None:
     """Figure 6 style: each class's elite archive in its 2-D behavior space, colored by Phi."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     shown = [i for i in islands if len(i.elite) > 0]
     if not shown:
         return None
@@ -114,11 +121,7 @@ def plot_behavior_spaces(islands, class_names: tuple[str, ...], path: str | Path
         ax.set_yticks([])
         fig.colorbar(sc, ax=ax, fraction=0.046, label="Phi")
     fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def save_gif(frames, path: str | Path, *, fps: int = 8) -> Path:

@@ -100,15 +100,19 @@ def evaluate_teams(
     return result
 
 
+def _class_override(env: MiningEnv, classes: torch.Tensor) -> TensorDict:
+    """Reset overrides setting the class of every slot, ``classes`` (num_envs, team_size)."""
+    B, S = classes.shape
+    agents = TensorDict({keys.AGENT_CLASS[1]: classes}, batch_size=[B, S])
+    return TensorDict({keys.AGENTS: agents}, batch_size=[B]).to(env.device)
+
+
 def _run_episode(
     env: MiningEnv, pools: Sequence[PolicyPool], teams: TeamBatch, record: bool, workspace: dict | None
 ) -> TensorDict:
     """One episode of exactly ``env.num_envs`` teams. Returns a TensorDict of batch ``[num_envs]``."""
     B, S, T = env.num_envs, env.team_size, env.config.max_steps
-    override = TensorDict(
-        {keys.AGENTS: TensorDict({keys.AGENT_CLASS[1]: teams.classes}, batch_size=[B, S])}, batch_size=[B]
-    )
-    td = env.reset(override.to(env.device))
+    td = env.reset(_class_override(env, teams.classes))
     out = None if workspace is None else workspace.get("gathered")
     policies = gather_slots(pools, teams.classes, teams.policy_ids, out=out)
     if workspace is not None:
@@ -190,10 +194,7 @@ def render_team(env: MiningEnv, pools: Sequence[PolicyPool], team: TeamBatch, *,
     if env.num_envs != 1 or team.num_teams != 1:
         raise ValueError("render_team needs an env with num_envs=1 and exactly one team")
     teams = team.to(env.device)
-    override = TensorDict(
-        {keys.AGENTS: TensorDict({keys.AGENT_CLASS[1]: teams.classes}, batch_size=[1, env.team_size])}, batch_size=[1]
-    )
-    td = env.reset(override.to(env.device))
+    td = env.reset(_class_override(env, teams.classes))
     policies = gather_slots(pools, teams.classes, teams.policy_ids)
     frames = [env.render(0, size=size)]
     for _ in range(env.config.max_steps):

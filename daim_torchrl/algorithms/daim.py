@@ -182,14 +182,15 @@ class DAIM(Algorithm):
                     timings[f"time/island/{name}/{k[len('time_'):]}"] = v
                 else:
                     metrics[f"island/{name}/{k}"] = v
-        self._archive_mainland(last, last_pools)  # line 12
+        # The last generation's elite teams, ranked as Mainland.tell ranked them (stable sort on phi).
         elite_rows = torch.argsort(last[keys.PHI], descending=True, stable=True)[: cfg.mainland.num_elites]
+        self._archive_mainland(last, last_pools, elite_rows)  # line 12
         update = self.composition.update(last[keys.CLASS_FITNESS][elite_rows])  # line 13
         metrics.update({f"alignment/mu/{names[c]}": float(update["mu"][c]) for c in range(3)})
         metrics["alignment/entropy"] = update["entropy"]
         self._replace_non_elites()  # lines 14-15
         if cfg.eav_states:
-            metrics.update(self._eav(last))
+            metrics.update(self._eav(last, elite_rows))
         metrics.update(timings)
         metrics["mainland/best_phi"] = float(last[keys.PHI].max())
         metrics["mainland/best_phi_so_far"] = self.best_phi
@@ -223,10 +224,9 @@ class DAIM(Algorithm):
         assert last is not None
         return last
 
-    def _archive_mainland(self, last: TensorDict, pools: list) -> None:
+    def _archive_mainland(self, last: TensorDict, pools: list, elite_rows: torch.Tensor) -> None:
         """Line 12: elite teams' policies to A^E and A^N; every policy of the last generation to A^N."""
         phi = last[keys.PHI]
-        elite_rows = torch.argsort(phi, descending=True, stable=True)[: self.config.mainland.num_elites]
         is_elite = torch.zeros_like(phi, dtype=torch.bool)
         is_elite[elite_rows] = True
         trajectories = last[keys.TRAJECTORIES][:, 0]  # (T, S, steps)
@@ -260,10 +260,9 @@ class DAIM(Algorithm):
         policies = [None if d is None or d.flat.shape[0] == 0 else (d.flat, d.uids) for d in sampled.draws]
         self.mainland.replace_non_elites(sampled.classes, policies)
 
-    def _eav(self, last: TensorDict) -> dict[str, float]:
+    def _eav(self, last: TensorDict, elite_rows: torch.Tensor) -> dict[str, float]:
         """Per-class EAV of the elite archives on states from the elite teams' trajectories (Table 1)."""
         phi = last[keys.PHI]
-        elite_rows = torch.argsort(phi, descending=True, stable=True)[: self.config.mainland.num_elites]
         trajectories = last[keys.TRAJECTORIES][elite_rows]
         names = self.env.config.class_names
         states = []
