@@ -2,9 +2,11 @@
 
     python benchmarks/env_throughput.py                       # CIM, team_size 12, num_envs 1/64/1024/4096
     python benchmarks/env_throughput.py --env cooperative_mining --threads 2 --steps 200
+    python benchmarks/env_throughput.py --compile-rules       # MiningEnv(compile_rules=True): torch.compile'd rules
 
 A random policy draws uniform actions every step (inside the timed loop). The reference
-(``tests/reference_mining.py``, one agent and one ore at a time) runs one team in the same process.
+(``tests/reference_mining.py``, one agent and one ore at a time) runs one team in the same process; like the env,
+it is timed as the best of ``--repeats`` passes.
 Issue 2 target on 2 CPU cores at num_envs=1024: >= 2,000,000 agent-steps/s and >= 100x the reference.
 """
 
@@ -24,10 +26,17 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from reference_mining import Agent, Ore, ReferenceMining, State
 
 
-def env_rate(name: str, num_envs: int, team_size: int, steps: int, device: str, repeats: int) -> float:
-    env = make_env(name, num_envs=num_envs, device=device, seed=0, team_size=team_size)
+def env_rate(
+    name: str, num_envs: int, team_size: int, steps: int, device: str, repeats: int, compile_rules: bool = False
+) -> tuple[float, float]:
+    """(agent-steps/s, seconds of the first step, which includes any compilation)."""
+    env = make_env(name, num_envs=num_envs, device=device, seed=0, team_size=team_size, compile_rules=compile_rules)
     generator = torch.Generator(device=device).manual_seed(0)
     td = env.reset()
+    start = time.perf_counter()
+    action = torch.rand(num_envs, team_size, 3, generator=generator, device=device) * 2 - 1
+    td = env.step(td.set(keys.ACTION, action))[keys.NEXT]
+    first = time.perf_counter() - start
     best = float("inf")
     for rep in range(repeats + 1):  # the first pass warms up
         start = time.perf_counter()
@@ -39,10 +48,10 @@ def env_rate(name: str, num_envs: int, team_size: int, steps: int, device: str, 
             torch.cuda.synchronize()
         if rep:
             best = min(best, time.perf_counter() - start)
-    return num_envs * team_size * steps / best
+    return num_envs * team_size * steps / best, first
 
 
-def reference_rate(name: str, team_size: int, steps: int) -> float:
+def reference_rate(name: str, team_size: int, steps: int, repeats: int) -> float:
     env = make_env(name, num_envs=1, seed=0, team_size=team_size)
     td = env.reset()
     agents = [
@@ -54,12 +63,15 @@ def reference_rate(name: str, team_size: int, steps: int) -> float:
         for p, k, s, v in zip(td[keys.ORE_POSITION][0], td[keys.ORE_KIND][0], td[keys.ORE_STAGE][0], td[keys.ORE_VALUE][0], strict=True)
     ]
     ref = ReferenceMining(env.config)
-    state = State(agents, ores)
     actions = (torch.rand(steps, team_size, 3, generator=torch.Generator().manual_seed(0)) * 2 - 1).tolist()
-    start = time.perf_counter()
-    for t in range(steps):
-        state = ref.step(state, actions[t]).state
-    return team_size * steps / (time.perf_counter() - start)
+    best = float("inf")
+    for _ in range(repeats):
+        state = State(agents, ores)
+        start = time.perf_counter()
+        for t in range(steps):
+            state = ref.step(state, actions[t]).state
+        best = min(best, time.perf_counter() - start)
+    return team_size * steps / best
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -71,17 +83,22 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--compile-rules", action="store_true", help="MiningEnv(compile_rules=True)")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
 
-    ref = reference_rate(args.env, args.team_size, max(20, args.steps // 2))
-    print(f"# {args.env}, team_size={args.team_size}, {args.threads} threads, device={args.device}, torch {torch.__version__}")
-    print(f"{'num_envs':>8} | {'agent-steps/s':>14} | {'ms/step':>8} | {'x reference':>11}")
-    print(f"{'-' * 8}-|-{'-' * 14}-|-{'-' * 8}-|-{'-' * 11}")
-    print(f"{'ref (1)':>8} | {ref:14,.0f} | {1e3 * args.team_size / ref:8.3f} | {1.0:11.1f}")
+    ref = reference_rate(args.env, args.team_size, max(20, args.steps // 2), args.repeats)
+    mode = "compile_rules=True" if args.compile_rules else "eager"
+    print(
+        f"# {args.env}, team_size={args.team_size}, {args.threads} threads, device={args.device}, {mode}, "
+        f"torch {torch.__version__}"
+    )
+    print(f"{'num_envs':>8} | {'agent-steps/s':>14} | {'ms/step':>8} | {'x reference':>11} | {'first step s':>12}")
+    print(f"{'-' * 8}-|-{'-' * 14}-|-{'-' * 8}-|-{'-' * 11}-|-{'-' * 12}")
+    print(f"{'ref (1)':>8} | {ref:14,.0f} | {1e3 * args.team_size / ref:8.3f} | {1.0:11.1f} | {'':>12}")
     for n in args.num_envs:
-        rate = env_rate(args.env, n, args.team_size, args.steps, args.device, args.repeats)
-        print(f"{n:>8} | {rate:14,.0f} | {1e3 * n * args.team_size / rate:8.3f} | {rate / ref:11.1f}")
+        rate, first = env_rate(args.env, n, args.team_size, args.steps, args.device, args.repeats, args.compile_rules)
+        print(f"{n:>8} | {rate:14,.0f} | {1e3 * n * args.team_size / rate:8.3f} | {rate / ref:11.1f} | {first:12.2f}")
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 
     python benchmarks/mainland_generation.py                 # CIM c=3, 100 teams, hidden 64, 2 threads
     python benchmarks/mainland_generation.py --teams 200 --hidden 32 --threads 1
+    python benchmarks/mainland_generation.py --compile-rules   # EnvConfig(compile_rules=True)
 
 Prints the time per generation split into rollout (env + policy inference) and tell (ranking, crossover,
 mutation, pool compaction), agent-steps/s, and the process's peak resident memory.
@@ -29,10 +30,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--hidden", type=int, default=64)
     parser.add_argument("--generations", type=int, default=10)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--compile-rules", action="store_true", help="torch.compile the env's step")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     cfg = CCEAConfig(
-        env=EnvConfig(name=args.env, coupling=args.coupling),
+        env=EnvConfig(name=args.env, coupling=args.coupling, compile_rules=args.compile_rules),
         mainland=MainlandConfig(population_size=args.teams, num_elites=max(1, args.teams // 10)),
         hidden_dim=args.hidden,
     )
@@ -58,8 +60,9 @@ def main(argv: list[str] | None = None) -> None:
     frames = rows[0][2]
     med = len(rows) // 2
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    mode = "compile_rules=True" if args.compile_rules else "eager"
     print(f"# {args.env} c={args.coupling}: {args.teams} teams x {S} agents x 50 steps, hidden {args.hidden}, "
-          f"{args.threads} threads, {args.generations} generations, torch {torch.__version__}")
+          f"{args.threads} threads, {args.generations} generations, {mode}, torch {torch.__version__}")
     print(f"{'':>10} | {'min s':>7} | {'median s':>8}")
     print(f"{'-' * 10}-|-{'-' * 7}-|-{'-' * 8}")
     for name, xs in (("rollout", roll), ("tell", tell), ("generation", total)):

@@ -107,14 +107,18 @@ def mutate(
     chosen = torch.rand(flat.shape[0], generator=generator, device=flat.device) < config.mutation_prob
     out = flat.clone()
     rows = chosen.nonzero().squeeze(1)
-    children, ok = perturb(flat[rows], config, generator)
+    children, ok = perturb(flat[rows], config, generator, inplace=True)
     out[rows[ok]] = children[ok]
     chosen[rows[~ok]] = False
     return out, chosen
 
 
 def perturb(
-    flat: torch.Tensor, config: MainlandConfig, generator: torch.Generator | None = None
+    flat: torch.Tensor,
+    config: MainlandConfig,
+    generator: torch.Generator | None = None,
+    *,
+    inplace: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Perturb every row of ``flat`` (k, P) of finite parents: each parameter with probability ``m_f``.
 
@@ -123,20 +127,36 @@ def perturb(
     ``weight_limit``. Noise is only drawn for the perturbed parameters, and only they are checked for
     finiteness (parents are finite: pools reject non-finite policies).
 
+    Args:
+        flat: (k, P) parents.
+        config: mutation settings.
+        generator: randomness.
+        inplace: write the children into ``flat`` (saves a copy when the caller owns ``flat``).
+
     Returns:
         children (k, P) and ok (k,) bool: False for rows still non-finite after ``max_redraws`` redraws
         (their children rows are the unchanged parents).
     """
-    child = flat.clone()
-    todo = torch.arange(flat.shape[0], device=flat.device)
+    child = flat if inplace else flat.clone()
     ok = torch.ones(flat.shape[0], dtype=torch.bool, device=flat.device)
+    todo = None  # rows still to draw (None: all of them)
     for attempt in range(config.max_redraws + 1):
-        rows, cols, new = _perturb_once(flat[todo], config, generator)
-        bad_rows = torch.zeros(todo.numel(), dtype=torch.bool, device=flat.device)
-        bad_rows[rows[~torch.isfinite(new)]] = True
+        rows_flat = flat if todo is None else flat[todo]
+        idx, new = _perturb_once(rows_flat, config, generator)  # idx: linear positions in rows_flat
+        finite = torch.isfinite(new)
+        if todo is None and bool(finite.all()):  # the usual case: write every draw, done
+            child.view(-1).index_copy_(0, idx, new)
+            return child, ok
+        P = rows_flat.shape[1]
+        rows, cols = idx // P, idx % P
+        n = rows_flat.shape[0]
+        bad_rows = torch.zeros(n, dtype=torch.bool, device=flat.device)
+        bad_rows[rows[~finite]] = True
         keep = ~bad_rows[rows]
-        child[todo[rows[keep]], cols[keep]] = new[keep]
-        todo = todo[bad_rows]
+        here = torch.arange(n, device=flat.device) if todo is None else todo
+        # Rows to redraw are never written, so they still hold their parents even when ``inplace``.
+        child[here[rows[keep]], cols[keep]] = new[keep]
+        todo = here[bad_rows]
         if todo.numel() == 0:
             break
         if attempt == config.max_redraws:
@@ -145,25 +165,26 @@ def perturb(
 
 
 def _perturb_once(flat: torch.Tensor, config: MainlandConfig, generator: torch.Generator | None):
-    """Draw one perturbation of ``flat`` (k, P): returns the hit (rows, cols) and their new values."""
+    """Draw one perturbation of ``flat`` (k, P): returns the hit positions (m,) in ``flat.reshape(-1)`` (row
+    major) and their new values (m,)."""
     device = flat.device
-    rows, cols = (torch.rand(flat.shape, generator=generator, device=device) < config.mutation_frac).nonzero(
-        as_tuple=True
-    )
-    base = flat[rows, cols]
+    hit = torch.rand(flat.shape, generator=generator, device=device) < config.mutation_frac
+    idx = hit.view(-1).nonzero().squeeze(1)
+    base = flat.reshape(-1).index_select(0, idx)
     m = base.numel()
-    std = torch.full((m,), config.mutation_std, device=device)
     reset = None
     if config.super_mutation_prob > 0 or config.reset_prob > 0:
         u = torch.rand(m, generator=generator, device=device)
-        std = torch.where(u < config.super_mutation_prob, config.super_mutation_std, std)
+        std = torch.where(u < config.super_mutation_prob, config.super_mutation_std, config.mutation_std)
         reset = (u >= config.super_mutation_prob) & (u < config.super_mutation_prob + config.reset_prob)
+    else:
+        std = config.mutation_std
     if config.noise == "proportional":
-        std = std * base.abs()
+        std = base.abs() * std
     new = base + torch.randn(m, generator=generator, device=device) * std
     if reset is not None:
         new = torch.where(reset, torch.randn(m, generator=generator, device=device), new)
-    return rows, cols, new.clamp(-config.weight_limit, config.weight_limit)
+    return idx, new.clamp_(-config.weight_limit, config.weight_limit)
 
 
 class Mainland:
@@ -340,7 +361,7 @@ class Mainland:
             if rows.numel() == 0:
                 new.append(None)
                 continue
-            children, ok = perturb(pool.get_flat(child_ids[slots][rows]), self.config, g)
+            children, ok = perturb(pool.get_flat(child_ids[slots][rows]), self.config, g, inplace=True)
             mutated = torch.zeros_like(chosen)
             mutated[rows[ok]] = True
             m_slots = (slots[0][mutated], slots[1][mutated])
@@ -379,7 +400,8 @@ class Mainland:
             keep = torch.unique(ids[in_class & (ids >= 0)])  # sorted
             remap = torch.full((len(pool),), -1, dtype=torch.long, device=self.device)
             remap[keep] = torch.arange(keep.numel(), device=self.device)
-            fresh = pool.subset(keep)  # pool-local parents only survive where kept; uids always do
+            extra = 0 if new[c] is None else new[c][0].shape[0]
+            fresh = pool.subset(keep, capacity=keep.numel() + extra)  # pool-local parents only survive where kept
             class_uids = self.uids[c][keep]
             if new[c] is not None:
                 flat_new, uid_new = new[c]

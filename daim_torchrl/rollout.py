@@ -123,26 +123,26 @@ def _run_episode(
     frames = torch.zeros(B, dtype=torch.long, device=env.device)
     dense_return = torch.zeros(B, device=env.device)
     obs_seq, act_seq, next_obs_seq, reward_seq, done_seq, term_seq, valid_seq = [], [], [], [], [], [], []
+    obs = td.get(keys.OBSERVATION)
     for _ in range(T):
-        obs = td.get(keys.OBSERVATION)
         action = policies(obs)
-        td.set(keys.ACTION, action)
-        nxt = env.step(td).get(keys.NEXT)
-        done = nxt.get(keys.DONE).squeeze(-1)
+        nxt = env.step_tensors(action)  # the rules of env.step, without building TensorDicts
+        terminated = nxt.terminated.squeeze(-1)
+        done = terminated | nxt.truncated.squeeze(-1)
         frames += alive.long()
-        phi = torch.where(alive, nxt.get(keys.TEAM_FITNESS).squeeze(-1), phi)
-        class_fitness = torch.where(alive.unsqueeze(-1), nxt.get(keys.CLASS_FITNESS), class_fitness)
-        dense_return += alive * nxt.get(keys.AGENT_REWARD).squeeze(-1).mean(-1)
+        phi = torch.where(alive, nxt.fitness, phi)
+        class_fitness = torch.where(alive.unsqueeze(-1), nxt.class_fitness, class_fitness)
+        dense_return += alive * nxt.agent_reward.squeeze(-1).mean(-1)
         if record:
             obs_seq.append(obs)
             act_seq.append(action)
-            next_obs_seq.append(nxt.get(keys.OBSERVATION))
-            reward_seq.append(nxt.get(keys.AGENT_REWARD))
+            next_obs_seq.append(nxt.observation)
+            reward_seq.append(nxt.agent_reward)
             done_seq.append(done)
-            term_seq.append(nxt.get(keys.TERMINATED).squeeze(-1))
+            term_seq.append(terminated)
             valid_seq.append(alive)
         alive = alive & ~done
-        td = nxt
+        obs = nxt.observation
         if not bool(alive.any()):
             break
     out = TensorDict(

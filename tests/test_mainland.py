@@ -199,23 +199,40 @@ def test_proportional_noise_scales_with_weight():
     assert abs(rel - 1) <= Z / math.sqrt(2 * 20000)
 
 
-def test_non_finite_mutation_is_redrawn(monkeypatch):
+@pytest.mark.parametrize("inplace", [False, True])
+@pytest.mark.parametrize("bad", ["all", "first"])
+def test_non_finite_mutation_is_redrawn(monkeypatch, inplace, bad):
     calls = {"n": 0}
     real = mainland_mod._perturb_once
 
     def flaky(flat, config, generator):
-        rows, cols, new = real(flat, config, generator)
+        idx, new = real(flat, config, generator)
         calls["n"] += 1
         if calls["n"] == 1:
-            new = torch.full_like(new, float("inf"))
-        return rows, cols, new
+            new = new.clone()
+            if bad == "all":
+                new[:] = float("inf")
+            else:  # only the hits of row 0 are non-finite: the other rows keep this draw
+                new[idx // flat.shape[1] == 0] = float("inf")
+        return idx, new
 
     monkeypatch.setattr(mainland_mod, "_perturb_once", flaky)
     cfg = MainlandConfig(mutation_prob=1.0, mutation_frac=0.5)
     parents = torch.zeros(4, 10)
-    children, ok = perturb(parents, cfg, torch.Generator().manual_seed(0))
+    children, ok = perturb(parents.clone() if inplace else parents, cfg, torch.Generator().manual_seed(0), inplace=inplace)
     assert calls["n"] == 2
     assert torch.all(ok) and torch.isfinite(children).all() and not torch.equal(children, parents)
+    assert torch.equal(parents, torch.zeros(4, 10))  # not written unless inplace
+    # Reference: the same generator stream drawn by hand. Draw 1 for all rows, draw 2 for the redrawn rows only.
+    g = torch.Generator().manual_seed(0)
+    idx1, new1 = real(parents, cfg, g)
+    expected = parents.clone()
+    redrawn = torch.arange(4) if bad == "all" else torch.tensor([0])
+    kept_hits = ~torch.isin(idx1 // 10, redrawn)
+    expected.view(-1)[idx1[kept_hits]] = new1[kept_hits]
+    idx2, new2 = real(parents[redrawn], cfg, g)
+    expected[redrawn[idx2 // 10], idx2 % 10] = new2
+    assert torch.equal(children, expected)
 
 
 def test_always_non_finite_mutation_keeps_the_parent():

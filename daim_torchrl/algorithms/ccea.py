@@ -28,6 +28,9 @@ class EnvConfig:
     """c, agents of a class needed at an ore (paper: 3 and 6)."""
     randomize_layout: bool = False
     """New ore map at every reset instead of one shared map."""
+    compile_rules: bool = False
+    """``torch.compile`` the env's step (:class:`MiningEnv` ``compile_rules``): same results to float tolerance,
+    faster steps after a one-off compilation; off by default (docs/performance.md)."""
 
     def __post_init__(self) -> None:
         self.mining_config()  # validates name and coupling with the env's own messages
@@ -36,7 +39,9 @@ class EnvConfig:
         return MiningConfig.from_name(self.name, coupling=self.coupling, randomize_layout=self.randomize_layout)
 
     def make(self, num_envs: int, *, device: torch.device | str, seed: int) -> MiningEnv:
-        return MiningEnv(self.mining_config(), num_envs=num_envs, device=device, seed=seed)
+        return MiningEnv(
+            self.mining_config(), num_envs=num_envs, device=device, seed=seed, compile_rules=self.compile_rules
+        )
 
 
 @dataclass

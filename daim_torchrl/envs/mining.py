@@ -17,7 +17,7 @@ Order within a step (paper sections 4.1, 4.2, 4.4.1):
 from __future__ import annotations
 
 import math
-from typing import ClassVar
+from typing import ClassVar, NamedTuple
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -33,8 +33,32 @@ def quadrant(dx: torch.Tensor, dy: torch.Tensor) -> torch.Tensor:
 
     q0: dx>=0, dy>=0; q1: dx<0, dy>=0; q2: dx<0, dy<0; q3: dx>=0, dy<0. Same shape as ``dx``, int64.
     """
-    left = (dx < 0).long()
-    return torch.where(dy >= 0, left, 3 - left)
+    return _quadrant_float(dx, dy).long()
+
+
+def _quadrant_float(dx: torch.Tensor, dy: torch.Tensor) -> torch.Tensor:
+    """:func:`quadrant` as integer-valued float32: ``left + below * (3 - 2 * left)``."""
+    left = _less(dx, 0.0)
+    return torch.addcmul(left, _less(dy, 0.0), left.mul(-2.0).add_(3.0))
+
+
+class StepTensors(NamedTuple):
+    """What :meth:`MiningEnv.step_tensors` returns (B = num_envs, S = team_size)."""
+
+    observation: torch.Tensor
+    """(B, S, obs_dim), as ``("next", "agents", "observation")``."""
+    agent_reward: torch.Tensor
+    """(B, S, 1) dense r_d, as ``("next", "agents", "reward")``."""
+    reward: torch.Tensor
+    """(B, 1) increase of phi, as ``("next", "reward")``."""
+    fitness: torch.Tensor
+    """(B,) phi so far (``("next", "team", "fitness")`` without its trailing dim)."""
+    class_fitness: torch.Tensor
+    """(B, 3) f_i so far."""
+    terminated: torch.Tensor
+    """(B, 1) bool."""
+    truncated: torch.Tensor
+    """(B, 1) bool."""
 
 
 class MiningEnv(EnvBase):
@@ -57,6 +81,11 @@ class MiningEnv(EnvBase):
         num_envs: number of teams B.
         device: torch device of every tensor.
         seed: seed of the env's own generator (maps, spawns, radii). ``None`` draws one from torch's global RNG.
+        compile_rules: run the step's tensor code (:meth:`_advance_eager`, the rules without TorchRL's
+            bookkeeping) through ``torch.compile``: the same results to float tolerance, faster per step on CPU,
+            after a one-off compilation on the first step (figures in docs/performance.md). TorchRL's own
+            ``compile=`` constructor keyword (:meth:`EnvBase.compile`, the whole ``step_and_maybe_reset``) also
+            works, but ran about 2x slower than eager here (graph breaks on the TensorDict bookkeeping).
 
     Examples:
         >>> from daim_torchrl.envs import make_env
@@ -75,6 +104,7 @@ class MiningEnv(EnvBase):
         num_envs: int = 1,
         device: torch.device | str = "cpu",
         seed: int | None = None,
+        compile_rules: bool = False,
     ) -> None:
         if config is None:
             config = MiningConfig.cooperative()
@@ -82,6 +112,8 @@ class MiningEnv(EnvBase):
             raise TypeError(f"config must be a MiningConfig, got {type(config).__name__}")
         if not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        if not isinstance(compile_rules, bool):
+            raise TypeError(f"compile_rules must be a bool, got {type(compile_rules).__name__}")
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.config = config
         self.num_envs = num_envs
@@ -94,15 +126,17 @@ class MiningEnv(EnvBase):
             torch.arange(self.num_kinds, device=self.device),
             torch.tensor(config.ore_counts, device=self.device),
         )  # (K,)
-        self._not_self = ~torch.eye(self.team_size, dtype=torch.bool, device=self.device)  # (S, S)
-        # Raw slot order within a block is (right-up, left-up, right-down, left-down); q0..q3 is
-        # (right-up, left-up, left-down, right-down).
-        self._quadrant_order = (
-            torch.arange(config.obs_dim, device=self.device).view(-1, 4)[:, [0, 1, 3, 2]].reshape(-1)
-        )
-        self._senses_flat = self.rules.senses.reshape(NUM_CLASSES, -1)  # (3, kinds * (stages + 1))
-        self._rewarded_flat = self.rules.rewarded.reshape(NUM_CLASSES, -1)
+        # 0/1 float tables (masks are multiplied in, see _observe).
+        self._not_self = 1.0 - torch.eye(self.team_size, device=self.device)  # (S, S)
+        self._codes = self.num_kinds * (config.num_stages + 1)  # (kind, stage) codes per class
+        self._senses_table = self.rules.senses.reshape(-1).float()  # (3 * codes,): [class, kind, stage]
+        self._rewarded_table = self.rules.rewarded.reshape(-1).float()
+        self._required_table = self.rules.required.reshape(-1, NUM_CLASSES)  # (kinds * stages, 3) bool
+        self._class_ids = torch.arange(NUM_CLASSES, device=self.device)
         self._default_classes = torch.tensor(config.default_classes, dtype=torch.long, device=self.device)
+        self.compile_rules = compile_rules
+        # The step's tensor code: eager, or fused by torch.compile (fixed shapes; compiled on the first step).
+        self._advance = torch.compile(self._advance_eager, dynamic=False) if compile_rules else self._advance_eager
         self._make_specs()
         self._generator = torch.Generator(device=self.device)
         if seed is None:
@@ -309,37 +343,67 @@ class MiningEnv(EnvBase):
         return out
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        cfg = self.config
         action = self._check_action(tensordict.get(keys.ACTION, None))
-        st = self._state
+        new, obs, dense, reward, terminated, truncated = self._advance(self._state, action)
+        self._state = new
+        return self._output(new, obs, dense, reward, terminated, truncated)
+
+    def step_tensors(self, action: torch.Tensor) -> StepTensors:
+        """One step of every row, as plain tensors: the rules of :meth:`step` without TorchRL's bookkeeping.
+
+        For batched evaluators that run many teams to episode end in a tight loop
+        (:func:`daim_torchrl.rollout.evaluate_teams`): it skips building the output TensorDicts and TorchRL's
+        done / reset processing, about 0.3-0.6 ms per call at 100 teams on CPU. It advances the same internal state
+        as :meth:`step` (the two can be mixed) and validates ``action`` the same way; it does not reset finished
+        rows.
+
+        Args:
+            action: (B, S, 3) float32, as ``("agents", "action")``.
+
+        Returns:
+            :class:`StepTensors` of the new state.
+        """
+        action = self._check_action(action)
+        new, obs, dense, reward, terminated, truncated = self._advance(self._state, action)
+        self._state = new
+        return StepTensors(obs, dense, reward, new["fitness"], new["class_fitness"], terminated, truncated)
+
+    def _advance_eager(self, st: dict[str, torch.Tensor], action: torch.Tensor):
+        """One step on state ``st`` with clipped ``action`` (B, S, 3): the whole rule set, pure tensor code.
+
+        Returns the new state dict, obs (B, S, obs_dim), dense r_d (B, S, 1), root reward (B, 1), terminated and
+        truncated (B, 1). ``MiningEnv(compile_rules=True)`` runs this function through ``torch.compile``.
+        """
+        cfg = self.config
+        S = self.team_size
         position = (st["position"] + cfg.max_speed * action[..., :2]).clamp(0.0, cfg.world_size)
-        fire = action[..., 2] > 0  # (B, S)
         new = dict(st)
         new["position"] = position
-        geometry = self._geometry(position, st["ore_position"])
-        ore_dist = geometry[2][..., self.team_size :]  # (B, S, K)
+        geometry = _geometry(position, st["ore_position"])
+        ore_dist = geometry[2][..., S:]  # (B, S, K)
 
         # Ore transitions on the stage at the start of the step.
         stage = st["ore_stage"]
         ns = cfg.num_stages
         active = stage < ns
-        required = self.rules.required[st["ore_kind"], stage.clamp(max=ns - 1)] & active.unsqueeze(-1)  # (B,K,3)
-        acting = ((ore_dist <= cfg.interaction_radius) & fire.unsqueeze(-1)).float()  # (B, S, K)
-        onehot = torch.nn.functional.one_hot(st["class"], NUM_CLASSES).float()  # (B, S, 3)
-        count = torch.einsum("bsk,bsc->bkc", acting, onehot)  # (B, K, 3)
+        code = st["ore_kind"] * ns + stage.clamp(max=ns - 1)  # (B, K) row of the (kind, stage) rule table
+        required = self._required_table[code] & active.unsqueeze(-1)  # (B, K, 3)
+        fire = (action[..., 2:] > 0).float()  # (B, S, 1)
+        acting = _less_equal(ore_dist, cfg.interaction_radius).mul_(fire)  # (B, S, K) 0/1
+        onehot = (st["class"].unsqueeze(-1) == self._class_ids).float()  # (B, S, 3)
+        count = torch.bmm(acting.transpose(1, 2), onehot)  # (B, K, 3): firing agents per class
         met = (count >= cfg.coupling) | ~required
         advance = met.all(-1) & required.any(-1)  # (B, K)
         new["ore_stage"] = stage + advance.long()
         new["class_fitness"] = st["class_fitness"] + (advance.unsqueeze(-1) & required).sum(1).float()
         new["step_count"] = st["step_count"] + 1
         new["fitness"] = self._fitness(new)
-        self._state = new
 
         obs, dense, refined = self._observe(new, geometry)
         reward = (new["fitness"] - st["fitness"]).unsqueeze(-1)
         terminated = refined.all(-1, keepdim=True)
         truncated = (new["step_count"] >= cfg.max_steps).unsqueeze(-1)
-        return self._output(new, obs, dense, reward, terminated, truncated)
+        return new, obs, dense, reward, terminated, truncated
 
     def _check_action(self, action: torch.Tensor | None) -> torch.Tensor:
         shape = (self.num_envs, self.team_size, 3)
@@ -355,32 +419,18 @@ class MiningEnv(EnvBase):
             raise ValueError(f"action {keys.ACTION} contains NaN or inf")
         return action.to(self.device).clamp(-1.0, 1.0)
 
-    def _geometry(self, position: torch.Tensor, ore_position: torch.Tensor):
-        """Offsets and raw distances from every agent to every entity (the S agents, then the K ores).
-
-        Args:
-            position: (B, S, 2) agent positions.
-            ore_position: (B, K, 2) ore positions.
-
-        Returns:
-            dx, dy, dist: each (B, S, S + K); dx, dy are other minus self.
-        """
-        ex = torch.cat([position[..., 0], ore_position[..., 0]], 1)  # (B, S + K)
-        ey = torch.cat([position[..., 1], ore_position[..., 1]], 1)
-        dx = ex.unsqueeze(1) - position[..., 0].unsqueeze(2)
-        dy = ey.unsqueeze(1) - position[..., 1].unsqueeze(2)
-        return dx, dy, (dx * dx + dy * dy).sqrt()
-
     def _observe(self, st: dict[str, torch.Tensor], geometry: tuple[torch.Tensor, ...] | None = None):
         """Observations (equations 2, 3), dense rewards r_d and the refined mask, on state ``st``.
 
-        Agents and ores are handled as one axis of S + K entities, so the whole observation is one masked
-        weight tensor (1/max(d,1) for agents, v/max(d,1) for ores) scattered into (class or kind, quadrant)
-        slots by a single ``scatter_add_``.
+        Agents and ores are handled as one axis of N = S + K entities: one weight per (observer, entity) pair,
+        1/max(d, 1) for agents and v/max(d, 1) for ores, zero outside the observation radius or for entities
+        the observer does not sense, is scattered into its (class or kind, quadrant) slot by one
+        ``scatter_add_``. Masks are kept as 0/1 float tensors and multiplied in: on CPU, boolean ``where`` /
+        ``masked_fill`` over (B, S, N) cost 10-20x a float multiply (docs/performance.md).
 
         Args:
             st: state dict (see :attr:`state`).
-            geometry: ``_geometry`` of ``st`` if already computed.
+            geometry: :func:`_geometry` of ``st`` if already computed.
 
         Returns:
             obs (B, S, obs_dim), dense reward (B, S, 1), refined (B, K) bool.
@@ -389,31 +439,27 @@ class MiningEnv(EnvBase):
         pos, cls, radius = st["position"], st["class"], st["observation_radius"]
         kind, stage = st["ore_kind"], st["ore_stage"]
         if geometry is None:
-            geometry = self._geometry(pos, st["ore_position"])
+            geometry = _geometry(pos, st["ore_position"])
         dx, dy, dist = geometry
+        # Per-(observer class, ore kind, ore stage) tables, looked up per (agent, ore) pair (B, S, K).
+        pair = (cls * self._codes).unsqueeze(-1) + (kind * (self.config.num_stages + 1) + stage).unsqueeze(1)
+        sensed_ore = self._senses_table[pair]
+        target = self._rewarded_table[pair]
 
-        K = kind.shape[1]
-        # Per-class tables looked up once per ore (3, B, K), then picked per agent by its class (B, S, K).
-        code = kind * (self.config.num_stages + 1) + stage  # (B, K)
-        cls_index = cls.unsqueeze(-1).expand(B, S, K)
-        sensed_ore = self._senses_flat[:, code].transpose(0, 1).gather(1, cls_index)
-        target = self._rewarded_flat[:, code].transpose(0, 1).gather(1, cls_index)
+        clamped = dist.clamp(min=1.0)  # max(d, 1), (B, S, N)
+        # Dense reward r_d: closest ore the class can advance alone, whatever the observation radius, i.e. the
+        # largest 1/max(d, 1) over those ores (0 when there is none).
+        dense = (target / clamped[..., S:]).amax(-1, keepdim=True)
         # Equation 2 counts every other agent; equation 3 the ores at the stage the observer's class acts on.
-        sensed = torch.cat([self._not_self.expand(B, S, S), sensed_ore], 2)
-        seen = sensed & (dist <= radius.unsqueeze(-1))
+        weight = _less_equal(dist, radius.unsqueeze(-1))
+        weight[..., :S].mul_(self._not_self)
+        weight[..., S:].mul_(sensed_ore)
         numerator = torch.cat([torch.ones_like(st["ore_value"][:, :1]).expand(B, S), st["ore_value"]], 1)
-        weight = torch.where(seen, numerator.unsqueeze(1) / dist.clamp(min=1.0), 0.0)
-        # Block of each entity (agent class, then 3 + ore kind), 4 slots per block in raw quadrant order
-        # left + 2 * below; self._quadrant_order maps it to q0..q3 afterwards.
-        block = torch.cat([cls, kind + NUM_CLASSES], 1) * 4  # (B, S + K)
-        slot = block.unsqueeze(1) + (dx < 0).long() + 2 * (dy < 0).long()
-        raw = torch.zeros(B, S, self.config.obs_dim, device=self.device).scatter_add_(2, slot, weight)
-        obs = raw[..., self._quadrant_order]
-
-        # Dense reward r_d: closest ore the class can advance alone, whatever the observation radius.
-        ore_dist = dist[..., S:]
-        closest = torch.where(target, ore_dist, torch.inf).amin(-1, keepdim=True)
-        dense = torch.where(torch.isfinite(closest), 1.0 / closest.clamp(min=1.0), 0.0)
+        weight.mul_(numerator.unsqueeze(1) / clamped)  # 1/max(d, 1) for agents, v/max(d, 1) for ores
+        # Slot of each pair: 4 * block (agent class, then 3 + ore kind) + quadrant (q0..q3, see quadrant()).
+        block = (torch.cat([cls, kind + NUM_CLASSES], 1) * 4).float().unsqueeze(1)  # (B, 1, N)
+        slot = _quadrant_float(dx, dy).add_(block).long()
+        obs = torch.zeros(B, S, self.config.obs_dim, device=self.device).scatter_add_(2, slot, weight)
         refined = stage == self.config.num_stages
         return obs, dense, refined
 
@@ -478,6 +524,33 @@ class MiningEnv(EnvBase):
 
         return render_state(self, index, size=size, **kwargs)
 
+
+def _geometry(position: torch.Tensor, ore_position: torch.Tensor):
+    """Offsets and raw distances from every agent to every entity (the S agents, then the K ores).
+
+    Args:
+        position: (B, S, 2) agent positions.
+        ore_position: (B, K, 2) ore positions.
+
+    Returns:
+        dx, dy, dist: each (B, S, S + K); dx, dy are other minus self.
+    """
+    ex = torch.cat([position[..., 0], ore_position[..., 0]], 1)  # (B, S + K)
+    ey = torch.cat([position[..., 1], ore_position[..., 1]], 1)
+    dx = ex.unsqueeze(1) - position[..., 0].unsqueeze(2)
+    dy = ey.unsqueeze(1) - position[..., 1].unsqueeze(2)
+    return dx, dy, (dx * dx + dy * dy).sqrt_()
+
+
+def _less(a: torch.Tensor, b: torch.Tensor | float) -> torch.Tensor:
+    """``a < b`` as a 0/1 float32 tensor of ``a``'s shape (``b`` broadcasts to it), with no boolean
+    intermediate: on CPU a comparison written straight into float32 costs a third of one into bool."""
+    return torch.lt(a, b, out=torch.empty(a.shape, dtype=torch.float32, device=a.device))
+
+
+def _less_equal(a: torch.Tensor, b: torch.Tensor | float) -> torch.Tensor:
+    """``a <= b`` as a 0/1 float32 tensor of ``a``'s shape (``b`` broadcasts to it); see :func:`_less`."""
+    return torch.le(a, b, out=torch.empty(a.shape, dtype=torch.float32, device=a.device))
 
 def _where_rows(mask: torch.Tensor, new: torch.Tensor, old: torch.Tensor) -> torch.Tensor:
     """Row-wise select: ``new`` where ``mask`` (B,) is True, else ``old``; returns a fresh tensor."""

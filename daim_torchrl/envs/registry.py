@@ -20,6 +20,7 @@ def make_env(
     num_envs: int = 1,
     device: torch.device | str = "cpu",
     seed: int | None = None,
+    compile_rules: bool = False,
     **overrides,
 ) -> MiningEnv:
     """Build a registered mining env.
@@ -29,6 +30,7 @@ def make_env(
         num_envs: teams B (the env's batch size).
         device: torch device.
         seed: seed of the env generator.
+        compile_rules: ``torch.compile`` the step's tensor code (see :class:`MiningEnv`).
         **overrides: any :class:`MiningConfig` field (``coupling=6``, ``randomize_layout=True``, ...).
 
     Raises:
@@ -41,4 +43,4 @@ def make_env(
     """
     if name not in ENVS:
         raise ValueError(f"unknown env {name!r}; registered: {sorted(ENVS)}")
-    return MiningEnv(ENVS[name](**overrides), num_envs=num_envs, device=device, seed=seed)
+    return MiningEnv(ENVS[name](**overrides), num_envs=num_envs, device=device, seed=seed, compile_rules=compile_rules)

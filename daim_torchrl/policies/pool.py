@@ -47,6 +47,18 @@ def _check_index_tensor(ids: Any, name: str) -> torch.Tensor:
     return ids
 
 
+def _all_finite(tensors) -> bool:
+    """True when every element of every tensor is finite.
+
+    A sum is finite exactly when no element is NaN or inf, unless finite elements overflow it; only then is the
+    (slower, boolean) ``isfinite`` check run.
+    """
+    tensors = list(tensors)
+    if bool(torch.isfinite(torch.stack([t.sum() for t in tensors])).all()):
+        return True
+    return all(bool(torch.isfinite(t).all()) for t in tensors)
+
+
 class GatheredPolicies:
     """The weights of one policy per slot, gathered once and evaluated on many observations.
 
@@ -216,11 +228,19 @@ class PolicyPool:
         self.num_params = num_params(cfg)
         self._template = params_template(cfg, device=self.device)
         self._layer_keys = layer_keys(cfg)
-        self._params = self._template.expand(capacity).clone()
+        self._params = self._alloc(capacity)
         self._parent = torch.full((capacity,), -1, dtype=torch.int64, device=self.device)
         self._size = 0
 
     # ------------------------------------------------------------------ storage
+    def _alloc(self, n: int) -> TensorDict:
+        """Uninitialised stacked parameters for ``n`` entries (rows past ``len(self)`` are never read)."""
+        return TensorDict(
+            {k: torch.empty((n, *v.shape), dtype=v.dtype, device=self.device) for k, v in self._template.items(True, True)},
+            batch_size=[n],
+            device=self.device,
+        )
+
     def __len__(self) -> int:
         return self._size
 
@@ -244,7 +264,7 @@ class PolicyPool:
         if needed <= self.capacity:
             return
         new_capacity = max(2 * self.capacity, needed)
-        params = self._template.expand(new_capacity).clone()
+        params = self._alloc(new_capacity)
         params[: self._size] = self._params[: self._size]
         parent = torch.full((new_capacity,), -1, dtype=torch.int64, device=self.device)
         parent[: self._size] = self._parent[: self._size]
@@ -300,8 +320,7 @@ class PolicyPool:
             params = flat_to_params(flat.to(self.device), self._template, copy=False)
         else:
             raise TypeError(f"{name} must be a TensorDict or a tensor, got {type(value).__name__}")
-        finite = torch.stack([torch.isfinite(v).all() for v in params.values(True, True)]).all()
-        if not bool(finite):
+        if not _all_finite(params.values(True, True)):
             raise ValueError(f"{name} holds non-finite parameters")
         return params
 
@@ -448,16 +467,25 @@ class PolicyPool:
 
     __call__ = forward
 
-    def subset(self, ids: IdsLike) -> PolicyPool:
+    def subset(self, ids: IdsLike, *, capacity: int | None = None) -> PolicyPool:
         """A new pool holding copies of entries ``ids`` (in that order) as entries ``0 .. len(ids) - 1``.
 
         Used to compact a pool to the policies still in use. Parents are remapped to positions in ``ids``
         where the parent is kept, else -1. The generator is shared with this pool.
+
+        Args:
+            ids: entries to keep.
+            capacity: entries to allocate (>= ``len(ids)``), so that adding to the new pool does not grow it
+                again; default ``len(ids)``.
         """
         index = self._as_index(ids)
-        out = PolicyPool(self.cfg, max(1, index.numel()), device=self.device, generator=self.generator)
+        if capacity is not None and (isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < index.numel()):
+            raise ValueError(f"capacity must be an integer >= len(ids) = {index.numel()}, got {capacity!r}")
+        size = index.numel() if capacity is None else capacity
+        out = PolicyPool(self.cfg, max(1, size), device=self.device, generator=self.generator)
         if index.numel():
-            out._params[: index.numel()] = self._params[index]
+            for key, value in self._params.items(True, True):
+                torch.index_select(value, 0, index, out=out._params.get(key)[: index.numel()])
             remap = torch.full((self._size,), -1, dtype=torch.int64, device=self.device)
             remap[index] = torch.arange(index.numel(), device=self.device)
             parent = self._parent[index]

@@ -138,6 +138,48 @@ def test_same_seed_same_rollout(preset, action_sequence):
     assert not torch.equal(ra[keys.OBSERVATION], rc[keys.OBSERVATION])
 
 
+def test_step_tensors_equals_step(preset, action_sequence):
+    """The TorchRL-free step used by evaluate_teams computes exactly what env.step returns under "next"."""
+    a = make_env(preset, num_envs=5, seed=4)
+    b = make_env(preset, num_envs=5, seed=4)
+    actions = action_sequence(a, 15, seed=2)
+    _, ra = _run(a, actions)
+    b.reset()
+    for t, action in enumerate(actions):
+        out = b.step_tensors(action)
+        nxt = ra[:, t]
+        assert torch.equal(out.observation, nxt[keys.OBSERVATION])
+        assert torch.equal(out.agent_reward, nxt[keys.AGENT_REWARD])
+        assert torch.equal(out.reward, nxt[keys.REWARD])
+        assert torch.equal(out.fitness, nxt[keys.TEAM_FITNESS].squeeze(-1))
+        assert torch.equal(out.class_fitness, nxt[keys.CLASS_FITNESS])
+        assert torch.equal(out.terminated, nxt[keys.TERMINATED])
+        assert torch.equal(out.truncated, nxt[keys.TRUNCATED])
+        assert torch.equal(b.state["ore_stage"], nxt[keys.ORE_STAGE])
+    with pytest.raises(ValueError, match="NaN or inf"):
+        b.step_tensors(torch.full_like(actions[0], float("nan")))
+
+
+@pytest.mark.slow
+def test_compile_rules_matches_eager(preset, action_sequence):
+    """MiningEnv(compile_rules=True) runs the same rules through torch.compile: equal to float tolerance."""
+    eager = make_env(preset, num_envs=4, seed=9)
+    compiled = make_env(preset, num_envs=4, seed=9, compile_rules=True)
+    assert compiled.compile_rules and not eager.compile_rules
+    actions = action_sequence(eager, 12, seed=5)
+    (e0, e), (c0, c) = _run(eager, actions), _run(compiled, actions)
+    assert _equal_tds(e0, c0)  # resets are not compiled
+    for key in (keys.OBSERVATION, keys.AGENT_REWARD, keys.REWARD, keys.TEAM_FITNESS, keys.AGENT_POSITION):
+        torch.testing.assert_close(c.get(key), e.get(key), rtol=1e-5, atol=1e-5)
+    for key in (keys.ORE_STAGE, keys.CLASS_FITNESS, keys.DONE, keys.TERMINATED, keys.TRUNCATED):
+        assert torch.equal(c.get(key), e.get(key)), key
+
+
+def test_compile_rules_must_be_a_bool():
+    with pytest.raises(TypeError, match="compile_rules"):
+        make_env("cooperative_mining", num_envs=1, seed=0, compile_rules="yes")
+
+
 def test_different_seeds_different_maps(preset):
     maps = [make_env(preset, num_envs=2, seed=s).reset()[keys.ORE_POSITION] for s in (0, 1, 2)]
     for i in range(3):

@@ -383,3 +383,28 @@ def test_team_actor_drives_env_rollout_and_records_policy_ids():
     expected = forward_slots(pools, obs, class_ids, policy_ids).transpose(0, 1)
     assert isinstance(actor.policies, GatheredPolicies)
     torch.testing.assert_close(td[keys.ACTION], expected, atol=ATOL, rtol=0)
+
+
+def test_subset_preallocates_capacity_and_copies():
+    pool = PolicyPool(ActorConfig(obs_dim=24), 4, generator=torch.Generator().manual_seed(0))
+    ids = pool.init_random(6)
+    sub = pool.subset(ids[[4, 1]], capacity=5)
+    assert len(sub) == 2 and sub.capacity == 5
+    assert torch.equal(sub.get_flat([0, 1]), pool.get_flat(ids[[4, 1]]))
+    before = sub._params
+    sub.add(pool.get_flat(ids[:3]))
+    assert sub._params is before  # filled the reserved rows, no regrowth
+    assert torch.equal(sub.get_flat([2, 3, 4]), pool.get_flat(ids[:3]))
+    with pytest.raises(ValueError, match="capacity"):
+        pool.subset(ids[:3], capacity=2)
+
+
+def test_finite_check_is_exact_when_sums_overflow():
+    pool = PolicyPool(ActorConfig(obs_dim=24), 2)
+    huge = torch.full((1, pool.num_params), 3e38)  # finite, but every layer's sum overflows to inf
+    pool.add(huge)
+    assert len(pool) == 1
+    bad = huge.clone()
+    bad[0, 7] = float("nan")
+    with pytest.raises(ValueError, match="non-finite"):
+        pool.add(bad)
