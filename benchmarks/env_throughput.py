@@ -4,9 +4,10 @@
     python benchmarks/env_throughput.py --env cooperative_mining --threads 2 --steps 200
     python benchmarks/env_throughput.py --compile-rules       # MiningEnv(compile_rules=True): torch.compile'd rules
 
-A random policy draws uniform actions every step (inside the timed loop). The reference
-(``tests/reference_mining.py``, one agent and one ore at a time) runs one team in the same process; like the env,
-it is timed as the best of ``--repeats`` passes.
+A random policy: uniform actions, drawn for every step before the timed loop, for the env as for the reference.
+The reference (``tests/reference_mining.py``, one agent and one ore at a time) runs one team in the same process;
+like the env, it is timed as the best of ``--repeats`` passes, once before and once after the env, and the ratios
+use the faster of the two.
 Issue 2 target on 2 CPU cores at num_envs=1024: >= 2,000,000 agent-steps/s and >= 100x the reference.
 """
 
@@ -37,12 +38,14 @@ def env_rate(
     action = torch.rand(num_envs, team_size, 3, generator=generator, device=device) * 2 - 1
     td = env.step(td.set(keys.ACTION, action))[keys.NEXT]
     first = time.perf_counter() - start
+    # The random policy's actions are drawn before the timed loop, as for the reference: torch's CPU generator
+    # is serial (~0.12 ms for the 36,864 values of one step at 1024 teams) and is not the env's cost.
+    actions = torch.rand(steps, num_envs, team_size, 3, generator=generator, device=device) * 2 - 1
     best = float("inf")
     for rep in range(repeats + 1):  # the first pass warms up
         start = time.perf_counter()
-        for _ in range(steps):
-            action = torch.rand(num_envs, team_size, 3, generator=generator, device=device) * 2 - 1
-            out = env.step(td.set(keys.ACTION, action))
+        for t in range(steps):
+            out = env.step(td.set(keys.ACTION, actions[t]))
             td = env.maybe_reset(out.get(keys.NEXT)) if bool(out[keys.NEXT, keys.DONE].any()) else out[keys.NEXT]
         if device.startswith("cuda"):
             torch.cuda.synchronize()
@@ -87,19 +90,27 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
 
-    ref = reference_rate(args.env, args.team_size, max(20, args.steps // 2), args.repeats)
+    ref_steps = max(20, args.steps // 2)
     mode = "compile_rules=True" if args.compile_rules else "eager"
     print(
         f"# {args.env}, team_size={args.team_size}, {args.threads} threads, device={args.device}, {mode}, "
         f"torch {torch.__version__}"
     )
+    # The reference is timed before and after the env; ratios use the faster of the two (the conservative choice:
+    # this machine's speed drifts by up to 2x over minutes, and a slow phase must not flatter the env).
+    ref_before = reference_rate(args.env, args.team_size, ref_steps, args.repeats)
+    rows = []
+    for n in args.num_envs:
+        rate, first = env_rate(args.env, n, args.team_size, args.steps, args.device, args.repeats, args.compile_rules)
+        rows.append((n, rate, first))
+    ref_after = reference_rate(args.env, args.team_size, ref_steps, args.repeats)
+    ref = max(ref_before, ref_after)
     print(f"{'num_envs':>8} | {'agent-steps/s':>14} | {'ms/step':>8} | {'x reference':>11} | {'first step s':>12}")
     print(f"{'-' * 8}-|-{'-' * 14}-|-{'-' * 8}-|-{'-' * 11}-|-{'-' * 12}")
     print(f"{'ref (1)':>8} | {ref:14,.0f} | {1e3 * args.team_size / ref:8.3f} | {1.0:11.1f} | {'':>12}")
-    for n in args.num_envs:
-        rate, first = env_rate(args.env, n, args.team_size, args.steps, args.device, args.repeats, args.compile_rules)
+    for n, rate, first in rows:
         print(f"{n:>8} | {rate:14,.0f} | {1e3 * n * args.team_size / rate:8.3f} | {rate / ref:11.1f} | {first:12.2f}")
-
+    print(f"reference agent-steps/s before / after the env: {ref_before:,.0f} / {ref_after:,.0f} (ratios use the faster)")
 
 if __name__ == "__main__":
     main()

@@ -82,7 +82,7 @@ class MiningEnv(EnvBase):
         device: torch device of every tensor.
         seed: seed of the env's own generator (maps, spawns, radii). ``None`` draws one from torch's global RNG.
         compile_rules: run the step's tensor code (:meth:`_advance_eager`, the rules without TorchRL's
-            bookkeeping) through ``torch.compile``: the same results to float tolerance, faster per step on CPU,
+            bookkeeping) and the reset's observation through ``torch.compile``: the same results to float tolerance, faster per step on CPU,
             after a one-off compilation on the first step (figures in docs/performance.md). TorchRL's own
             ``compile=`` constructor keyword (:meth:`EnvBase.compile`, the whole ``step_and_maybe_reset``) also
             works, but ran about 2x slower than eager here (graph breaks on the TensorDict bookkeeping).
@@ -137,6 +137,7 @@ class MiningEnv(EnvBase):
         self.compile_rules = compile_rules
         # The step's tensor code: eager, or fused by torch.compile (fixed shapes; compiled on the first step).
         self._advance = torch.compile(self._advance_eager, dynamic=False) if compile_rules else self._advance_eager
+        self._observe_state = torch.compile(self._observe, dynamic=False) if compile_rules else self._observe
         self._make_specs()
         self._generator = torch.Generator(device=self.device)
         if seed is None:
@@ -329,7 +330,7 @@ class MiningEnv(EnvBase):
         else:
             mask = mask.reshape(self.num_envs).to(self.device, torch.bool)
         self._state = self._fresh_state(mask, tensordict)
-        obs, _, _ = self._observe(self._state)
+        obs, _, _ = self._observe_state(self._state)
         false = torch.zeros(self.num_envs, 1, dtype=torch.bool, device=self.device)
         return self._output(self._state, obs, None, None, false, false)
 
@@ -343,9 +344,7 @@ class MiningEnv(EnvBase):
         return out
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = self._check_action(tensordict.get(keys.ACTION, None))
-        new, obs, dense, reward, terminated, truncated = self._advance(self._state, action)
-        self._state = new
+        new, obs, dense, reward, terminated, truncated = self._checked_advance(tensordict.get(keys.ACTION, None))
         return self._output(new, obs, dense, reward, terminated, truncated)
 
     def step_tensors(self, action: torch.Tensor) -> StepTensors:
@@ -363,19 +362,29 @@ class MiningEnv(EnvBase):
         Returns:
             :class:`StepTensors` of the new state.
         """
-        action = self._check_action(action)
-        new, obs, dense, reward, terminated, truncated = self._advance(self._state, action)
-        self._state = new
+        new, obs, dense, reward, terminated, truncated = self._checked_advance(action)
         return StepTensors(obs, dense, reward, new["fitness"], new["class_fitness"], terminated, truncated)
 
-    def _advance_eager(self, st: dict[str, torch.Tensor], action: torch.Tensor):
-        """One step on state ``st`` with clipped ``action`` (B, S, 3): the whole rule set, pure tensor code.
+    def _checked_advance(self, action: torch.Tensor | None):
+        """Validate ``action``, advance the state by one step and commit it; a bad action changes nothing."""
+        action = self._check_action(action)
+        finite, new, *rest = self._advance(self._state, action)
+        if not bool(finite):
+            raise ValueError(f"action {keys.ACTION} contains NaN or inf")
+        self._state = new
+        return (new, *rest)
 
-        Returns the new state dict, obs (B, S, obs_dim), dense r_d (B, S, 1), root reward (B, 1), terminated and
+    def _advance_eager(self, st: dict[str, torch.Tensor], action: torch.Tensor):
+        """One step on state ``st`` with ``action`` (B, S, 3): the whole rule set, pure tensor code.
+
+        Returns whether every action value is finite (a 0-dim bool; the caller raises and discards the step when
+        not), the new state dict, obs (B, S, obs_dim), dense r_d (B, S, 1), root reward (B, 1), terminated and
         truncated (B, 1). ``MiningEnv(compile_rules=True)`` runs this function through ``torch.compile``.
         """
         cfg = self.config
         S = self.team_size
+        finite = torch.isfinite(action).all()
+        action = action.clamp(-1.0, 1.0)
         position = (st["position"] + cfg.max_speed * action[..., :2]).clamp(0.0, cfg.world_size)
         new = dict(st)
         new["position"] = position
@@ -395,7 +404,9 @@ class MiningEnv(EnvBase):
         met = (count >= cfg.coupling) | ~required
         advance = met.all(-1) & required.any(-1)  # (B, K)
         new["ore_stage"] = stage + advance.long()
-        new["class_fitness"] = st["class_fitness"] + (advance.unsqueeze(-1) & required).sum(1).float()
+        # +1 per required class per transition; summed over the innermost axis (K), which compiles far better.
+        took_part = advance.unsqueeze(1) & required.transpose(1, 2)  # (B, 3, K)
+        new["class_fitness"] = st["class_fitness"] + took_part.sum(-1).float()
         new["step_count"] = st["step_count"] + 1
         new["fitness"] = self._fitness(new)
 
@@ -403,7 +414,7 @@ class MiningEnv(EnvBase):
         reward = (new["fitness"] - st["fitness"]).unsqueeze(-1)
         terminated = refined.all(-1, keepdim=True)
         truncated = (new["step_count"] >= cfg.max_steps).unsqueeze(-1)
-        return new, obs, dense, reward, terminated, truncated
+        return finite, new, obs, dense, reward, terminated, truncated
 
     def _check_action(self, action: torch.Tensor | None) -> torch.Tensor:
         shape = (self.num_envs, self.team_size, 3)
@@ -415,9 +426,8 @@ class MiningEnv(EnvBase):
             raise TypeError(f"action {keys.ACTION} must be float32 (the action spec's dtype), got {action.dtype}")
         if action.shape != torch.Size(shape):
             raise ValueError(f"action {keys.ACTION} must have shape {shape}, got {tuple(action.shape)}")
-        if not bool(torch.isfinite(action).all()):
-            raise ValueError(f"action {keys.ACTION} contains NaN or inf")
-        return action.to(self.device).clamp(-1.0, 1.0)
+        # Finiteness is checked inside the step itself (_advance_eager), which also clips to [-1, 1].
+        return action.to(self.device)
 
     def _observe(self, st: dict[str, torch.Tensor], geometry: tuple[torch.Tensor, ...] | None = None):
         """Observations (equations 2, 3), dense rewards r_d and the refined mask, on state ``st``.
@@ -451,14 +461,13 @@ class MiningEnv(EnvBase):
         # largest 1/max(d, 1) over those ores (0 when there is none).
         dense = (target / clamped[..., S:]).amax(-1, keepdim=True)
         # Equation 2 counts every other agent; equation 3 the ores at the stage the observer's class acts on.
-        weight = _less_equal(dist, radius.unsqueeze(-1))
-        weight[..., :S].mul_(self._not_self)
-        weight[..., S:].mul_(sensed_ore)
+        sensed = torch.cat([self._not_self.expand(B, S, S), sensed_ore], 2)  # (B, S, N) 0/1
         numerator = torch.cat([torch.ones_like(st["ore_value"][:, :1]).expand(B, S), st["ore_value"]], 1)
-        weight.mul_(numerator.unsqueeze(1) / clamped)  # 1/max(d, 1) for agents, v/max(d, 1) for ores
+        # 1/max(d, 1) for agents, v/max(d, 1) for ores, 0 outside the radius or for what is not sensed
+        weight = _less_equal(dist, radius.unsqueeze(-1)) * sensed * (numerator.unsqueeze(1) / clamped)
         # Slot of each pair: 4 * block (agent class, then 3 + ore kind) + quadrant (q0..q3, see quadrant()).
         block = (torch.cat([cls, kind + NUM_CLASSES], 1) * 4).float().unsqueeze(1)  # (B, 1, N)
-        slot = _quadrant_float(dx, dy).add_(block).long()
+        slot = (_quadrant_float(dx, dy) + block).long()
         obs = torch.zeros(B, S, self.config.obs_dim, device=self.device).scatter_add_(2, slot, weight)
         refined = stage == self.config.num_stages
         return obs, dense, refined
@@ -544,12 +553,17 @@ def _geometry(position: torch.Tensor, ore_position: torch.Tensor):
 
 def _less(a: torch.Tensor, b: torch.Tensor | float) -> torch.Tensor:
     """``a < b`` as a 0/1 float32 tensor of ``a``'s shape (``b`` broadcasts to it), with no boolean
-    intermediate: on CPU a comparison written straight into float32 costs a third of one into bool."""
+    intermediate: on CPU a comparison written straight into float32 costs a third of one into bool. Under
+    ``torch.compile`` the plain expression is used (it fuses; ``out=`` would not)."""
+    if torch.compiler.is_compiling():
+        return (a < b).float()
     return torch.lt(a, b, out=torch.empty(a.shape, dtype=torch.float32, device=a.device))
 
 
 def _less_equal(a: torch.Tensor, b: torch.Tensor | float) -> torch.Tensor:
     """``a <= b`` as a 0/1 float32 tensor of ``a``'s shape (``b`` broadcasts to it); see :func:`_less`."""
+    if torch.compiler.is_compiling():
+        return (a <= b).float()
     return torch.le(a, b, out=torch.empty(a.shape, dtype=torch.float32, device=a.device))
 
 def _where_rows(mask: torch.Tensor, new: torch.Tensor, old: torch.Tensor) -> torch.Tensor:

@@ -168,7 +168,12 @@ def test_compile_rules_matches_eager(preset, action_sequence):
     assert compiled.compile_rules and not eager.compile_rules
     actions = action_sequence(eager, 12, seed=5)
     (e0, e), (c0, c) = _run(eager, actions), _run(compiled, actions)
-    assert _equal_tds(e0, c0)  # resets are not compiled
+    assert set(e0.keys(True, True)) == set(c0.keys(True, True))
+    for key in e0.keys(True, True):  # the reset's observation is compiled too
+        if key == keys.OBSERVATION:
+            torch.testing.assert_close(c0.get(key), e0.get(key), rtol=1e-5, atol=1e-5)
+        else:
+            assert torch.equal(c0.get(key), e0.get(key)), key
     for key in (keys.OBSERVATION, keys.AGENT_REWARD, keys.REWARD, keys.TEAM_FITNESS, keys.AGENT_POSITION):
         torch.testing.assert_close(c.get(key), e.get(key), rtol=1e-5, atol=1e-5)
     for key in (keys.ORE_STAGE, keys.CLASS_FITNESS, keys.DONE, keys.TERMINATED, keys.TRUNCATED):
