@@ -2,7 +2,7 @@
 
     python benchmarks/mainland_generation.py                 # CIM c=3, 100 teams, hidden 64, 2 threads
     python benchmarks/mainland_generation.py --teams 200 --hidden 32 --threads 1
-    python benchmarks/mainland_generation.py --compile-rules   # EnvConfig(compile_rules=True)
+    python benchmarks/mainland_generation.py --compile         # CCEAConfig(compile=True): torch.compile'd env + policies
 
 Prints the time per generation split into rollout (env + policy inference) and tell (ranking, crossover,
 mutation, pool compaction), agent-steps/s, and the process's peak resident memory.
@@ -30,13 +30,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--hidden", type=int, default=64)
     parser.add_argument("--generations", type=int, default=10)
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--compile-rules", action="store_true", help="torch.compile the env's step")
+    parser.add_argument("--compile", action="store_true", help="torch.compile the env's rules and the policy forward")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     cfg = CCEAConfig(
-        env=EnvConfig(name=args.env, coupling=args.coupling, compile_rules=args.compile_rules),
+        env=EnvConfig(name=args.env, coupling=args.coupling),
         mainland=MainlandConfig(population_size=args.teams, num_elites=max(1, args.teams // 10)),
         hidden_dim=args.hidden,
+        compile=args.compile,
     )
     algo = CCEA(cfg)
     workspace: dict = {}
@@ -45,14 +46,16 @@ def main(argv: list[str] | None = None) -> None:
     def generation() -> tuple[float, float, int]:
         t0 = time.perf_counter()
         teams = algo.mainland.ask()
-        result = evaluate_teams(algo.env, algo.mainland.pools, teams, record_trajectories=False, workspace=workspace)
+        result = evaluate_teams(
+            algo.env, algo.mainland.pools, teams, record_trajectories=False, workspace=workspace,
+            compile_policies=args.compile,
+        )
         t1 = time.perf_counter()
         algo.mainland.tell(result["phi"])
         t2 = time.perf_counter()
         return t1 - t0, t2 - t1, int(result["frames"].sum())
 
-    for _ in range(2):  # warm-up: allocations, first gathers
-        generation()
+    warmup = [generation() for _ in range(2)]  # warm-up: allocations, first gathers, any compilation
     rows = [generation() for _ in range(args.generations)]
     roll = sorted(r[0] for r in rows)
     tell = sorted(r[1] for r in rows)
@@ -60,7 +63,7 @@ def main(argv: list[str] | None = None) -> None:
     frames = rows[0][2]
     med = len(rows) // 2
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    mode = "compile_rules=True" if args.compile_rules else "eager"
+    mode = "compile=True" if args.compile else "eager"
     print(f"# {args.env} c={args.coupling}: {args.teams} teams x {S} agents x 50 steps, hidden {args.hidden}, "
           f"{args.threads} threads, {args.generations} generations, {mode}, torch {torch.__version__}")
     print(f"{'':>10} | {'min s':>7} | {'median s':>8}")
@@ -69,6 +72,8 @@ def main(argv: list[str] | None = None) -> None:
         print(f"{name:>10} | {xs[0]:7.3f} | {xs[med]:8.3f}")
     print(f"agent-steps/s (median generation, policy inference included): {frames * S / total[med]:,.0f}")
     print(f"peak resident memory: {peak_mb:,.0f} MiB")
+    print(f"warm-up generations (not in the table; compilation happens here): "
+          f"{', '.join(f'{r[0] + r[1]:.2f} s' for r in warmup)}")
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ def evaluate_teams(
     episodes_per_team: int = 1,
     record_trajectories: bool = True,
     workspace: dict | None = None,
+    compile_policies: bool = False,
 ) -> TensorDict:
     """Run every team of ``teams`` for one episode (or ``episodes_per_team``) in the batched ``env``.
 
@@ -42,6 +43,8 @@ def evaluate_teams(
         record_trajectories: include per-agent trajectories (set False for cheaper fitness-only evaluation).
         workspace: a dict owned by the caller, reused across calls to keep the gathered-weight buffers (saves
             allocating ``num_envs * team_size`` policies' weights every episode).
+        compile_policies: run the policies through ``torch.compile`` (:class:`GatheredPolicies` ``compile``):
+            equal to float tolerance, faster for many distinct policies, compiled on the first call per shape.
 
     Returns:
         TensorDict with batch size ``[num_teams]``:
@@ -77,7 +80,7 @@ def evaluate_teams(
         if n < B:
             pad = torch.full((B - n,), n - 1, dtype=torch.long, device=env.device)
             part = TeamBatch.cat([part, part[pad]])
-        chunks.append(_run_episode(env, pools, part, record_trajectories, workspace)[:n])
+        chunks.append(_run_episode(env, pools, part, record_trajectories, workspace, compile_policies)[:n])
     out = torch.cat(chunks) if len(chunks) > 1 else chunks[0]
 
     num_teams = teams.num_teams
@@ -108,13 +111,19 @@ def _class_override(env: MiningEnv, classes: torch.Tensor) -> TensorDict:
 
 
 def _run_episode(
-    env: MiningEnv, pools: Sequence[PolicyPool], teams: TeamBatch, record: bool, workspace: dict | None
+    env: MiningEnv,
+    pools: Sequence[PolicyPool],
+    teams: TeamBatch,
+    record: bool,
+    workspace: dict | None,
+    compile_policies: bool = False,
 ) -> TensorDict:
     """One episode of exactly ``env.num_envs`` teams. Returns a TensorDict of batch ``[num_envs]``."""
     B, S, T = env.num_envs, env.team_size, env.config.max_steps
     td = env.reset(_class_override(env, teams.classes))
     out = None if workspace is None else workspace.get("gathered")
     policies = gather_slots(pools, teams.classes, teams.policy_ids, out=out)
+    policies.compile = compile_policies
     if workspace is not None:
         workspace["gathered"] = policies
     alive = torch.ones(B, dtype=torch.bool, device=env.device)

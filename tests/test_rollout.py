@@ -63,6 +63,21 @@ def test_matches_env_rollout(name):
         assert torch.allclose(mine, theirs), key
 
 
+@pytest.mark.slow
+def test_compiled_rollout_matches_eager():
+    """compile_policies with a compile_rules env: the same episodes to float tolerance."""
+    name = "common_interest_mining"
+    env_a = make_env(name, num_envs=4, seed=3, coupling=1, team_size=6)
+    env_b = make_env(name, num_envs=4, seed=3, coupling=1, team_size=6, compile_rules=True)
+    pools = pools_for(env_a)
+    teams = default_teams(env_a, 4)
+    a = evaluate_teams(env_a, pools, teams)
+    b = evaluate_teams(env_b, pools, teams, compile_policies=True)
+    assert torch.equal(a[keys.FRAMES], b[keys.FRAMES])
+    torch.testing.assert_close(b[keys.PHI], a[keys.PHI])
+    torch.testing.assert_close(b[keys.TRAJECTORIES], a[keys.TRAJECTORIES], rtol=1e-4, atol=1e-5)
+
+
 def test_class_fitness_and_episode_averaging():
     env = make_env("cooperative_mining", num_envs=6, seed=0)
     pools = pools_for(env)

@@ -28,9 +28,6 @@ class EnvConfig:
     """c, agents of a class needed at an ore (paper: 3 and 6)."""
     randomize_layout: bool = False
     """New ore map at every reset instead of one shared map."""
-    compile_rules: bool = False
-    """``torch.compile`` the env's step (:class:`MiningEnv` ``compile_rules``): same results to float tolerance,
-    faster steps after a one-off compilation; off by default (docs/performance.md)."""
 
     def __post_init__(self) -> None:
         self.mining_config()  # validates name and coupling with the env's own messages
@@ -38,10 +35,8 @@ class EnvConfig:
     def mining_config(self) -> MiningConfig:
         return MiningConfig.from_name(self.name, coupling=self.coupling, randomize_layout=self.randomize_layout)
 
-    def make(self, num_envs: int, *, device: torch.device | str, seed: int) -> MiningEnv:
-        return MiningEnv(
-            self.mining_config(), num_envs=num_envs, device=device, seed=seed, compile_rules=self.compile_rules
-        )
+    def make(self, num_envs: int, *, device: torch.device | str, seed: int, compile_rules: bool = False) -> MiningEnv:
+        return MiningEnv(self.mining_config(), num_envs=num_envs, device=device, seed=seed, compile_rules=compile_rules)
 
 
 @dataclass
@@ -60,6 +55,10 @@ class CCEAConfig:
     paper: with phi alone the mainland cannot start, as every random team has phi = 0 (docs/mainland.md)."""
     shared_init: bool = True
     """Start each team with one random policy per class (see ``Mainland.random``)."""
+    compile: bool = False
+    """``torch.compile`` the mainland's env rules (``MiningEnv(compile_rules=True)``) and its policy forward
+    (``GatheredPolicies(compile=True)``): the same run to float tolerance (not bit-identical to eager), faster
+    generations after a one-off compilation at the first one (docs/performance.md)."""
     seed: int = 0
     device: str = "cpu"
 
@@ -99,7 +98,7 @@ class CCEA(Algorithm):
         self.config = config
         seeds = split_seeds(config.seed, ("env", "mainland"))
         P, E = config.mainland.population_size, config.episodes_per_team
-        self.env = config.env.make(P * E, device=config.device, seed=seeds["env"])
+        self.env = config.env.make(P * E, device=config.device, seed=seeds["env"], compile_rules=config.compile)
         actor = ActorConfig(obs_dim=self.env.config.obs_dim, hidden_dim=config.hidden_dim)
         self.generator = torch.Generator(device=config.device).manual_seed(seeds["mainland"])
         self.mainland = Mainland.random(
@@ -121,6 +120,7 @@ class CCEA(Algorithm):
             episodes_per_team=self.config.episodes_per_team,
             record_trajectories=False,
             workspace=self._workspace,
+            compile_policies=self.config.compile,
         )
         info = self.mainland.tell(result[keys.PHI], tie_break=tie_break_keys(result, self.config.tie_break))
         self.frames += int(result["frames"].sum())

@@ -56,6 +56,9 @@ class DAIMConfig:
     """Initial teams start with one random policy per class and team (``Mainland.random``)."""
     eav_states: int = 256
     """States sampled from the elite teams' trajectories for the per-iteration EAV (0 disables it)."""
+    compile: bool = False
+    """``torch.compile`` the mainland's env rules and policy forward, as ``CCEAConfig.compile`` (the islands'
+    rollouts stay eager)."""
     seed: int = 0
     device: str = "cpu"
 
@@ -120,7 +123,7 @@ class DAIM(Algorithm):
         seeds = split_seeds(config.seed, names)
         device = torch.device(config.device)
         P = config.mainland.population_size
-        self.env = config.env.make(P, device=device, seed=seeds["env"])
+        self.env = config.env.make(P, device=device, seed=seeds["env"], compile_rules=config.compile)
         mining = self.env.config
         actor = ActorConfig(obs_dim=mining.obs_dim, hidden_dim=config.hidden_dim)
         self.composition = TeamComposition.from_mining(
@@ -203,7 +206,9 @@ class DAIM(Algorithm):
         last = None
         for _ in range(generations):
             teams = self.mainland.ask()
-            result = evaluate_teams(self.env, self.mainland.pools, teams, workspace=self._workspace)
+            result = evaluate_teams(
+                self.env, self.mainland.pools, teams, workspace=self._workspace, compile_policies=self.config.compile
+            )
             trajectories = result[keys.TRAJECTORIES]
             self.buffers.extend(trajectories)
             uids = self.mainland.team_uids(teams)

@@ -59,6 +59,34 @@ def _all_finite(tensors) -> bool:
     return all(bool(torch.isfinite(t).all()) for t in tensors)
 
 
+def _mlp_mulsum(x: torch.Tensor, *params: torch.Tensor) -> torch.Tensor:
+    """The actor on gathered weights as broadcast products summed over the input axis (for ``torch.compile``).
+
+    Args:
+        x: (M, K, in) observations of the M slots.
+        params: per Linear layer the weights (M, out, in), then per layer the biases (M, out).
+
+    Returns:
+        (M, K, action_dim). The same function as the ``baddbmm`` path of :class:`GatheredPolicies`; compiled, the
+        product and the sum fuse into one pass over each layer's weights.
+    """
+    n = len(params) // 2
+    for i in range(n):
+        x = (params[i].unsqueeze(1) * x.unsqueeze(2)).sum(-1) + params[n + i].unsqueeze(1)
+        x = x.tanh() if i == n - 1 else x.relu()
+    return x
+
+
+_COMPILED_MLP: list = []
+
+
+def _compiled_mlp():
+    """``torch.compile(_mlp_mulsum)``, built on first use (one compilation per distinct shape)."""
+    if not _COMPILED_MLP:
+        _COMPILED_MLP.append(torch.compile(_mlp_mulsum, dynamic=False))
+    return _COMPILED_MLP[0]
+
+
 class GatheredPolicies:
     """The weights of one policy per slot, gathered once and evaluated on many observations.
 
@@ -72,6 +100,9 @@ class GatheredPolicies:
         slot_shape: shape of the slot assignment, ``prod(slot_shape) == M`` (e.g. ``(num_envs, team_size)``).
         order: ``(M,)`` int64 or ``None``: row r of ``weights`` belongs to flattened slot ``order[r]``
             (:func:`gather_slots` groups rows by class); ``None`` for slot order.
+        compile: evaluate through ``torch.compile`` (:func:`_mlp_mulsum`, one fused pass over each layer's weights
+            instead of ``baddbmm``): equal to float tolerance, about a third faster for many distinct policies on
+            CPU, after a one-off compilation per shape. Can be switched later through the attribute.
 
     Attributes:
         slot_shape: as given.
@@ -85,7 +116,10 @@ class GatheredPolicies:
         biases: list[torch.Tensor],
         slot_shape: Sequence[int],
         order: torch.Tensor | None = None,
+        *,
+        compile: bool = False,
     ) -> None:
+        self.compile = compile
         self.weights = weights
         self.biases = biases
         self.slot_shape = torch.Size(slot_shape)
@@ -128,10 +162,13 @@ class GatheredPolicies:
         if self.order is not None:
             x = x.index_select(1, self.order)
         x = x.transpose(0, 1)  # (M, K, obs_dim)
-        last = len(self._mats) - 1
-        for i, (w, b) in enumerate(zip(self._mats, self._adds, strict=True)):
-            x = torch.baddbmm(b, x, w)
-            x = x.tanh_() if i == last else x.relu_()
+        if self.compile:
+            x = _compiled_mlp()(x, *self.weights, *self.biases)
+        else:
+            last = len(self._mats) - 1
+            for i, (w, b) in enumerate(zip(self._mats, self._adds, strict=True)):
+                x = torch.baddbmm(b, x, w)
+                x = x.tanh_() if i == last else x.relu_()
         y = x.transpose(0, 1)  # (K, M, action_dim)
         if self.order is not None:
             y = torch.empty_like(y).index_copy_(1, self.order, y)

@@ -111,6 +111,25 @@ def test_gathered_reused_for_many_steps_equals_fresh_evaluation():
         assert torch.equal(one(obs), pools[0](obs, policy_ids % 6))
 
 
+@pytest.mark.slow
+def test_compiled_forward_equals_eager():
+    """GatheredPolicies(compile=True) evaluates the same actor through torch.compile: equal to float tolerance."""
+    pools = [make_pool(6, seed=c) for c in range(3)]
+    gen = torch.Generator().manual_seed(0)
+    class_ids = torch.randint(3, (5, 12), generator=gen)
+    policy_ids = torch.randint(6, (5, 12), generator=gen)
+    policies = gather_slots(pools, class_ids, policy_ids)
+    assert policies.compile is False
+    for _ in range(3):
+        obs = torch.randn(5, 12, 16, generator=gen)
+        policies.compile = False
+        eager = policies(obs)
+        policies.compile = True
+        torch.testing.assert_close(policies(obs), eager, rtol=1e-5, atol=1e-6)
+    obs = torch.randn(4, 5, 12, 16, generator=gen)  # leading dims work compiled too
+    torch.testing.assert_close(policies(obs), forward_slots(pools, obs, class_ids, policy_ids), rtol=1e-5, atol=1e-6)
+
+
 def test_leading_dims_share_the_gathered_weights():
     pools = [make_pool(4, seed=c) for c in range(2)]
     gen = torch.Generator().manual_seed(1)

@@ -226,3 +226,14 @@ def test_presets_compose(tmp_path):
         proc = run_script("daim_cim", tmp_path, f"preset={preset}", "--cfg", "job")
         out[preset] = proc.stdout
     assert "generations: 1000" in out["paper"] and "generations: 10\n" in out["laptop"]
+
+
+def test_compile_is_a_recipe_key():
+    """`compile=true` reaches both algorithms' configs (it torch.compiles the mainland's env rules and policies)."""
+    from daim_torchrl.recipe import parse
+
+    for algorithm in ("ccea", "daim"):
+        _, algo, _ = parse(algorithm, {"compile": True})
+        assert algo.compile is True
+        _, algo, _ = parse(algorithm, {})
+        assert algo.compile is False
