@@ -163,7 +163,7 @@ class GatheredPolicies:
             x = x.index_select(1, self.order)
         x = x.transpose(0, 1)  # (M, K, obs_dim)
         if self.compile:
-            x = _compiled_mlp()(x, *self.weights, *self.biases)
+            x = _compiled_mlp()(x.contiguous(), *self.weights, *self.biases)
         else:
             last = len(self._mats) - 1
             for i, (w, b) in enumerate(zip(self._mats, self._adds, strict=True)):
