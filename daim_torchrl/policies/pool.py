@@ -1,7 +1,8 @@
 """Populations of actors, one :class:`PolicyPool` per agent class, evaluated in one vectorized call.
 
-A pool stores all its policies as one stacked parameter TensorDict of leading size ``capacity`` with the keys of
-``TensorDict.from_module(make_actor(cfg))``. Evaluating an assignment of policies to agent slots gathers every
+A pool stores all its policies in one ``(capacity, P)`` flat buffer, seen as a stacked parameter TensorDict of
+leading size ``capacity`` with the keys of ``TensorDict.from_module(make_actor(cfg))`` whose leaves are views of
+that buffer (layout: :mod:`daim_torchrl.policies.flat`), so flat reads and writes are one copy each. Evaluating an assignment of policies to agent slots gathers every
 slot's weights once (:meth:`PolicyPool.gather`, :func:`gather_slots`) into per-layer stacks ``(M, out, in)``, M
 the number of slots, and runs each layer as one ``torch.baddbmm`` over all slots: no Python loop over policies,
 slots or teams. A rollout gathers once per episode and reuses the result for every step.
@@ -30,7 +31,6 @@ from daim_torchrl.policies.flat import (
     module_to_flat,
     num_params,
     params_template,
-    params_to_flat,
 )
 
 IdsLike = int | Sequence[int] | torch.Tensor
@@ -265,18 +265,17 @@ class PolicyPool:
         self.num_params = num_params(cfg)
         self._template = params_template(cfg, device=self.device)
         self._layer_keys = layer_keys(cfg)
-        self._params = self._alloc(capacity)
+        self._flat, self._params = self._alloc(capacity)
         self._parent = torch.full((capacity,), -1, dtype=torch.int64, device=self.device)
         self._size = 0
 
     # ------------------------------------------------------------------ storage
-    def _alloc(self, n: int) -> TensorDict:
-        """Uninitialised stacked parameters for ``n`` entries (rows past ``len(self)`` are never read)."""
-        return TensorDict(
-            {k: torch.empty((n, *v.shape), dtype=v.dtype, device=self.device) for k, v in self._template.items(True, True)},
-            batch_size=[n],
-            device=self.device,
-        )
+    def _alloc(self, n: int) -> tuple[torch.Tensor, TensorDict]:
+        """Uninitialised storage for ``n`` entries (rows past ``len(self)`` are never read): one ``(n, P)`` flat
+        buffer, and the stacked parameter TensorDict whose leaves are views of it (so flat reads and writes, the
+        mutation's and the archives' currency, are one copy each)."""
+        flat = torch.empty(n, self.num_params, device=self.device)
+        return flat, flat_to_params(flat, self._template, copy=False)
 
     def __len__(self) -> int:
         return self._size
@@ -301,11 +300,11 @@ class PolicyPool:
         if needed <= self.capacity:
             return
         new_capacity = max(2 * self.capacity, needed)
-        params = self._alloc(new_capacity)
-        params[: self._size] = self._params[: self._size]
+        flat, params = self._alloc(new_capacity)
+        flat[: self._size] = self._flat[: self._size]
         parent = torch.full((new_capacity,), -1, dtype=torch.int64, device=self.device)
         parent[: self._size] = self._parent[: self._size]
-        self._params, self._parent = params, parent
+        self._flat, self._params, self._parent = flat, params, parent
 
     def _check_ids(self, ids: torch.Tensor, name: str) -> torch.Tensor:
         ids = _check_index_tensor(ids, name).to(device=self.device, dtype=torch.int64)
@@ -354,7 +353,10 @@ class PolicyPool:
                     f"{name} must be a float tensor of shape (n, {self.num_params}) or ({self.num_params},), "
                     f"got {flat.dtype} {tuple(value.shape)}"
                 )
-            params = flat_to_params(flat.to(self.device), self._template, copy=False)
+            flat = flat.to(self.device)
+            if not _all_finite([flat]):
+                raise ValueError(f"{name} holds non-finite parameters")
+            return flat_to_params(flat, self._template, copy=False)
         else:
             raise TypeError(f"{name} must be a TensorDict or a tensor, got {type(value).__name__}")
         if not _all_finite(params.values(True, True)):
@@ -391,7 +393,10 @@ class PolicyPool:
             parents[:] = given.to(torch.int64)
         self._reserve(n)
         start = self._size
-        self._params[start : start + n] = params
+        if isinstance(params_or_flat, torch.Tensor):  # validated above: one contiguous copy into the flat storage
+            self._flat[start : start + n] = params_or_flat.detach().reshape(n, self.num_params)
+        else:
+            self._params[start : start + n] = params
         self._parent[start : start + n] = parents
         self._size += n
         return torch.arange(start, start + n, device=self.device)
@@ -419,7 +424,7 @@ class PolicyPool:
 
     def get_flat(self, ids: IdsLike) -> torch.Tensor:
         """``(n, P)`` copy of the flat vectors of ``ids`` (an int, a sequence of ints or ``(n,)``)."""
-        return params_to_flat(self._params[self._as_index(ids)])
+        return self._flat.index_select(0, self._as_index(ids))
 
     def set_flat(self, ids: IdsLike, flat: torch.Tensor) -> None:
         """Overwrite entries ``ids`` (n distinct) with flat vectors ``(n, P)`` (or ``(P,)`` for one id)."""
@@ -521,8 +526,7 @@ class PolicyPool:
         size = index.numel() if capacity is None else capacity
         out = PolicyPool(self.cfg, max(1, size), device=self.device, generator=self.generator)
         if index.numel():
-            for key, value in self._params.items(True, True):
-                torch.index_select(value, 0, index, out=out._params.get(key)[: index.numel()])
+            torch.index_select(self._flat, 0, index, out=out._flat[: index.numel()])
             remap = torch.full((self._size,), -1, dtype=torch.int64, device=self.device)
             remap[index] = torch.arange(index.numel(), device=self.device)
             parent = self._parent[index]
@@ -540,7 +544,7 @@ class PolicyPool:
         """
         return {
             "cfg": dataclasses.asdict(self.cfg),
-            "flat": params_to_flat(self.params).clone(),
+            "flat": self._flat[: self._size].clone(),
             "parent": self.parent.clone(),
             "generator": None if self.generator is None else self.generator.get_state(),
         }
