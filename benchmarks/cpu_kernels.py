@@ -15,20 +15,14 @@ Prints, in microseconds (best of ``--repeats`` calls):
 from __future__ import annotations
 
 import argparse
-import time
 
 import torch
+from _timing import timeit  # benchmarks/_timing.py (scripts run from benchmarks/)
 
 
 def best_us(fn, repeats: int) -> float:
-    for _ in range(5):
-        fn()
-    best = float("inf")
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - start)
-    return best * 1e6
+    """Best of ``repeats`` calls, in microseconds."""
+    return 1e3 * timeit(fn, repeats)[0]
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -82,8 +82,9 @@ class MiningEnv(EnvBase):
         device: torch device of every tensor.
         seed: seed of the env's own generator (maps, spawns, radii). ``None`` draws one from torch's global RNG.
         compile_rules: run the step's tensor code (:meth:`_advance_eager`, the rules without TorchRL's
-            bookkeeping) and the reset's observation through ``torch.compile``: the same results to float tolerance, faster per step on CPU,
-            after a one-off compilation on the first step (figures in docs/performance.md). TorchRL's own
+            bookkeeping) and the reset's observation through ``torch.compile``: the same results to float
+            tolerance, faster per step on CPU, after a one-off compilation on the first step (figures in
+            docs/performance.md). TorchRL's own
             ``compile=`` constructor keyword (:meth:`EnvBase.compile`, the whole ``step_and_maybe_reset``) also
             works, but ran about 2x slower than eager here (graph breaks on the TensorDict bookkeeping).
 
@@ -551,20 +552,24 @@ def _geometry(position: torch.Tensor, ore_position: torch.Tensor):
     return dx, dy, (dx * dx + dy * dy).sqrt_()
 
 
-def _less(a: torch.Tensor, b: torch.Tensor | float) -> torch.Tensor:
-    """``a < b`` as a 0/1 float32 tensor of ``a``'s shape (``b`` broadcasts to it), with no boolean
-    intermediate: on CPU a comparison written straight into float32 costs a third of one into bool. Under
-    ``torch.compile`` the plain expression is used (it fuses; ``out=`` would not)."""
+def _compare(op, a: torch.Tensor, b: torch.Tensor | float) -> torch.Tensor:
+    """``op(a, b)`` (``torch.lt`` / ``torch.le``) as a 0/1 float32 tensor of ``a``'s shape (``b`` broadcasts to it),
+    with no boolean intermediate: on CPU a comparison written straight into float32 costs a third of one into bool.
+    Under ``torch.compile`` the plain expression is used (it fuses; ``out=`` would not)."""
     if torch.compiler.is_compiling():
-        return (a < b).float()
-    return torch.lt(a, b, out=torch.empty(a.shape, dtype=torch.float32, device=a.device))
+        return op(a, b).float()
+    return op(a, b, out=torch.empty(a.shape, dtype=torch.float32, device=a.device))
+
+
+def _less(a: torch.Tensor, b: torch.Tensor | float) -> torch.Tensor:
+    """``a < b`` as 0/1 float32; see :func:`_compare`."""
+    return _compare(torch.lt, a, b)
 
 
 def _less_equal(a: torch.Tensor, b: torch.Tensor | float) -> torch.Tensor:
-    """``a <= b`` as a 0/1 float32 tensor of ``a``'s shape (``b`` broadcasts to it); see :func:`_less`."""
-    if torch.compiler.is_compiling():
-        return (a <= b).float()
-    return torch.le(a, b, out=torch.empty(a.shape, dtype=torch.float32, device=a.device))
+    """``a <= b`` as 0/1 float32; see :func:`_compare`."""
+    return _compare(torch.le, a, b)
+
 
 def _where_rows(mask: torch.Tensor, new: torch.Tensor, old: torch.Tensor) -> torch.Tensor:
     """Row-wise select: ``new`` where ``mask`` (B,) is True, else ``old``; returns a fresh tensor."""

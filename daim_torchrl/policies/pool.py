@@ -2,8 +2,8 @@
 
 A pool stores all its policies in one ``(capacity, P)`` flat buffer, seen as a stacked parameter TensorDict of
 leading size ``capacity`` with the keys of ``TensorDict.from_module(make_actor(cfg))`` whose leaves are views of
-that buffer (layout: :mod:`daim_torchrl.policies.flat`), so flat reads and writes are one copy each. Evaluating an assignment of policies to agent slots gathers every
-slot's weights once (:meth:`PolicyPool.gather`, :func:`gather_slots`) into per-layer stacks ``(M, out, in)``, M
+that buffer (layout: :mod:`daim_torchrl.policies.flat`), so flat reads and writes are one copy each. Evaluating
+an assignment of policies to agent slots gathers every slot's weights once (:meth:`PolicyPool.gather`, :func:`gather_slots`) into per-layer stacks ``(M, out, in)``, M
 the number of slots, and runs each layer as one ``torch.baddbmm`` over all slots: no Python loop over policies,
 slots or teams. A rollout gathers once per episode and reuses the result for every step.
 
@@ -14,6 +14,7 @@ against each other); all conversions to and from flat vectors go through :mod:`d
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import operator
 from collections.abc import Sequence
@@ -77,14 +78,10 @@ def _mlp_mulsum(x: torch.Tensor, *params: torch.Tensor) -> torch.Tensor:
     return x
 
 
-_COMPILED_MLP: list = []
-
-
+@functools.cache
 def _compiled_mlp():
     """``torch.compile(_mlp_mulsum)``, built on first use (one compilation per distinct shape)."""
-    if not _COMPILED_MLP:
-        _COMPILED_MLP.append(torch.compile(_mlp_mulsum, dynamic=False))
-    return _COMPILED_MLP[0]
+    return torch.compile(_mlp_mulsum, dynamic=False)
 
 
 class GatheredPolicies:
@@ -329,8 +326,9 @@ class PolicyPool:
             )
         return ids.reshape(-1)
 
-    def _as_params(self, value: TensorDictBase | torch.Tensor, name: str) -> TensorDictBase:
-        """``value`` (TensorDict (n, ...) / () or flat (n, P) / (P,)) as a detached (n, ...) TensorDict."""
+    def _validated(self, value: TensorDictBase | torch.Tensor, name: str) -> TensorDictBase | torch.Tensor:
+        """``value`` (TensorDict (n, ...) / () or flat (n, P) / (P,)), checked, as a detached (n, ...) TensorDict or
+        (n, P) flat tensor on the pool's device: what :meth:`_store` writes."""
         if isinstance(value, TensorDictBase):
             params = value.detach()
             if params.batch_dims == 0:
@@ -356,7 +354,7 @@ class PolicyPool:
             flat = flat.to(self.device)
             if not _all_finite([flat]):
                 raise ValueError(f"{name} holds non-finite parameters")
-            return flat_to_params(flat, self._template, copy=False)
+            return flat
         else:
             raise TypeError(f"{name} must be a TensorDict or a tensor, got {type(value).__name__}")
         if not _all_finite(params.values(True, True)):
@@ -379,8 +377,8 @@ class PolicyPool:
         Raises:
             ValueError: wrong shape or keys, non-finite values, or parents that are not entries of the pool.
         """
-        params = self._as_params(params_or_flat, "params_or_flat")
-        n = params.batch_size[0]
+        value = self._validated(params_or_flat, "params_or_flat")
+        n = value.shape[0]
         parents = torch.full((n,), -1, dtype=torch.int64, device=self.device)
         if parent is not None:
             given = torch.as_tensor(parent, device=self.device)
@@ -393,10 +391,7 @@ class PolicyPool:
             parents[:] = given.to(torch.int64)
         self._reserve(n)
         start = self._size
-        if isinstance(params_or_flat, torch.Tensor):  # validated above: one contiguous copy into the flat storage
-            self._flat[start : start + n] = params_or_flat.detach().reshape(n, self.num_params)
-        else:
-            self._params[start : start + n] = params
+        self._store(slice(start, start + n), value)
         self._parent[start : start + n] = parents
         self._size += n
         return torch.arange(start, start + n, device=self.device)
@@ -442,10 +437,17 @@ class PolicyPool:
         idx = self._as_index(ids)
         if idx.unique().numel() != idx.numel():
             raise ValueError(f"ids must be distinct, got {idx.tolist()}")
-        params = self._as_params(value, name)
-        if params.batch_size[0] != idx.numel():
-            raise ValueError(f"{name} holds {params.batch_size[0]} policies for {idx.numel()} ids")
-        self._params[idx] = params
+        value = self._validated(value, name)
+        if value.shape[0] != idx.numel():
+            raise ValueError(f"{name} holds {value.shape[0]} policies for {idx.numel()} ids")
+        self._store(idx, value)
+
+    def _store(self, rows: slice | torch.Tensor, value: TensorDictBase | torch.Tensor) -> None:
+        """Write :meth:`_validated` entries into ``rows`` of the storage: flat vectors in one contiguous copy."""
+        if isinstance(value, torch.Tensor):
+            self._flat[rows] = value
+        else:
+            self._params[rows] = value
 
     def get(self, id: int) -> TensorDict:
         """Copy of one policy's parameters, ``batch_size=()``: ``pool.get(i).to_module(actor)`` loads it."""
@@ -564,11 +566,11 @@ class PolicyPool:
             )
         if bool(((parent < -1) | (parent >= torch.arange(parent.numel(), device=self.device))).any()):
             raise ValueError("state['parent'] must hold -1 or ids of earlier entries")
-        params = self._as_params(flat, "state['flat']")
+        value = self._validated(flat, "state['flat']")
         n = parent.numel()
         self._size = 0
         self._reserve(n)
-        self._params[:n] = params
+        self._store(slice(0, n), value)
         self._parent[:n] = parent
         self._parent[n:] = -1
         self._size = n
