@@ -16,6 +16,7 @@ ever created (the phylogenetic tree of Figure 5 needs it).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Literal
@@ -143,10 +144,11 @@ def perturb(
     for attempt in range(config.max_redraws + 1):
         rows_flat = flat if todo is None else flat[todo]
         idx, new = _perturb_once(rows_flat, config, generator)  # idx: linear positions in rows_flat
-        finite = torch.isfinite(new)
-        if todo is None and bool(finite.all()):  # the usual case: write every draw, done
-            child.view(-1).index_copy_(0, idx, new)
+        # A sum is finite exactly when every term is, unless finite terms overflow it (then the full check).
+        if todo is None and (bool(torch.isfinite(new.sum())) or bool(torch.isfinite(new).all())):
+            child.view(-1).index_copy_(0, idx, new)  # the usual case: write every draw, done
             return child, ok
+        finite = torch.isfinite(new)
         P = rows_flat.shape[1]
         rows, cols = idx // P, idx % P
         n = rows_flat.shape[0]
@@ -164,12 +166,56 @@ def perturb(
     return child, ok
 
 
+def _hit_positions(
+    n: int, p: float, generator: torch.Generator | None, device: torch.device, *, draws: int | None = None
+) -> torch.Tensor:
+    """Positions (m,), ascending, of the hits among ``n`` independent Bernoulli(``p``) trials: which entries of a
+    row-major (k, P) block of flat policies a mutation perturbs (m_f of Algorithm 3 line 9; ``n = k * P``).
+
+    Drawn by geometric skipping: the gaps between successive hits of a Bernoulli(p) process are i.i.d.
+    Geometric(p), ``gap = 1 + floor(log(1 - u) / log(1 - p))`` for ``u ~ U[0, 1)``, so about ``n * p`` uniforms are
+    drawn instead of n (6.7x fewer at m_f = 0.15; the draws are most of a generation's mutation cost,
+    docs/performance.md). The law is that of ``(torch.rand(n) < p).nonzero()`` up to the float32 rounding of u
+    (2^-24), and since the rows of a row-major block are consecutive, each row's hits are independent
+    Bernoulli(p) trials as Algorithm 3 asks.
+
+    Args:
+        n: number of trials.
+        p: hit probability in [0, 1].
+        generator: randomness.
+        device: device of the result.
+        draws: gaps drawn per round; default the mean hit count plus 6 standard deviations, so that a second round
+            (when the drawn hits all fall before the end) is rare. Any value gives the same law.
+
+    Returns:
+        (m,) int64 hit positions in ``[0, n)``, ascending.
+    """
+    if n == 0 or p <= 0.0:
+        return torch.zeros(0, dtype=torch.long, device=device)
+    if p >= 1.0:
+        return torch.arange(n, device=device)
+    if draws is None:
+        draws = math.ceil(n * p + 6.0 * math.sqrt(n * p * (1.0 - p))) + 8
+    log_q = math.log1p(-p)
+    last = -1  # position of the last hit drawn so far
+    found = []
+    while True:
+        u = torch.rand(draws, generator=generator, device=device)
+        # Geometric(p) on {1, 2, ...}: the quotient is >= 0, so truncation by long() is floor.
+        pos = torch.log1p(u.neg_()).div_(log_q).long().add_(1).cumsum_(0).add_(last)
+        inside = int(torch.searchsorted(pos, n))  # pos is ascending: the hits in [0, n) are a prefix
+        found.append(pos[:inside])
+        if inside < draws:
+            break
+        last = int(pos[-1])
+    return found[0] if len(found) == 1 else torch.cat(found)
+
+
 def _perturb_once(flat: torch.Tensor, config: MainlandConfig, generator: torch.Generator | None):
     """Draw one perturbation of ``flat`` (k, P): returns the hit positions (m,) in ``flat.reshape(-1)`` (row
-    major) and their new values (m,)."""
+    major, ascending; :func:`_hit_positions`) and their new values (m,)."""
     device = flat.device
-    hit = torch.rand(flat.shape, generator=generator, device=device) < config.mutation_frac
-    idx = hit.view(-1).nonzero().squeeze(1)
+    idx = _hit_positions(flat.numel(), config.mutation_frac, generator, device)
     base = flat.reshape(-1).index_select(0, idx)
     m = base.numel()
     reset = None
@@ -350,33 +396,63 @@ class Mainland:
         from_x = torch.arange(S, device=self.device).unsqueeze(0) < cut  # (n_new, S)
         child_cls = torch.where(from_x, pop.classes[t_x], pop.classes[t_y])
         child_ids = torch.where(from_x, pop.policy_ids[t_x], pop.policy_ids[t_y])
-        # Line 9: mutate every policy of the new teams; mutated policies become new pool entries.
-        new_ids = child_ids.clone()
-        created = 0
-        new: list = []
-        for c, pool in enumerate(self.pools):
-            slots = (child_cls == c).nonzero(as_tuple=True)
-            chosen = torch.rand(slots[0].numel(), generator=g, device=self.device) < self.config.mutation_prob
-            rows = chosen.nonzero().squeeze(1)
-            if rows.numel() == 0:
-                new.append(None)
-                continue
-            children, ok = perturb(pool.get_flat(child_ids[slots][rows]), self.config, g, inplace=True)
-            mutated = torch.zeros_like(chosen)
-            mutated[rows[ok]] = True
-            m_slots = (slots[0][mutated], slots[1][mutated])
-            n_mut = int(mutated.sum())
-            child_uids = self._new_uids(n_mut)
-            self.record_lineage(child_uids, self.uids[c][child_ids[slots][mutated]], c, self.generation + 1)
-            new.append((children[ok], child_uids) if n_mut else None)
-            # Placeholder ids -1 - k mark the k-th new policy of this class until compaction assigns ids.
-            new_ids[m_slots] = -1 - torch.arange(n_mut, device=self.device)
-            created += n_mut
+        # Line 9: mutate every policy of the new teams; mutated policies become new pool entries. Line 11:
+        # T <- S u E, each class's pool rebuilt from the policies the next population uses.
         next_cls = torch.cat([self.elites.classes, child_cls])
-        next_ids = torch.cat([self.elites.policy_ids, new_ids])
-        self._compact(next_cls, next_ids, new)  # line 11: T <- S u E
+        next_ids = torch.cat([self.elites.policy_ids, child_ids])
+        is_child = torch.zeros_like(next_cls, dtype=torch.bool)
+        is_child[e:] = True
+        pools, uids, created = [], [], 0
+        for c, pool in enumerate(self.pools):
+            in_class = next_cls == c
+            slots = (in_class & is_child).view(-1).nonzero().squeeze(1)  # children's class-c slots, row-major
+            chosen = torch.rand(slots.numel(), generator=g, device=self.device) < self.config.mutation_prob
+            fresh, class_uids, n_mut = self._breed(c, pool, next_ids, in_class, slots[chosen])
+            pools.append(fresh)
+            uids.append(class_uids)
+            created += n_mut
+        self.pools, self.uids = pools, uids
+        self.population = TeamBatch(next_cls, next_ids)
         self.generation += 1
         return self._summary(phi, created)
+
+    def _breed(
+        self, c: int, pool: PolicyPool, ids: torch.Tensor, in_class: torch.Tensor, mutating: torch.Tensor
+    ) -> tuple[PolicyPool, torch.Tensor, int]:
+        """Class ``c``'s next pool: the policies its unmutated slots use, then one mutated copy per slot of
+        ``mutating`` (Algorithm 3 line 9), perturbed in place in the new pool's storage.
+
+        Args:
+            c: class id; ``pool`` its current pool.
+            ids: (P, S) next population's policy ids into the current pools, rewritten in place to ids into
+                the new pool for the slots of ``in_class`` (P, S) bool.
+            mutating: (n,) flat slot indices (row-major, ascending) whose policies are mutated.
+
+        Returns:
+            The new pool, its (len,) uids, and the number of policies created. A mutation that stays non-finite
+            after ``max_redraws`` is dropped: its slot keeps the parent.
+        """
+        flat_ids = ids.view(-1)
+        keep_mask = in_class.clone().view(-1)
+        keep_mask[mutating] = False
+        parents = flat_ids[mutating]
+        keep = torch.unique(flat_ids[keep_mask])  # sorted
+        fresh = pool.derive(keep, parents)  # kept entries, then a copy of each mutated slot's parent
+        _, ok = perturb(fresh.flat[keep.numel() :], self.config, self.generator, inplace=True)
+        if not bool(ok.all()):  # rare: the failed slots keep their parents, the failed copies are dropped
+            keep_mask[mutating[~ok]] = True
+            children = fresh.flat[keep.numel() :][ok]
+            mutating, parents = mutating[ok], parents[ok]
+            keep = torch.unique(flat_ids[keep_mask])
+            fresh = pool.derive(keep, parents)
+            fresh.flat[keep.numel() :] = children
+        n = mutating.numel()
+        child_uids = self._new_uids(n)
+        self.record_lineage(child_uids, self.uids[c][parents], c, self.generation + 1)
+        kept = keep_mask.nonzero().squeeze(1)
+        flat_ids[kept] = torch.searchsorted(keep, flat_ids[kept])
+        flat_ids[mutating] = keep.numel() + torch.arange(n, device=self.device)
+        return fresh, torch.cat([self.uids[c][keep], child_uids]), n
 
     def _summary(self, phi: torch.Tensor, created: int) -> dict[str, float]:
         return {

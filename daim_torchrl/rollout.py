@@ -133,9 +133,14 @@ def _run_episode(
     dense_return = torch.zeros(B, device=env.device)
     obs_seq, act_seq, next_obs_seq, reward_seq, done_seq, term_seq, valid_seq = [], [], [], [], [], [], []
     obs = td.get(keys.OBSERVATION)
+    # Compiled policies in a compiled env: the policy forward and the rules run as one fused graph per step.
+    fused = policies.functional() if compile_policies and env.compile_rules else None
     for _ in range(T):
-        action = policies(obs)
-        nxt = env.step_tensors(action)  # the rules of env.step, without building TensorDicts
+        if fused is not None:
+            action, nxt = env.act_and_step(fused[0], *fused[1])
+        else:
+            action = policies(obs)
+            nxt = env.step_tensors(action)  # the rules of env.step, without building TensorDicts
         terminated = nxt.terminated.squeeze(-1)
         done = terminated | nxt.truncated.squeeze(-1)
         frames += alive.long()

@@ -180,6 +180,91 @@ def test_mutation_obeys_mp_and_mf():
     assert abs(delta.mean().item()) <= Z * 0.1 / math.sqrt(delta.numel())
 
 
+# ---------------------------------------------------------------------- hit positions (geometric skipping)
+def _hit_positions_reference(n: int, p: float, generator: torch.Generator, draws: int) -> list[int]:
+    """Slow, obviously correct: walk the uniforms one by one (drawn in the same rounds of ``draws``), each
+    giving the gap 1 + floor(log(1 - u) / log(1 - p)) to the next hit, until a hit falls at or past n."""
+    log_q = torch.tensor(math.log1p(-p))
+    hits, pos = [], -1
+    while True:
+        for u in torch.rand(draws, generator=generator):
+            pos += 1 + int(torch.floor(torch.log1p(-u) / log_q))
+            if pos >= n:
+                return hits
+            hits.append(pos)
+
+
+@pytest.mark.parametrize("draws", [None, 3, 50])
+@pytest.mark.parametrize("p", [0.15, 0.6])
+def test_hit_positions_match_a_one_by_one_reference(p, draws):
+    n = 997
+    fast = mainland_mod._hit_positions(n, p, torch.Generator().manual_seed(4), torch.device("cpu"), draws=draws)
+    default = math.ceil(n * p + 6.0 * math.sqrt(n * p * (1.0 - p))) + 8
+    slow = _hit_positions_reference(n, p, torch.Generator().manual_seed(4), draws or default)
+    assert fast.tolist() == slow  # draws=3 and 50: many rounds, the continuation path
+
+
+@pytest.mark.parametrize("p", [0.001, 0.15, 0.5, 0.97])
+def test_hit_positions_are_independent_bernoulli_trials(p):
+    """Count ~ Binomial(R n, p); per-position counts ~ Binomial(R, p) (chi-square over n positions); adjacent
+    pairs: sum of X_i X_{i+1} has mean m p^2 and variance m p^2 (1 - p^2) + 2 (m - 1) (p^3 - p^4) per row
+    of m = n - 1 overlapping pairs (neighbouring pairs share a trial), checked where that mean is >= 100 (the
+    normal approximation of the module docstring)."""
+    n, reps = 200, 3000 if p > 0.01 else 60000
+    g = torch.Generator().manual_seed(11)
+    # one call over reps rows of n: rows are consecutive runs of the same process
+    hits = mainland_mod._hit_positions(reps * n, p, g, torch.device("cpu"))
+    assert bool((hits.diff() > 0).all()) and int(hits.min()) >= 0 and int(hits.max()) < reps * n
+    x = torch.zeros(reps * n)
+    x[hits] = 1.0
+    x = x.view(reps, n)
+    assert binomial_ok(float(x.sum()), reps * n, p)
+    per_pos = x.sum(0)
+    chi2 = float(((per_pos - reps * p) ** 2 / (reps * p * (1 - p))).sum())
+    assert abs(chi2 - n) <= Z * math.sqrt(2 * n)
+    m = n - 1
+    if reps * m * p**2 >= 100:
+        pairs = float((x[:, 1:] * x[:, :-1]).sum())
+        var = reps * (m * p**2 * (1 - p**2) + 2 * (m - 1) * (p**3 - p**4))
+        assert abs(pairs - reps * m * p**2) <= Z * math.sqrt(var)
+
+
+def test_hit_positions_edge_probabilities():
+    g, cpu = torch.Generator().manual_seed(0), torch.device("cpu")
+    assert mainland_mod._hit_positions(50, 0.0, g, cpu).numel() == 0
+    assert torch.equal(mainland_mod._hit_positions(50, 1.0, g, cpu), torch.arange(50))
+    assert mainland_mod._hit_positions(0, 0.5, g, cpu).numel() == 0
+
+
+def test_failed_mutation_in_tell_keeps_the_parent(monkeypatch):
+    """A mutation still non-finite after max_redraws is dropped inside tell: its slot keeps the parent's policy
+    (same uid and weights), no lineage entry is recorded for it, and the pools stay finite and compact."""
+    real = mainland_mod._perturb_once
+
+    def first_row_always_bad(flat, config, generator):
+        idx, new = real(flat, config, generator)
+        new = new.clone()
+        new[idx // flat.shape[1] == 0] = float("nan")  # row 0 of every draw: the first mutated slot per class
+        return idx, new
+
+    monkeypatch.setattr(mainland_mod, "_perturb_once", first_row_always_bad)
+    m = make(pop=10, elites=2, mutation_prob=1.0, mutation_frac=0.5, max_redraws=2)
+    parent_uids = m.team_uids(m.population)
+    m.ask()
+    info = m.tell(torch.linspace(1.0, 0.0, 10))  # team t keeps rank t
+    uids = m.team_uids(m.population)
+    born = m.lineage["generation"] == 1
+    assert info["mutated"] == int(born.sum())
+    new_uid = torch.isin(uids, m.lineage["uid"][born])
+    assert int((~new_uid[2:]).sum()) == 3  # one failed slot per class among the children
+    for c, pool in enumerate(m.pools):
+        assert torch.isfinite(pool.flat).all()
+        used = m.population.policy_ids[m.population.classes == c].unique()
+        assert torch.equal(used, torch.arange(len(pool)))
+    old = set(parent_uids.reshape(-1).tolist())
+    assert all(int(u) in old for u in uids[2:][~new_uid[2:]])  # the failed slots hold an existing policy
+
+
 def test_mainland_mutates_every_new_team_slot_with_mp():
     P, e, S = 50, 5, 6
     m = make(pop=P, elites=e, mutation_prob=0.6)

@@ -17,6 +17,7 @@ Order within a step (paper sections 4.1, 4.2, 4.4.1):
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import ClassVar, NamedTuple
 
 import torch
@@ -139,6 +140,9 @@ class MiningEnv(EnvBase):
         # The step's tensor code: eager, or fused by torch.compile (fixed shapes; compiled on the first step).
         self._advance = torch.compile(self._advance_eager, dynamic=False) if compile_rules else self._advance_eager
         self._observe_state = torch.compile(self._observe, dynamic=False) if compile_rules else self._observe
+        # The policy and the rules in one graph (act_and_step); compiled once per policy function.
+        self._act_advance = torch.compile(self._act_advance_eager, dynamic=False) if compile_rules else None
+        self._obs: torch.Tensor | None = None  # observation of the current state, for act_and_step
         self._make_specs()
         self._generator = torch.Generator(device=self.device)
         if seed is None:
@@ -332,6 +336,7 @@ class MiningEnv(EnvBase):
             mask = mask.reshape(self.num_envs).to(self.device, torch.bool)
         self._state = self._fresh_state(mask, tensordict)
         obs, _, _ = self._observe_state(self._state)
+        self._obs = obs
         false = torch.zeros(self.num_envs, 1, dtype=torch.bool, device=self.device)
         return self._output(self._state, obs, None, None, false, false)
 
@@ -366,13 +371,53 @@ class MiningEnv(EnvBase):
         new, obs, dense, reward, terminated, truncated = self._checked_advance(action)
         return StepTensors(obs, dense, reward, new["fitness"], new["class_fitness"], terminated, truncated)
 
+    def act_and_step(
+        self, policy: Callable[..., torch.Tensor], *args: torch.Tensor
+    ) -> tuple[torch.Tensor, StepTensors]:
+        """Act on the current observation and step: ``step_tensors(policy(obs, *args))`` in one call.
+
+        With ``compile_rules`` the policy is traced into the step's compiled graph, so that the forward of the
+        policies and the rules of the env run as one fused program per step (one compilation per distinct
+        ``policy`` function; ``args`` are its tensor inputs, e.g. the weights of
+        :meth:`GatheredPolicies.functional <daim_torchrl.policies.pool.GatheredPolicies.functional>`). Without it,
+        the two run one after the other. Actions are validated as in :meth:`step`.
+
+        Args:
+            policy: a pure tensor function, ``(B, S, obs_dim)`` observation (and ``args``) to ``(B, S, 3)`` actions.
+            args: tensors passed to ``policy`` after the observation.
+
+        Returns:
+            the actions ``(B, S, 3)`` (as returned by ``policy``, before clipping) and the :class:`StepTensors` of
+            the new state.
+
+        Raises:
+            RuntimeError: the env was never reset.
+        """
+        if self._obs is None:
+            raise RuntimeError("act_and_step needs a current observation: reset the env first")
+        if self._act_advance is None:
+            action = policy(self._obs, *args)
+            return action, self.step_tensors(action)
+        action, finite, new, obs, dense, reward, terminated, truncated = self._act_advance(
+            self._state, self._obs, policy, *args
+        )
+        if not bool(finite):
+            raise ValueError(f"action {keys.ACTION} contains NaN or inf")
+        self._state, self._obs = new, obs
+        return action, StepTensors(obs, dense, reward, new["fitness"], new["class_fitness"], terminated, truncated)
+
+    def _act_advance_eager(self, st: dict[str, torch.Tensor], obs: torch.Tensor, policy, *args: torch.Tensor):
+        """``policy(obs, *args)`` then :meth:`_advance_eager`, pure tensor code (compiled by :meth:`act_and_step`)."""
+        action = self._check_action(policy(obs, *args))
+        return (action, *self._advance_eager(st, action))
+
     def _checked_advance(self, action: torch.Tensor | None):
         """Validate ``action``, advance the state by one step and commit it; a bad action changes nothing."""
         action = self._check_action(action)
         finite, new, *rest = self._advance(self._state, action)
         if not bool(finite):
             raise ValueError(f"action {keys.ACTION} contains NaN or inf")
-        self._state = new
+        self._state, self._obs = new, rest[0]
         return (new, *rest)
 
     def _advance_eager(self, st: dict[str, torch.Tensor], action: torch.Tensor):

@@ -17,7 +17,7 @@ import dataclasses
 import functools
 import math
 import operator
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import torch
@@ -78,6 +78,26 @@ def _mlp_mulsum(x: torch.Tensor, *params: torch.Tensor) -> torch.Tensor:
     return x
 
 
+def _slots_forward(obs: torch.Tensor, order: torch.Tensor | None, *params: torch.Tensor) -> torch.Tensor:
+    """:class:`GatheredPolicies` as a pure tensor function (:meth:`GatheredPolicies.functional`).
+
+    Args:
+        obs: ``(*slot_shape, obs_dim)`` one observation per slot.
+        order: ``(M,)`` row order of the gathered weights (:class:`GatheredPolicies` ``order``) or ``None``.
+        params: per layer the weights ``(M, out, in)``, then per layer the biases ``(M, out)``.
+
+    Returns:
+        ``(*slot_shape, action_dim)``, through :func:`_mlp_mulsum` (meant to run under ``torch.compile``).
+    """
+    x = obs.reshape(-1, obs.shape[-1])  # (M, obs_dim)
+    if order is not None:
+        x = x.index_select(0, order)
+    y = _mlp_mulsum(x.unsqueeze(1), *params).squeeze(1)  # (M, action_dim)
+    if order is not None:
+        y = torch.empty_like(y).index_copy_(0, order, y)
+    return y.reshape(*obs.shape[:-1], y.shape[-1])
+
+
 @functools.cache
 def _compiled_mlp():
     """``torch.compile(_mlp_mulsum)``, built on first use (one compilation per distinct shape)."""
@@ -131,6 +151,17 @@ class GatheredPolicies:
     def num_slots(self) -> int:
         """M, the number of slots."""
         return self.weights[0].shape[0]
+
+    def functional(self) -> tuple[Callable[..., torch.Tensor], tuple[torch.Tensor | None, ...]]:
+        """``(fn, args)`` such that ``fn(obs, *args)`` equals ``self(obs)`` for ``obs`` ``(*slot_shape, obs_dim)``.
+
+        ``fn`` is one module-level pure tensor function and ``args`` are this object's tensors (the slot order,
+        then the weights and biases), so that a caller's ``torch.compile`` can trace the policies into its own
+        graph without guarding on this object: :meth:`MiningEnv.act_and_step
+        <daim_torchrl.envs.mining.MiningEnv.act_and_step>` fuses them with the env's rules. Computed through
+        :func:`_mlp_mulsum`, which is slow eager: meant to run compiled.
+        """
+        return _slots_forward, (self.order, *self.weights, *self.biases)
 
     def __call__(self, obs: torch.Tensor) -> torch.Tensor:
         """Actions of every slot.
@@ -535,6 +566,41 @@ class PolicyPool:
             out._parent[: index.numel()] = torch.where(parent >= 0, remap[parent.clamp(min=0)], -1)
             out._size = index.numel()
         return out
+
+    def derive(self, keep: IdsLike, copies: IdsLike) -> PolicyPool:
+        """A new pool holding copies of entries ``keep`` (distinct, as :meth:`subset`), then one copy of each
+        entry of ``copies`` (repeats allowed), whose parent is its source's position in ``keep`` (-1 if not kept).
+
+        The mainland makes a generation with it: the kept policies, and a copy of each mutated slot's parent that
+        the mutation then perturbs in place through :attr:`flat` (one copy per policy, no intermediate buffer).
+
+        Args:
+            keep: entries kept, in that order (:meth:`subset`; ascending for the parent look-up of the copies).
+            copies: entries copied after them.
+
+        Returns:
+            A pool of ``len(keep) + len(copies)`` entries sharing this pool's generator.
+        """
+        keep = self._as_index(keep, "keep")
+        copies = self._as_index(copies, "copies")
+        k, n = keep.numel(), copies.numel()
+        out = self.subset(keep, capacity=k + n)
+        if n:
+            torch.index_select(self._flat, 0, copies, out=out._flat[k : k + n])
+            pos = torch.searchsorted(keep, copies).clamp_(max=max(k - 1, 0))
+            found = keep[pos] == copies if k else torch.zeros(n, dtype=torch.bool, device=self.device)
+            out._parent[k : k + n] = torch.where(found, pos, -1)
+            out._size = k + n
+        return out
+
+    @property
+    def flat(self) -> torch.Tensor:
+        """``(len(self), P)`` live view of the storage (valid until the next growth).
+
+        Writes through it change the policies in place and skip :meth:`set_flat`'s checks: the writer keeps every
+        entry finite (the mainland's mutation checks the values it writes).
+        """
+        return self._flat[: self._size]
 
     # ------------------------------------------------------------------ checkpointing
     def state_dict(self) -> dict[str, Any]:

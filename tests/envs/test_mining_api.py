@@ -180,6 +180,44 @@ def test_compile_rules_matches_eager(preset, action_sequence):
         assert torch.equal(c.get(key), e.get(key)), key
 
 
+def _linear_policy(obs: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """A pure tensor policy whose actions depend on the observation, for act_and_step."""
+    return torch.tanh(obs @ w)
+
+
+@pytest.mark.parametrize("compile_rules", [False, pytest.param(True, marks=pytest.mark.slow)])
+def test_act_and_step_equals_acting_then_step(preset, compile_rules):
+    """act_and_step(policy, w) is policy(obs, w) on the current observation followed by step: exactly so eager,
+    to float tolerance when the policy is compiled into the step's graph."""
+    env = make_env(preset, num_envs=4, seed=21, compile_rules=compile_rules)
+    ref = make_env(preset, num_envs=4, seed=21)
+    with pytest.raises(RuntimeError, match="reset"):
+        env.act_and_step(_linear_policy, torch.zeros(1))
+    # small weights: float32 rounding differences of compiled kernels are not amplified over the 20 steps
+    w = 0.3 * torch.randn(env.config.obs_dim, 3, generator=torch.Generator().manual_seed(0))
+    env.reset()
+    td = ref.reset()
+    for _ in range(20):
+        action, out = env.act_and_step(_linear_policy, w)
+        expected_action = _linear_policy(td[keys.OBSERVATION], w)
+        td.set(keys.ACTION, expected_action)
+        nxt = ref.step(td)[keys.NEXT]
+        # Compiled kernels reorder the observation's sums (about 1e-5 relative per step in float32, see
+        # test_compile_rules_matches_eager); here the actions feed back, so 20 steps may add up to ~1e-4.
+        tol = {"rtol": 1e-4, "atol": 1e-4} if compile_rules else {"rtol": 0.0, "atol": 0.0}
+        torch.testing.assert_close(action, expected_action, **tol)
+        torch.testing.assert_close(out.observation, nxt[keys.OBSERVATION], **tol)
+        torch.testing.assert_close(out.agent_reward, nxt[keys.AGENT_REWARD], **tol)
+        torch.testing.assert_close(out.fitness, nxt[keys.TEAM_FITNESS].squeeze(-1), **tol)
+        assert torch.equal(out.class_fitness, nxt[keys.CLASS_FITNESS])
+        assert torch.equal(out.terminated, nxt[keys.TERMINATED]) and torch.equal(out.truncated, nxt[keys.TRUNCATED])
+        td = nxt
+    before = env.state
+    with pytest.raises(ValueError, match="NaN or inf"):
+        env.act_and_step(_linear_policy, torch.full_like(w, float("nan")))
+    assert all(torch.equal(before[k], v) for k, v in env.state.items())  # a bad action changes nothing
+
+
 def test_compile_rules_must_be_a_bool():
     with pytest.raises(TypeError, match="compile_rules"):
         make_env("cooperative_mining", num_envs=1, seed=0, compile_rules="yes")

@@ -130,6 +130,21 @@ def test_compiled_forward_equals_eager():
     torch.testing.assert_close(policies(obs), forward_slots(pools, obs, class_ids, policy_ids), rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.parametrize("in_order", [True, False])
+def test_functional_form_equals_the_call(in_order):
+    """GatheredPolicies.functional(): a pure (fn, tensors) form, the same function as the call (eager here)."""
+    pools = [make_pool(6, seed=c) for c in range(3)]
+    gen = torch.Generator().manual_seed(2)
+    class_ids = torch.arange(12).remainder(3).expand(5, 12) if not in_order else torch.zeros(5, 12, dtype=torch.long)
+    policy_ids = torch.randint(6, (5, 12), generator=gen)
+    policies = gather_slots(pools, class_ids, policy_ids)
+    assert (policies.order is None) == in_order
+    fn, args = policies.functional()
+    obs = torch.randn(5, 12, 16, generator=gen)
+    torch.testing.assert_close(fn(obs, *args), policies(obs), rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(fn(obs, *args), reference_actions(pools, obs, class_ids, policy_ids), rtol=1e-5, atol=1e-6)
+
+
 def test_leading_dims_share_the_gathered_weights():
     pools = [make_pool(4, seed=c) for c in range(2)]
     gen = torch.Generator().manual_seed(1)
@@ -416,6 +431,24 @@ def test_subset_preallocates_capacity_and_copies():
     assert torch.equal(sub.get_flat([2, 3, 4]), pool.get_flat(ids[:3]))
     with pytest.raises(ValueError, match="capacity"):
         pool.subset(ids[:3], capacity=2)
+
+
+def test_derive_keeps_entries_then_copies_with_parents():
+    pool = PolicyPool(ActorConfig(obs_dim=24), 4, generator=torch.Generator().manual_seed(0))
+    ids = pool.init_random(6)
+    keep, copies = ids[[1, 3, 4]], ids[[3, 0, 3, 5]]  # repeats allowed; 0 and 5 are not kept
+    new = pool.derive(keep, copies)
+    assert len(new) == 7 and new.capacity == 7 and new.generator is pool.generator
+    assert torch.equal(new.flat, pool.get_flat(torch.cat([keep, copies])))
+    assert new.parent[3:].tolist() == [1, -1, 1, -1]  # position of the source in keep, -1 if not kept
+    new.flat[3:] += 1.0  # the mutation writes through the live view
+    assert torch.equal(new.get_flat([3, 4, 5, 6]), pool.get_flat(copies) + 1.0)
+    assert torch.equal(pool.get_flat(copies), pool.get_flat(ids[[3, 0, 3, 5]]))  # the source is untouched
+    only_copies = pool.derive(torch.zeros(0, dtype=torch.long), ids[[2]])
+    assert len(only_copies) == 1 and only_copies.parent.tolist() == [-1]
+    assert len(pool.derive(keep, [])) == 3
+    with pytest.raises(ValueError, match="copies"):
+        pool.derive(keep, [6])
 
 
 def test_finite_check_is_exact_when_sums_overflow():
