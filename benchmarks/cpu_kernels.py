@@ -8,7 +8,8 @@ Prints, in microseconds (best of ``--repeats`` calls):
 * elementwise kernels over one (1024, 12, 18) float32 pair tensor, the shape of ``MiningEnv``'s agent-to-entity
   offsets at 1024 CIM teams: a multiply, ``torch.where`` and ``masked_fill`` with a bool mask, comparisons
   written into bool and into float32, the bool -> float conversion;
-* streaming bandwidth: one sum over 48 MB (the weights of 1,200 distinct 24 -> 64 x 3 -> 3 policies);
+* streaming bandwidth: one sum over 8, 24 and 48 MB (48 MB: the weights of 1,200 distinct 24 -> 64 x 3 -> 3
+  policies; what fits the 32 MiB L3 streams several times faster);
 * the batched per-slot policy forward (``torch.baddbmm`` over 1,200 slots, 4 layers), float32 and bfloat16.
 """
 
@@ -58,8 +59,9 @@ def main(argv: list[str] | None = None) -> None:
         print(f"{name:>32} | {best_us(fn, args.repeats):9.1f}")
 
     print("## streaming and the per-slot policy forward (1,200 slots, 24 -> 64 -> 64 -> 64 -> 3), us")
-    big = torch.rand(12_000_000, generator=g)
-    print(f"{'sum over 48 MB':>32} | {best_us(big.sum, 50):9.1f}")
+    for mb in (8, 24, 48):
+        big = torch.rand(mb * 250_000, generator=g)
+        print(f"{f'sum over {mb} MB':>32} | {best_us(big.sum, 50):9.1f}")
     M = 1200
     dims = [(24, 64), (64, 64), (64, 64), (64, 3)]
     for dtype in (torch.float32, torch.bfloat16):

@@ -45,8 +45,8 @@ class MainlandConfig:
     mutation_std: float = 0.02
     """Standard deviation of the additive Gaussian perturbation. Paper: "Gaussian noise", scale not given.
     MERL's code uses 0.1 * |w| (``mut_strength`` 0.1, proportional), about 0.01 for our weights. Measured on CIM
-    c=3 (CCEA, 1M frames, seed 0): mean phi of the population at the end 0.041 with 0.02, 0.0025 with 0.1 (which
-    destroys working policies), 0.023 with MERL's proportional 0.1; see docs/mainland.md."""
+    c=3 (CCEA, 1M frames, seed 0): mean phi of the population over the last 40 generations 0.036 with 0.02, 0.0003
+    with 0.1 (which destroys working policies), 0.038 with MERL's proportional 0.1; see docs/mainland.md."""
     noise: Literal["additive", "proportional"] = "additive"
     """"additive": w + N(0, mutation_std^2) (the paper's "Gaussian noise"). "proportional": MERL's code,
     w + N(0, (mutation_std * |w|)^2)."""

@@ -45,6 +45,9 @@ def evaluate_teams(
             allocating ``num_envs * team_size`` policies' weights every episode).
         compile_policies: run the policies through ``torch.compile`` (:class:`GatheredPolicies` ``compile``):
             equal to float tolerance, faster for many distinct policies, compiled on the first call per shape.
+            With an env built with ``compile_rules=True`` the policy forward is traced into the env's compiled
+            step (:meth:`MiningEnv.act_and_step` with :meth:`GatheredPolicies.functional`): one fused graph per
+            step.
 
     Returns:
         TensorDict with batch size ``[num_teams]``:
