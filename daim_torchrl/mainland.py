@@ -283,6 +283,8 @@ class Mainland:
         }
         self._asked = False
         self.last_phi: torch.Tensor | None = None
+        #: The elite teams of the last ``tell`` (the first ``num_elites`` teams of the population), with ids into
+        #: the current :attr:`pools`; ``None`` before the first ``tell``.
         self.elites: TeamBatch | None = None
 
     @classmethod
@@ -413,6 +415,7 @@ class Mainland:
             created += n_mut
         self.pools, self.uids = pools, uids
         self.population = TeamBatch(next_cls, next_ids)
+        self.elites = self.population[:e]  # ids into the new pools (the elites lead the next population)
         self.generation += 1
         return self._summary(phi, created)
 
@@ -551,6 +554,8 @@ class Mainland:
         self._compact(
             torch.cat([self.population.classes[:e], classes]), torch.cat([self.population.policy_ids[:e], ids]), new
         )
+        if self.elites is not None:
+            self.elites = self.population[:e]  # compaction renumbers the elites' policies too
 
     def team_uids(self, teams: TeamBatch) -> torch.Tensor:
         """(num_teams, team_size) uid of the policy in every slot of ``teams`` (ids into the current pools)."""

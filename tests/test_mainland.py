@@ -119,6 +119,30 @@ def test_elites_survive_unchanged_and_lead_the_population():
     assert torch.equal(m.elites.classes, m.population.classes[:3])
 
 
+def test_elites_index_the_new_pools():
+    """After tell (and after replace_non_elites, which compacts again), mainland.elites reads the elite policies
+    from mainland.pools: the islands and the recipe's video use the two together."""
+    m = make(pop=12, elites=3)
+    before, before_uids = slot_flats(m), m.team_uids(m.population)
+    m.ask()
+    phi = torch.rand(12, generator=torch.Generator().manual_seed(4))
+    m.tell(phi)
+    top = torch.argsort(phi, descending=True)[:3].tolist()
+    for replaced in (False, True):
+        if replaced:
+            classes = m.population.classes[3:]
+            policies = []
+            for c, pool in enumerate(m.pools):
+                n = int((classes == c).sum())
+                uid = m.new_uids(n)
+                policies.append((torch.randn(n, pool.num_params, generator=torch.Generator().manual_seed(c)), uid))
+            m.replace_non_elites(classes, policies)
+        assert torch.equal(m.team_uids(m.elites), before_uids[top])
+        for k, t in enumerate(top):
+            for s, (c, i) in enumerate(zip(m.elites.classes[k], m.elites.policy_ids[k], strict=True)):
+                assert torch.equal(m.pools[int(c)].get_flat(int(i))[0], before[t][s])
+
+
 def test_children_are_single_point_crossovers_of_an_elite_and_a_non_elite():
     S = 6
     m = make(pop=20, elites=4, mutation_prob=0.0)
