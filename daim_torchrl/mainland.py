@@ -24,6 +24,7 @@ from typing import Literal
 import torch
 
 from daim_torchrl.policies import ActorConfig, PolicyPool
+from daim_torchrl.policies.pool import _all_finite
 from daim_torchrl.teams import TeamBatch
 
 
@@ -144,8 +145,7 @@ def perturb(
     for attempt in range(config.max_redraws + 1):
         rows_flat = flat if todo is None else flat[todo]
         idx, new = _perturb_once(rows_flat, config, generator)  # idx: linear positions in rows_flat
-        # A sum is finite exactly when every term is, unless finite terms overflow it (then the full check).
-        if todo is None and (bool(torch.isfinite(new.sum())) or bool(torch.isfinite(new).all())):
+        if todo is None and _all_finite([new]):
             child.view(-1).index_copy_(0, idx, new)  # the usual case: write every draw, done
             return child, ok
         finite = torch.isfinite(new)

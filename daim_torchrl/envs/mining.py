@@ -141,7 +141,9 @@ class MiningEnv(EnvBase):
         self._advance = torch.compile(self._advance_eager, dynamic=False) if compile_rules else self._advance_eager
         self._observe_state = torch.compile(self._observe, dynamic=False) if compile_rules else self._observe
         # The policy and the rules in one graph (act_and_step); compiled once per policy function.
-        self._act_advance = torch.compile(self._act_advance_eager, dynamic=False) if compile_rules else None
+        self._act_advance = (
+            torch.compile(self._act_advance_eager, dynamic=False) if compile_rules else self._act_advance_eager
+        )
         self._obs: torch.Tensor | None = None  # observation of the current state, for act_and_step
         self._make_specs()
         self._generator = torch.Generator(device=self.device)
@@ -395,15 +397,8 @@ class MiningEnv(EnvBase):
         """
         if self._obs is None:
             raise RuntimeError("act_and_step needs a current observation: reset the env first")
-        if self._act_advance is None:
-            action = policy(self._obs, *args)
-            return action, self.step_tensors(action)
-        action, finite, new, obs, dense, reward, terminated, truncated = self._act_advance(
-            self._state, self._obs, policy, *args
-        )
-        if not bool(finite):
-            raise ValueError(f"action {keys.ACTION} contains NaN or inf")
-        self._state, self._obs = new, obs
+        action, *advanced = self._act_advance(self._state, self._obs, policy, *args)
+        new, obs, dense, reward, terminated, truncated = self._commit(*advanced)
         return action, StepTensors(obs, dense, reward, new["fitness"], new["class_fitness"], terminated, truncated)
 
     def _act_advance_eager(self, st: dict[str, torch.Tensor], obs: torch.Tensor, policy, *args: torch.Tensor):
@@ -413,8 +408,13 @@ class MiningEnv(EnvBase):
 
     def _checked_advance(self, action: torch.Tensor | None):
         """Validate ``action``, advance the state by one step and commit it; a bad action changes nothing."""
-        action = self._check_action(action)
-        finite, new, *rest = self._advance(self._state, action)
+        return self._commit(*self._advance(self._state, self._check_action(action)))
+
+    def _commit(self, finite: torch.Tensor, new: dict[str, torch.Tensor], *rest: torch.Tensor):
+        """Make a step's new state current, unless an action was not finite (then raise and keep the old one).
+
+        Takes what :meth:`_advance_eager` returns; returns it without ``finite``.
+        """
         if not bool(finite):
             raise ValueError(f"action {keys.ACTION} contains NaN or inf")
         self._state, self._obs = new, rest[0]

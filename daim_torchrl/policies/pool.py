@@ -612,7 +612,7 @@ class PolicyPool:
         """
         return {
             "cfg": dataclasses.asdict(self.cfg),
-            "flat": self._flat[: self._size].clone(),
+            "flat": self.flat.clone(),
             "parent": self.parent.clone(),
             "generator": None if self.generator is None else self.generator.get_state(),
         }
