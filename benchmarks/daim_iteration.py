@@ -15,7 +15,7 @@ import time
 
 import torch
 
-from daim_torchrl.algorithms import DAIM, PRESETS
+from daim_torchrl.algorithms import DAIM, PRESETS, DAIMConfig
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -26,7 +26,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
-    cfg = PRESETS[args.preset]()
+    cfg = DAIMConfig.preset(args.preset)
     if args.generations is not None:
         cfg.generations = args.generations
     algo = DAIM(cfg)

@@ -1,26 +1,38 @@
-"""``python -m daim_torchrl`` (or ``daim``): list the recipes, presets, environments and algorithms."""
+"""``daim`` (or ``python -m daim_torchrl``): list the recipes, presets, environments and algorithms;
+``daim <recipe> [overrides]`` runs a recipe, as ``python recipes/<recipe>.py [overrides]`` does."""
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 
 def main(argv: list[str] | None = None) -> None:
     from daim_torchrl import __version__
-    from daim_torchrl.algorithms import ALGORITHMS, PRESETS
+    from daim_torchrl.algorithms import ALGORITHMS, PRESETS, DAIMConfig
     from daim_torchrl.envs import ENVS
     from daim_torchrl.recipe import RECIPES
 
-    parser = argparse.ArgumentParser(prog="daim", description="daim-torchrl: recipes, presets and registries")
-    parser.parse_args(argv)
+    args = sys.argv[1:] if argv is None else list(argv)
+    if args and args[0] in RECIPES:
+        from daim_torchrl.launch import launch
+
+        launch(args[0], args[1:])
+        return
+    parser = argparse.ArgumentParser(
+        prog="daim",
+        description="daim-torchrl: list recipes, presets and registries; `daim <recipe> [overrides]` runs a recipe",
+    )
+    parser.add_argument("recipe", nargs="?", choices=list(RECIPES), help="a recipe to run, followed by its overrides")
+    parser.parse_args(args)
     print(f"daim-torchrl {__version__}\n")
-    print("recipes (python recipes/<name>.py [overrides]):")
+    print("recipes (daim <name> [overrides], or python recipes/<name>.py [overrides]; --help lists the fields):")
     for name, (algorithm, problem) in RECIPES.items():
         print(f"  {name:<10} {algorithm:<5} on {problem}")
     print("\npresets of the daim recipes (preset=<name>):")
-    for name, make in PRESETS.items():
-        cfg = make()
+    for name in PRESETS:
+        cfg = DAIMConfig.preset(name)
         print(
             f"  {name:<7} population {cfg.mainland.population_size}, N = {cfg.generations} generations and "
             f"{cfg.island.num_updates} island updates per iteration"

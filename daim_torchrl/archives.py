@@ -35,6 +35,8 @@ from typing import Any, ClassVar, Protocol, runtime_checkable
 import torch
 from tensordict import TensorDict, TensorDictBase
 
+from daim_torchrl.buffers import bit_view, pack_rows, unpack_rows
+
 __all__ = [
     "ARCHIVES",
     "Archive",
@@ -51,6 +53,40 @@ PHI_SLACK = 1e-5
 #: Largest number of query-entry distances held at once by the kNN (queries are processed in chunks of
 #: ``_KNN_CHUNK_ELEMENTS // archive_size`` rows): 4M float32 distances = 16 MiB.
 _KNN_CHUNK_ELEMENTS = 1 << 22
+
+#: Rows of the archive (evenly spaced) whose per-parameter mode is the reference of :func:`_pack_flat`.
+_REFERENCE_ROWS = 256
+_BIT_WEIGHTS = torch.tensor([1, 2, 4, 8, 16, 32, 64, 128], dtype=torch.uint8)
+
+
+def _pack_flat(flat: torch.Tensor) -> dict[str, Any]:
+    """Lossless compact form of parameter vectors ``flat`` (n, P), inverted by :func:`_unpack_flat`.
+
+    Mutation perturbs a fraction ``m_f`` of a child's parameters and the rest are copied bit for bit, so the
+    policies of one archive share many parameter values. Each row is stored as a bitmask (P / 8 bytes) of where
+    it differs, bitwise, from a reference row (the per-parameter mode of up to ``_REFERENCE_ROWS`` rows), plus
+    the differing values.
+    """
+    n, P = flat.shape
+    bits = bit_view(flat)
+    reference = bits[:: max(1, n // _REFERENCE_ROWS)].mode(0).values if n else bits.new_zeros(P)
+    differs = bits != reference
+    mask = torch.nn.functional.pad(differs, (0, -P % 8)).view(n, (P + 7) // 8, 8).to(torch.uint8)
+    return {
+        "reference": reference.view(flat.dtype).clone(),
+        "mask": (mask * _BIT_WEIGHTS.to(flat.device)).sum(-1, dtype=torch.uint8),
+        "values": flat[differs],
+    }
+
+
+def _unpack_flat(packed: dict[str, Any], device) -> torch.Tensor:
+    """The (n, P) vectors :func:`_pack_flat` packed, bit for bit."""
+    reference, mask = packed["reference"].to(device), packed["mask"].to(device)
+    n, P = mask.shape[0], reference.shape[0]
+    differs = ((mask.unsqueeze(-1) & _BIT_WEIGHTS.to(device)) != 0).view(n, mask.shape[1] * 8)[:, :P]
+    flat = reference.expand(n, P).clone()
+    flat[differs] = packed["values"].to(device)
+    return flat
 
 
 @runtime_checkable
@@ -608,8 +644,52 @@ class Archive:
             "episodes": None if self._episodes is None else self._episodes[:s].clone(),
         }
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore a :meth:`state_dict` of an archive of the same class, capacity, ``P`` and ``latent_dim``."""
+    def compact_state_dict(self, shared: Archive | None = None) -> dict[str, Any]:
+        """:meth:`state_dict` in a lossless compact form for checkpoints; :meth:`load_state_dict` reads both.
+
+        The parameter vectors are stored as bitmasks of where they differ from a common reference row
+        (:func:`_pack_flat`), the episodes without their repeated next observations
+        (:func:`daim_torchrl.buffers.pack_rows`). An entry whose uid and parameter vector (bitwise) are also in
+        ``shared`` (A^E's entries are in A^N, Algorithm 2 line 12) keeps only the row index into ``shared``;
+        restore ``shared`` first and pass it to :meth:`load_state_dict`.
+
+        Args:
+            shared: another archive of the same ``P`` holding some of these entries.
+        """
+        state = self.state_dict()
+        flat, s = state.pop("flat"), self._size
+        rows = torch.full((s,), -1, dtype=torch.long, device=self.device)
+        if shared is not None and s and shared._size:
+            order = shared._uids[: shared._size].argsort()
+            sorted_uids = shared._uids[: shared._size][order]
+            at = torch.searchsorted(sorted_uids, state["uids"]).clamp(max=shared._size - 1)
+            found = sorted_uids[at] == state["uids"]
+            rows = torch.where(found, order[at], rows)
+            same = (bit_view(shared._flat[rows.clamp(min=0)]) == bit_view(flat)).all(1)
+            rows = torch.where(found & same, rows, -1)
+        state["shared_rows"] = rows
+        state["flat_packed"] = _pack_flat(flat[rows < 0])
+        episodes = state.pop("episodes")
+        state["episodes_packed"] = None if episodes is None else pack_rows(episodes)
+        return state
+
+    def load_state_dict(self, state: dict[str, Any], shared: Archive | None = None) -> None:
+        """Restore a :meth:`state_dict` or :meth:`compact_state_dict` of an archive of the same class,
+        capacity, ``P`` and ``latent_dim`` (``shared``: the archive the compact state was saved against)."""
+        if "flat_packed" in state:
+            state = dict(state)
+            rows = state.pop("shared_rows").to(self.device)
+            flat = torch.zeros(rows.shape[0], self._num_params, dtype=self.dtype, device=self.device)
+            flat[rows < 0] = _unpack_flat(state.pop("flat_packed"), self.device)
+            if (rows >= 0).any():
+                if shared is None or int(rows.max()) >= shared._size:
+                    raise ValueError("compact state_dict refers to a shared archive: pass it (restored first)")
+                if not torch.equal(shared._uids[rows[rows >= 0]], state["uids"].to(self.device)[rows >= 0]):
+                    raise ValueError("compact state_dict: the shared archive holds other uids than when saved")
+                flat[rows >= 0] = shared._flat[rows[rows >= 0]]
+            state["flat"] = flat
+            packed = state.pop("episodes_packed")
+            state["episodes"] = None if packed is None else unpack_rows(packed, device=self.device)
         for field, mine in (
             ("name", self.name),
             ("capacity", self._capacity),

@@ -8,6 +8,12 @@
 
 Both take the ``trajectories`` TensorDict of :func:`daim_torchrl.rollout.evaluate_teams`, batch dims
 ``(num_teams, episodes, team_size, T)``, and both keep only the valid steps (before each team's episode ended).
+
+Checkpoints (``state_dict``) are compact and lossless: TorchRL's own ``state_dict`` of a ``LazyTensorStorage``
+holds the whole preallocated capacity, its ``"index"`` column and ``("next", "agents", "observation")``, which
+repeats the next row's observation. :func:`pack_rows` keeps only the filled rows, drops ``"index"`` when it
+is the row position and keeps a next observation only where it differs (bit for bit) from the following
+row's observation (episode ends, the write cursor); :func:`unpack_rows` rebuilds the rows exactly.
 """
 
 from __future__ import annotations
@@ -46,6 +52,115 @@ class ReplayConfig:
         for name in ("capacity", "batch_size", "episode_capacity"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
                 raise ValueError(f"ReplayConfig.{name} must be an integer >= 1, got {getattr(self, name)!r}")
+
+
+def bit_view(t: torch.Tensor) -> torch.Tensor:
+    """``t`` viewed as integers of its element size, so that equality is bitwise (-0.0 != 0.0, NaN == NaN)."""
+    if not t.dtype.is_floating_point:
+        return t
+    return t.view({2: torch.int16, 4: torch.int32, 8: torch.int64}[t.element_size()])
+
+
+def pack_rows(data: TensorDictBase, *, index_key: str | None = None) -> dict:
+    """Lossless compact form of ``data`` (batch (n,) or (n, T)) for a checkpoint; :func:`unpack_rows` inverts it.
+
+    The rows are read in row-major order (a replay buffer's transitions, or the steps of the stored episodes
+    one after another). ``keys.NEXT_OBSERVATION`` is kept only at the rows where it differs bitwise from the
+    next row's ``keys.OBSERVATION`` (and at the last row): about one row per episode. ``index_key`` (TorchRL's
+    ``"index"`` column of a storage, shape of the batch) is dropped when it equals the row position along the
+    first batch dim. ``keys.POLICY_UID`` of (n, T) rows is kept once per episode when it is constant along T.
+    Every tensor in the result is a copy (none is a view of a larger storage, which ``torch.save`` would write
+    in full).
+
+    Args:
+        data: rows, batch (n,) or (n, T).
+        index_key: the storage's index column, if any.
+
+    Returns:
+        a dict of tensors and flags.
+    """
+    n = data.batch_size[0]
+    rows = data.reshape(-1)
+    tensors = {k: v for k, v in rows.items(include_nested=True, leaves_only=True)}
+    packed: dict = {"batch_size": tuple(data.batch_size), "derived": {}}
+    if index_key is not None and index_key in tensors:
+        position = torch.arange(n, device=data.device).view(n, *[1] * (data.batch_dims - 1)).expand(data.batch_size)
+        if torch.equal(tensors[index_key], position.reshape(-1).to(tensors[index_key].dtype)):
+            packed["derived"]["index"] = (index_key, tensors.pop(index_key).dtype)
+    if keys.POLICY_UID in tensors and data.batch_dims == 2:
+        uid = data.get(keys.POLICY_UID)
+        if uid.dim() == 2 and torch.equal(uid, uid[:, :1].expand_as(uid)):
+            tensors.pop(keys.POLICY_UID)
+            packed["derived"]["uid"] = uid[:, 0].clone()
+    if keys.OBSERVATION in tensors and keys.NEXT_OBSERVATION in tensors:
+        obs, nxt = tensors[keys.OBSERVATION], tensors.pop(keys.NEXT_OBSERVATION)
+        if obs.shape == nxt.shape and obs.dtype == nxt.dtype:
+            same = (bit_view(nxt[:-1]) == bit_view(obs[1:])).flatten(1).all(1)
+            kept = torch.cat([(~same).nonzero().squeeze(1), torch.tensor([nxt.shape[0] - 1], device=obs.device)])
+            packed["derived"]["next"] = (kept, nxt[kept])
+        else:
+            tensors[keys.NEXT_OBSERVATION] = nxt
+    packed["tensors"] = {k: v.clone() for k, v in tensors.items()}
+    return packed
+
+
+def unpack_rows(packed: dict, device=None) -> TensorDict:
+    """The rows :func:`pack_rows` packed, batch ``packed["batch_size"]``, bit for bit."""
+    batch_size = torch.Size(packed["batch_size"])
+    tensors = {k: v.to(device) for k, v in packed["tensors"].items()}
+    derived = packed["derived"]
+    if "next" in derived:
+        kept, values = derived["next"]
+        obs = tensors[keys.OBSERVATION]
+        nxt = torch.empty_like(obs)
+        nxt[:-1] = obs[1:]
+        nxt[kept.to(obs.device)] = values.to(obs.device)
+        tensors[keys.NEXT_OBSERVATION] = nxt
+    if "uid" in derived:
+        uid = derived["uid"].to(device)
+        tensors[keys.POLICY_UID] = uid.unsqueeze(1).expand(batch_size).reshape(-1).clone()
+    if "index" in derived:
+        key, dtype = derived["index"]
+        n = batch_size[0]
+        position = torch.arange(n, device=device).view(n, *[1] * (len(batch_size) - 1)).expand(batch_size)
+        tensors[key] = position.reshape(-1).to(dtype)
+    rows = TensorDict({}, batch_size=[batch_size.numel()], device=device)
+    for k, v in tensors.items():
+        rows.set(k, v)
+    return rows.reshape(batch_size)
+
+
+def buffer_state_dict(buffer: TensorDictReplayBuffer) -> dict:
+    """TorchRL's ``state_dict`` of ``buffer`` (writer cursor, sampler, generator, counters) with the storage
+    replaced by :func:`pack_rows` of its filled rows."""
+    storage = buffer.storage
+    n = len(storage)
+    data = storage._storage
+    rows = None if data is None or n == 0 else pack_rows(data[:n], index_key="index")
+    state = buffer.state_dict()
+    state["_storage"] = {"rows": rows, "max_size": storage.max_size, "initialized": storage.initialized, "_len": n}
+    return state
+
+
+def load_buffer_state_dict(buffer: TensorDictReplayBuffer, state: dict) -> None:
+    """Restore :func:`buffer_state_dict` into ``buffer`` (same capacity): the restored buffer samples the same
+    batches and overwrites the same rows as the saved one."""
+    storage = buffer.storage
+    packed = state["_storage"]
+    if packed["max_size"] != storage.max_size:
+        raise ValueError(f"buffer state has capacity {packed['max_size']}, this buffer has {storage.max_size}")
+    state = dict(state)
+    if packed["rows"] is None:
+        state["_storage"] = {"_storage": {}, "initialized": packed["initialized"], "_len": packed["_len"]}
+        storage._storage = None
+    else:
+        rows = unpack_rows(packed["rows"], device=storage.device)
+        # Rows past the filled ones are never read before they are written.
+        full = torch.zeros_like(rows[:1].expand(storage.max_size, *rows.batch_size[1:]))
+        full[: rows.batch_size[0]] = rows
+        storage._storage = None
+        state["_storage"] = {"_storage": full.state_dict(), "initialized": True, "_len": packed["_len"]}
+    buffer.load_state_dict(state)
 
 
 def _make_buffer(capacity: int, batch_size: int, device, seed: int) -> TensorDictReplayBuffer:
@@ -113,11 +228,12 @@ class ClassReplayBuffers:
         return added
 
     def state_dict(self) -> dict:
-        return {"buffers": [b.state_dict() for b in self.buffers]}
+        """Per class, :func:`buffer_state_dict` (the filled rows only, compactly; cursor, sampler RNG)."""
+        return {"buffers": [buffer_state_dict(b) for b in self.buffers]}
 
     def load_state_dict(self, state: dict) -> None:
         for buffer, s in zip(self.buffers, state["buffers"], strict=True):
-            buffer.load_state_dict(s)
+            load_buffer_state_dict(buffer, s)
 
 
 class EpisodeStore:
@@ -187,8 +303,9 @@ class EpisodeStore:
         return data
 
     def state_dict(self) -> dict:
-        return {"stores": [s.state_dict() for s in self.stores]}
+        """Per class, :func:`buffer_state_dict` (the filled episodes only, compactly; cursor, sampler RNG)."""
+        return {"stores": [buffer_state_dict(s) for s in self.stores]}
 
     def load_state_dict(self, state: dict) -> None:
         for store, s in zip(self.stores, state["stores"], strict=True):
-            store.load_state_dict(s)
+            load_buffer_state_dict(store, s)

@@ -324,8 +324,9 @@ class Island:
         return {
             "learner": self.learner.state_dict(),
             "behavior": self.behavior.state_dict(),
-            "elite": self.elite.state_dict(),
-            "novelty": self.novelty.state_dict(),
+            # Compact forms; A^E's parameter vectors that A^N also holds are stored once.
+            "elite": self.elite.compact_state_dict(shared=self.novelty),
+            "novelty": self.novelty.compact_state_dict(),
             "env": self.es_env.get_rng_state(),
             "generator": self.generator.get_state(),
             "es_generator": self.es_generator.get_state(),
@@ -337,8 +338,8 @@ class Island:
     def load_state_dict(self, state: dict) -> None:
         self.learner.load_state_dict(state["learner"])
         self.behavior.load_state_dict(state["behavior"])
-        self.elite.load_state_dict(state["elite"])
         self.novelty.load_state_dict(state["novelty"])
+        self.elite.load_state_dict(state["elite"], shared=self.novelty)
         self.es_env.set_rng_state(state["env"])
         self.generator.set_state(state["generator"])
         self.es_generator.set_state(state["es_generator"])

@@ -28,9 +28,11 @@ ORE_VALUE = (ORES, "value")
 # Per team (one env index), shape (num_envs, ...).
 TEAM_FITNESS = (TEAM, "fitness")
 CLASS_FITNESS = (TEAM, "class_fitness")
+#: Team reward, the increase of phi this step (B, 1). An observation entry, not a reward key: the env's only
+#: reward key is ``AGENT_REWARD``, so that ``env.reward_key`` and TorchRL's multi-agent scripts work.
+TEAM_REWARD = (TEAM, "reward")
 
 # Root keys (TorchRL conventions).
-REWARD = "reward"
 DONE = "done"
 TERMINATED = "terminated"
 TRUNCATED = "truncated"

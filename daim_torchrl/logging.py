@@ -1,19 +1,581 @@
-"""Thin glue over ``torchrl.record.loggers`` plus the plots recipes write at the end of a run.
+"""Run logging: ``metrics.csv`` plus one TorchRL logger (CSV, TensorBoard or W&B), and the end-of-run plots.
 
-Scalars are grouped by prefix (``mainland/...``, ``island/<class>/...``, ``alignment/...``, ``eval/...``) and
-logged against the global frame counter (one frame = one team-environment step).
+:class:`RunLogger` is what a recipe talks to. Every :meth:`RunLogger.log` call is one row: one line of
+``<run_dir>/metrics.csv`` (always written, whatever the backend), one scalar per metric in the TorchRL
+logger (step = frames, one frame = one team-environment step) and, for W&B, exactly one history row with
+"frames" as the only x-axis. :meth:`RunLogger.state_dict` and ``state=`` make a resumed run continue the same
+files and the same W&B run, each row present once. :func:`read_wandb_offline` reads the offline ``.wandb``
+files back without network. ``docs/logging.md`` describes the files and the resume behaviour per backend.
+
+Scalars are grouped by prefix (``mainland/...``, ``island/<class>/...``, ``alignment/...``, ``eval/...``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import csv
+import io
+import json
+import logging
+import math
+import netrc
+import os
+import re
+import struct
+import warnings
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
-from torchrl.record.loggers import Logger, get_logger
+from torchrl.record.loggers import CSVLogger, Logger, TensorboardLogger, WandbLogger, get_logger
 
 LoggerKind = Literal["csv", "wandb", "tensorboard", "none"]
 LOGGERS: tuple[str, ...] = ("csv", "wandb", "tensorboard", "none")
+RowKind = Literal["generation", "iteration"]
+ROW_KINDS: tuple[str, ...] = ("generation", "iteration")
+#: The first columns of ``metrics.csv``; metric names follow, sorted.
+FIXED_COLUMNS: tuple[str, ...] = ("kind", "frames", "seed", "iteration", "generation")
+METRICS_CSV = "metrics.csv"
+WANDB_PROJECT = "daim-torchrl"
+#: Keys of the ``wandb=`` mapping, each passed to ``wandb.init`` when not None.
+WANDB_KEYS: tuple[str, ...] = ("project", "entity", "group", "name", "tags", "job_type", "mode")
+
+_log = logging.getLogger(__name__)
+_said_offline = False
+
+
+class _TensorboardLogger(TensorboardLogger):
+    """TorchRL's TensorboardLogger whose SummaryWriter purges events at ``step >= purge_step`` (for resume)."""
+
+    def __init__(self, exp_name: str, log_dir: str, *, purge_step: int | None = None) -> None:
+        self._purge_step = purge_step
+        super().__init__(exp_name=exp_name, log_dir=log_dir)
+
+    def _create_experiment(self):
+        from torch.utils.tensorboard import SummaryWriter
+
+        return SummaryWriter(log_dir=os.path.join(self.log_dir, self.exp_name), purge_step=self._purge_step)
+
+
+class RunLogger:
+    """One run's logs: ``metrics.csv`` always, plus the TorchRL logger named by ``kind``.
+
+    Args:
+        kind: "csv" (TorchRL CSVLogger, ``<run_dir>/<exp_name>/scalars/<metric>.csv``), "tensorboard"
+            (``<run_dir>/<exp_name>/events.out.tfevents.*``), "wandb" (``<run_dir>/wandb/``) or "none"
+            (``metrics.csv`` only).
+        run_dir: the run's own directory (must exist).
+        exp_name: the experiment name (CSV / TensorBoard sub-directory; W&B run name when ``wandb`` gives none).
+        config: the whole nested run config, logged once as hparams (CSV, TensorBoard) or as the W&B config.
+        seed: the run's seed (the ``seed`` column of ``metrics.csv``).
+        wandb: W&B settings, keys among :data:`WANDB_KEYS`; a None value is not set. ``project`` defaults to
+            "daim-torchrl"; ``mode`` defaults to W&B's own choice, or "offline" when ``WANDB_MODE`` is unset
+            and no API key is configured.
+        state: a previous :meth:`state_dict` when resuming: files are cut back to what they held when the
+            state was taken and the same W&B run continues at the saved step.
+    """
+
+    def __init__(
+        self,
+        kind: LoggerKind,
+        run_dir: Path,
+        *,
+        exp_name: str,
+        config: Mapping,
+        seed: int,
+        wandb: Mapping | None = None,
+        state: Mapping | None = None,
+    ) -> None:
+        if kind not in LOGGERS:
+            raise ValueError(f"logger must be one of {LOGGERS}, got {kind!r}")
+        run_dir = Path(run_dir)
+        if not run_dir.is_dir():
+            raise ValueError(f"run_dir {run_dir} does not exist")
+        unknown = set(wandb or {}) - set(WANDB_KEYS)
+        if unknown:
+            raise ValueError(f"wandb: unknown keys {sorted(unknown)}, allowed {WANDB_KEYS}")
+        self.kind = kind
+        self.run_dir = run_dir
+        self.exp_name = exp_name
+        self.seed = int(seed)
+        state = dict(state or {})
+        self._metrics = _MetricsCSV(run_dir / METRICS_CSV, state)
+        self._csv_lines: dict[str, int] = dict(state.get("csv_lines", {})) if kind == "csv" else {}
+        self._tb_step = int(state.get("tb_step", 0)) if kind == "tensorboard" else 0
+        self._wandb_step = int(state.get("wandb_step", 0)) if kind == "wandb" else 0
+        self._wandb_id: str | None = state.get("wandb_id") if kind == "wandb" else None
+        self._closed = False
+        self.logger: Logger | None = None
+        """The TorchRL logger (None for "none"); its ``experiment`` is the SummaryWriter / wandb run."""
+        resuming = bool(state)
+        if kind == "csv":
+            if resuming:
+                _truncate_csv_scalars(run_dir / exp_name / "scalars", self._csv_lines)
+            self.logger = CSVLogger(exp_name=exp_name, log_dir=str(run_dir))
+        elif kind == "tensorboard":
+            self.logger = _TensorboardLogger(exp_name, str(run_dir), purge_step=self._tb_step if resuming else None)
+        elif kind == "wandb":
+            #: The W&B step of each metrics.csv row (media rows take steps of their own).
+            self._row_steps: list[int] = list(state.get("wandb_row_steps", []))[: self._metrics.rows_written]
+            kept = self._offline_steps_kept() if resuming else -1
+            self.logger = self._make_wandb(config, dict(wandb or {}))
+            if resuming:
+                self._replay_lost_rows(kept)
+        if kind in ("csv", "tensorboard") and not resuming:
+            self.logger.log_hparams(dict(_flatten(config)))
+
+    def _make_wandb(self, config: Mapping, settings: dict) -> WandbLogger:
+        kwargs = {k: v for k, v in settings.items() if v is not None}
+        kwargs.setdefault("project", WANDB_PROJECT)
+        name = kwargs.pop("name", self.exp_name)
+        if kwargs.get("tags") is not None:
+            kwargs["tags"] = [str(t) for t in kwargs["tags"]]
+        if "mode" not in kwargs and not os.environ.get("WANDB_MODE") and not _wandb_api_key_configured():
+            kwargs["mode"] = "offline"
+            global _said_offline
+            if not _said_offline:
+                _said_offline = True
+                print("wandb: no WANDB_MODE and no API key configured: logging offline (wandb sync to upload)")
+        logger = WandbLogger(
+            exp_name=name,
+            save_dir=str(self.run_dir),
+            id=self._wandb_id,
+            log_env_packages=False,
+            config=_plain(config),
+            resume="allow",
+            **kwargs,
+        )
+        experiment = logger.experiment
+        self._wandb_id = experiment.id
+        experiment.define_metric("frames")
+        experiment.define_metric("*", step_metric="frames")
+        return logger
+
+    @property
+    def online(self) -> bool:
+        """True for a W&B run that syncs as it goes (not offline, not disabled)."""
+        if self.kind != "wandb" or self.logger is None:
+            return False
+        settings = getattr(self.logger.experiment, "settings", None)
+        return getattr(settings, "mode", "offline") == "online" and not getattr(self.logger.experiment, "disabled", False)
+
+    @property
+    def metrics_csv(self) -> Path:
+        """``<run_dir>/metrics.csv``."""
+        return self._metrics.path
+
+    def log(
+        self, kind: RowKind, metrics: Mapping[str, float], *, frames: int, iteration: int, generation: int
+    ) -> None:
+        """Log one row: a line of ``metrics.csv``, every metric to the TorchRL logger at step ``frames``.
+
+        Args:
+            kind: "generation" (a mainland generation) or "iteration" (a learner iteration).
+            metrics: scalar metrics by name (no name may be one of :data:`FIXED_COLUMNS`).
+            frames: the global frame counter (the x-axis everywhere).
+            iteration: the algorithm's iteration counter.
+            generation: the mainland's generation counter.
+        """
+        if kind not in ROW_KINDS:
+            raise ValueError(f"log: kind must be one of {ROW_KINDS}, got {kind!r}")
+        clash = set(metrics) & set(FIXED_COLUMNS)
+        if clash:
+            raise ValueError(f"log: metric names {sorted(clash)} are fixed columns of {METRICS_CSV}; drop them")
+        values = {str(k): float(v) for k, v in metrics.items()}
+        frames, iteration, generation = int(frames), int(iteration), int(generation)
+        self._metrics.append(
+            {"kind": kind, "frames": frames, "seed": self.seed, "iteration": iteration, "generation": generation},
+            values,
+        )
+        if self.kind == "csv":
+            for name, value in values.items():
+                self.logger.log_scalar(name, value, step=frames)
+                self._csv_lines[name] = self._csv_lines.get(name, 0) + 1
+        elif self.kind == "tensorboard":
+            for name, value in values.items():
+                self.logger.log_scalar(name, value, step=frames)
+            self._tb_step = max(self._tb_step, frames + 1)
+            self.logger.experiment.flush()
+        elif self.kind == "wandb":
+            self._row_steps.append(self._wandb_step)
+            self._wandb_log({**values, "frames": frames, "iteration": iteration, "generation": generation})
+
+    def _offline_steps_kept(self) -> int:
+        """The last W&B step the earlier offline segments of this run hold (-1: none, or not offline files)."""
+        try:
+            history = read_wandb_offline_run(self.run_dir).history
+        except FileNotFoundError:
+            return -1
+        return max((int(h["_step"]) for h in history if "_step" in h), default=-1)
+
+    def _replay_lost_rows(self, kept_offline: int) -> None:
+        """Re-log from metrics.csv the rows up to the checkpoint that W&B never received.
+
+        A SIGKILL loses what wandb-core had not written yet (offline: often the whole segment). The server's
+        step (online) or the offline files (offline) say what W&B kept; rows after that are logged again at
+        their own steps, so the history is continuous and each row is there once.
+        """
+        experiment = self.logger.experiment
+        kept = kept_offline
+        if getattr(experiment.settings, "mode", "offline") == "online":
+            kept = max(kept, int(getattr(experiment, "step", 0)) - 1)
+        for row, step in zip(self._metrics.rows, self._row_steps, strict=False):
+            if step <= kept:
+                continue
+            values = {k: float(v) for k, v in row.items() if k not in FIXED_COLUMNS}
+            values.update({k: int(row[k]) for k in ("frames", "iteration", "generation")})
+            experiment.log(values, step=step, commit=True)
+
+    def _wandb_log(self, row: dict) -> None:
+        """One W&B history row at our own continuous step (committed now, so a kill loses at most this row)."""
+        self.logger.experiment.log(row, step=self._wandb_step, commit=True)
+        self._wandb_step += 1
+
+    def log_images(self, paths: Sequence[Path], *, frames: int) -> None:
+        """Log PNG files as images "plots/<stem>" (W&B: one history row; TensorBoard: add_image; else nothing)."""
+        paths = [Path(p) for p in paths if Path(p).suffix.lower() == ".png"]
+        if not paths or self.kind in ("csv", "none"):
+            return
+        if self.kind == "wandb":
+            import wandb
+
+            self._wandb_log({**{f"plots/{p.stem}": wandb.Image(str(p)) for p in paths}, "frames": int(frames)})
+            return
+        import numpy as np
+        from PIL import Image
+
+        for p in paths:
+            with Image.open(p) as img:
+                array = np.asarray(img.convert("RGB"))
+            self.logger.experiment.add_image(f"plots/{p.stem}", array, global_step=int(frames), dataformats="HWC")
+        self._tb_step = max(self._tb_step, int(frames) + 1)
+        self.logger.experiment.flush()
+
+    def log_video(self, name: str, video, *, frames: int, fps: int = 8) -> None:
+        """Log a (T, H, W, 3) uint8 video under ``name`` (W&B: wandb.Video GIF; TensorBoard: add_video; else nothing).
+
+        TensorBoard's add_video needs ``moviepy.editor`` (moviepy < 2); without it a warning says so and the
+        video is skipped.
+        """
+        if self.kind in ("csv", "none"):
+            return
+        import numpy as np
+
+        video = np.asarray(video)
+        if video.ndim != 4 or video.shape[-1] != 3 or video.dtype != np.uint8:
+            raise ValueError(f"log_video: video must be (T, H, W, 3) uint8, got {video.shape} {video.dtype}")
+        tchw = np.ascontiguousarray(video.transpose(0, 3, 1, 2))
+        if self.kind == "wandb":
+            import wandb
+
+            self._wandb_log({name: wandb.Video(tchw, fps=fps, format="gif"), "frames": int(frames)})
+            return
+        try:
+            from moviepy import editor  # noqa: F401  (what torch.utils.tensorboard.summary.make_video imports)
+        except ImportError:
+            warnings.warn("TensorBoard video needs moviepy<2 (moviepy.editor); video not logged", stacklevel=2)
+            return
+        import torch
+
+        self.logger.log_video(name, torch.from_numpy(tchw).unsqueeze(0), step=int(frames), fps=fps)
+        self._tb_step = max(self._tb_step, int(frames) + 1)
+        self.logger.experiment.flush()
+
+    def log_artifact(self, path: Path, *, name: str, kind: str = "checkpoint") -> None:
+        """Log a file as a W&B artifact ``name`` of type ``kind`` (offline too); other backends: nothing."""
+        if self.kind != "wandb":
+            return
+        import wandb
+
+        artifact = wandb.Artifact(name, type=kind)
+        artifact.add_file(str(path))
+        self.logger.experiment.log_artifact(artifact)
+
+    def state_dict(self) -> dict:
+        """Everything :class:`RunLogger` needs (as ``state=``) to continue these logs exactly."""
+        return {
+            "kind": self.kind,
+            "metrics_rows": self._metrics.rows_written,
+            "metrics_columns": list(self._metrics.metric_names),
+            "csv_lines": dict(self._csv_lines),
+            "tb_step": self._tb_step,
+            "wandb_id": self._wandb_id,
+            "wandb_step": self._wandb_step,
+            "wandb_row_steps": list(self._row_steps) if self.kind == "wandb" else [],
+        }
+
+    def close(self) -> None:
+        """Flush and close every file; ``wandb.finish()`` for W&B. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        self._metrics.close()
+        if self.kind == "csv":
+            for fd in self.logger.experiment.files.values():
+                fd.close()
+            self.logger.experiment.files.clear()
+        elif self.kind == "wandb":
+            import wandb
+
+            self.logger.close()  # wandb.finish()
+            # finish() can return before wandb-core has written the offline .wandb file (seen with a fresh
+            # WANDB_CONFIG_DIR); tearing the service down waits for it, so the files are complete on return
+            wandb.teardown()
+        elif self.logger is not None:
+            self.logger.close()
+
+    def __enter__(self) -> RunLogger:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class _MetricsCSV:
+    """``metrics.csv``: fixed columns then every metric name seen (sorted); flushed after every row."""
+
+    def __init__(self, path: Path, state: Mapping) -> None:
+        self.path = path
+        self.rows: list[dict[str, str]] = []
+        self.metric_names: list[str] = []
+        if state and path.is_file():
+            keep = int(state.get("metrics_rows", 0))
+            with path.open(newline="") as f:
+                rows = list(csv.DictReader(f))[:keep]
+            # only the values a row holds: a column seen only in dropped rows must not come back
+            self.rows = [{k: v for k, v in r.items() if k is not None and v not in ("", None)} for r in rows]
+            seen = {k for r in self.rows for k in r if k not in FIXED_COLUMNS}
+            self.metric_names = sorted(seen | set(state.get("metrics_columns", ())))
+        self._file: io.TextIOWrapper | None = None
+        self._rewrite()
+
+    @property
+    def rows_written(self) -> int:
+        return len(self.rows)
+
+    def _columns(self) -> list[str]:
+        return [*FIXED_COLUMNS, *self.metric_names]
+
+    def _rewrite(self) -> None:
+        """Write header and all rows to a temporary file, replace the file with it, reopen for appending."""
+        if self._file is not None:
+            self._file.close()
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        with tmp.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=self._columns(), restval="")
+            writer.writeheader()
+            writer.writerows(self.rows)
+        os.replace(tmp, self.path)
+        self._file = self.path.open("a", newline="")
+        self._writer = csv.DictWriter(self._file, fieldnames=self._columns(), restval="")
+
+    def append(self, fixed: dict[str, Any], values: dict[str, float]) -> None:
+        row = {k: str(v) for k, v in fixed.items()} | {k: _fmt(v) for k, v in values.items()}
+        self.rows.append(row)
+        new = set(values) - set(self.metric_names)
+        if new:
+            self.metric_names = sorted({*self.metric_names, *new})
+            self._rewrite()
+        else:
+            self._writer.writerow(row)
+            self._file.flush()
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+
+def _fmt(value: float) -> str:
+    """A float as the shortest string that reads back exactly ("nan", "inf" for the non-finite)."""
+    return repr(value) if math.isfinite(value) else str(value)
+
+
+def _truncate_lines(path: Path, keep: int) -> None:
+    """Keep the first ``keep`` complete lines of ``path``; delete it when ``keep`` is 0."""
+    if keep <= 0:
+        path.unlink(missing_ok=True)
+        return
+    data = path.read_bytes()
+    lines = data.splitlines(keepends=True)
+    path.write_bytes(b"".join(line for line in lines[:keep] if line.endswith(b"\n")))
+
+
+def _truncate_csv_scalars(scalars_dir: Path, lines: Mapping[str, int]) -> None:
+    """Cut each TorchRL CSV scalar file back to its saved line count; files unknown to the state go."""
+    if not scalars_dir.is_dir():
+        return
+    for path in scalars_dir.rglob("*.csv"):
+        name = path.relative_to(scalars_dir).with_suffix("").as_posix()
+        _truncate_lines(path, int(lines.get(name, 0)))
+
+
+def _wandb_api_key_configured() -> bool:
+    """True when W&B could authenticate without a prompt: WANDB_API_KEY, an identity token or a netrc entry."""
+    if os.environ.get("WANDB_API_KEY") or os.environ.get("WANDB_IDENTITY_TOKEN_FILE"):
+        return True
+    host = re.sub(r"^https?://", "", os.environ.get("WANDB_BASE_URL", "https://api.wandb.ai")).split("/")[0]
+    host = host.split(":")[0]
+    path = os.environ.get("NETRC") or os.path.expanduser("~/.netrc")
+    try:
+        return netrc.netrc(path).authenticators(host) is not None
+    except (OSError, netrc.NetrcParseError):
+        return False
+
+
+def _plain(data: Any) -> Any:
+    """``data`` as JSON-like values (dicts, lists, numbers, strings, None) for the W&B config."""
+    if isinstance(data, Mapping):
+        return {str(k): _plain(v) for k, v in data.items()}
+    if isinstance(data, list | tuple):
+        return [_plain(v) for v in data]
+    if data is None or isinstance(data, bool | int | float | str):
+        return data
+    return str(data)
+
+
+# --- reading W&B offline files back ------------------------------------------------------------------------
+
+_BLOCK = 32768
+_HEADER = 7  # file header "<4sHB" (ident, magic, version) and record header "<IHB" (crc, length, type)
+_FULL, _FIRST, _MIDDLE, _LAST = 1, 2, 3, 4
+
+
+def _wandb_records(path: Path) -> Iterator[Any]:
+    """The protobuf ``Record``s of one ``.wandb`` transaction log.
+
+    The file is a leveldb-style log (https://github.com/google/leveldb/blob/main/doc/log_format.md): a 7-byte
+    header (":W&B", magic 0xBEE1, version 0) then 32 KiB blocks of records (crc32, length, type, data), a record
+    split over blocks as FIRST/MIDDLE/LAST. Older wandb releases shipped this reader as
+    ``wandb/sdk/internal/datastore.py``; 0.31 writes the same format from its Go core and has no Python
+    reader, so this is a small port of it using wandb's own protobuf classes.
+    """
+    from wandb.proto import wandb_internal_pb2
+
+    data = path.read_bytes()
+    ident, magic, version = struct.unpack("<4sHB", data[:_HEADER])
+    if ident != b":W&B" or magic != 0xBEE1 or version != 0:
+        raise ValueError(f"{path}: not a W&B transaction log")
+    pos, parts = _HEADER, []
+    while pos + _HEADER <= len(data):
+        left = _BLOCK - pos % _BLOCK
+        if left < _HEADER:  # block trailer: zero padding
+            pos += left
+            continue
+        _crc, length, kind = struct.unpack("<IHB", data[pos : pos + _HEADER])
+        if kind == 0 and length == 0:  # zero padding to the block's end
+            pos += left
+            continue
+        chunk = data[pos + _HEADER : pos + _HEADER + length]
+        if len(chunk) < length:  # a record cut by a kill: stop there
+            return
+        pos += _HEADER + length
+        parts = [chunk] if kind in (_FULL, _FIRST) else [*parts, chunk]
+        if kind in (_FULL, _LAST):
+            record = wandb_internal_pb2.Record()
+            record.ParseFromString(b"".join(parts))
+            yield record
+
+
+def _set_nested(target: dict, keys: Sequence[str], value: Any) -> None:
+    for key in keys[:-1]:
+        target = target.setdefault(key, {})
+    target[keys[-1]] = value
+
+
+@dataclass
+class WandbOfflineRun:
+    """What :func:`read_wandb_offline_run` found in a run's offline W&B files."""
+
+    config: dict
+    """The W&B config (latest value of each key, W&B's own ``_wandb`` entry left out)."""
+    history: list[dict]
+    """History rows in ``_step`` order; media items are dicts (``{"_type": "image-file", "path": ...}``)."""
+    run_id: str | None = None
+    name: str | None = None
+    project: str | None = None
+    entity: str | None = None
+    group: str | None = None
+    tags: list[str] = field(default_factory=list)
+    job_type: str | None = None
+    images: list[str] = field(default_factory=list)
+    """History keys that held a ``wandb.Image``."""
+    videos: list[str] = field(default_factory=list)
+    """History keys that held a ``wandb.Video``."""
+    artifacts: list[tuple[str, str]] = field(default_factory=list)
+    """(name, type) of every logged artifact."""
+    files: list[Path] = field(default_factory=list)
+    """The ``.wandb`` files read, in order."""
+
+
+def _offline_run_files(run_dir: Path) -> list[Path]:
+    """Every ``offline-run-<time>-<id>[-<n>]/run-<id>.wandb`` under ``run_dir/wandb``, oldest first."""
+    found = []
+    for path in (Path(run_dir) / "wandb").glob("offline-run-*/run-*.wandb"):
+        run_id = path.stem[len("run-") :]
+        m = re.fullmatch(rf"offline-run-(\d{{8}}_\d{{6}})-{re.escape(run_id)}(?:-(\d+))?", path.parent.name)
+        if m:  # a second run started within the same second gets the suffix "-1", "-2", ...
+            found.append(((m.group(1), int(m.group(2) or 0)), path))
+    return [p for _, p in sorted(found)]
+
+
+def read_wandb_offline_run(run_dir: Path) -> WandbOfflineRun:
+    """Parse all offline W&B runs under ``run_dir/wandb`` (a run and its resumptions), no network.
+
+    History rows of all files are merged in file order; a row whose ``_step`` is not above the last kept one
+    is dropped, as W&B drops a step below the run's current step, so a row re-logged after a resume appears
+    once (the first copy).
+    """
+    files = _offline_run_files(run_dir)
+    if not files:
+        raise FileNotFoundError(f"no offline W&B run under {Path(run_dir) / 'wandb'}")
+    out = WandbOfflineRun(config={}, history=[], files=files)
+    last_step = -1
+    for path in files:
+        for record in _wandb_records(path):
+            which = record.WhichOneof("record_type")
+            if which == "run":
+                run = record.run
+                out.run_id, out.name, out.project = run.run_id, run.display_name, run.project
+                out.entity, out.group, out.job_type = run.entity or None, run.run_group or None, run.job_type or None
+                out.tags = list(run.tags)
+                _config_update(out.config, run.config.update)
+            elif which == "config":
+                _config_update(out.config, record.config.update)
+            elif which == "artifact":
+                out.artifacts.append((record.artifact.name, record.artifact.type))
+            elif which == "history":
+                row: dict = {}
+                for item in record.history.item:
+                    keys = list(item.nested_key) or [item.key]
+                    _set_nested(row, keys, json.loads(item.value_json))
+                step = row.get("_step", record.history.step.num)
+                if step <= last_step:
+                    continue
+                last_step = step
+                for key, value in row.items():
+                    if isinstance(value, dict) and value.get("_type") == "image-file" and key not in out.images:
+                        out.images.append(key)
+                    if isinstance(value, dict) and value.get("_type") == "video-file" and key not in out.videos:
+                        out.videos.append(key)
+                out.history.append(row)
+    out.config.pop("_wandb", None)
+    return out
+
+
+def _config_update(config: dict, items) -> None:
+    for item in items:
+        keys = list(item.nested_key) or [item.key]
+        _set_nested(config, keys, json.loads(item.value_json))
+
+
+def read_wandb_offline(run_dir: Path) -> tuple[dict, list[dict]]:
+    """``(config, history)`` of the offline W&B run(s) under ``run_dir/wandb``; see :func:`read_wandb_offline_run`."""
+    run = read_wandb_offline_run(run_dir)
+    return run.config, run.history
+
+
+# --- the TorchRL logger alone (kept for callers that predate RunLogger) -----------------------------------
 
 
 def make_logger(
@@ -24,10 +586,10 @@ def make_logger(
     config: Mapping | None = None,
     state_dict: Mapping | None = None,
 ) -> Logger | None:
-    """A TorchRL logger writing under ``run_dir`` (CSV: ``run_dir/<exp_name>/scalars/<name>.csv``).
+    """A bare TorchRL logger writing under ``run_dir``; new code uses :class:`RunLogger`.
 
     Args:
-        kind: "csv" (default, no account), "wandb" (works with ``WANDB_MODE=offline``), "tensorboard", "none".
+        kind: "csv", "wandb" (works with ``WANDB_MODE=offline``), "tensorboard", "none".
         run_dir: the run's directory.
         exp_name: experiment name (W&B run name).
         config: hyperparameters to log once.
@@ -39,7 +601,7 @@ def make_logger(
         return None
     kwargs = {}
     if kind == "wandb":
-        kwargs = {"project": "daim-torchrl", "save_dir": str(run_dir), "log_env_packages": False}
+        kwargs = {"project": WANDB_PROJECT, "save_dir": str(run_dir), "log_env_packages": False}
     logger = get_logger(kind, logger_name=str(run_dir), experiment_name=exp_name, state_dict=state_dict, **kwargs)
     if config is not None and state_dict is None:
         logger.log_hparams(dict(_flatten(config)))
@@ -47,11 +609,14 @@ def make_logger(
 
 
 def log_metrics(logger: Logger | None, metrics: Mapping[str, float], step: int) -> None:
-    """Log every scalar of ``metrics`` at ``step`` (the frame counter)."""
+    """Log every scalar of ``metrics`` at ``step`` with a bare TorchRL logger; new code uses :class:`RunLogger`."""
     if logger is None:
         return
     for name, value in metrics.items():
         logger.log_scalar(name, float(value), step=int(step))
+
+
+# --- plots -------------------------------------------------------------------------------------------------
 
 
 def _pyplot():

@@ -593,5 +593,7 @@ class Mainland:
         self._next_uid = state["next_uid"]
         self.lineage = {k: v.to(self.device) for k, v in state["lineage"].items()}
         self._asked = state["asked"]
+        # elites is derived state: the population's first num_elites teams once a generation has been told
+        self.elites = self.population[: self.config.num_elites] if self.generation > 0 else None
         if self.generator is not None and state["generator"] is not None:
             self.generator.set_state(state["generator"])

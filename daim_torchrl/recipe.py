@@ -7,28 +7,55 @@ writes goes to ``<run.out_dir>/<name>/``: ``config.yaml``, ``checkpoint.pt``, th
 
 from __future__ import annotations
 
+import csv
 import dataclasses
-import json
 import logging
-from dataclasses import dataclass
+import sys
+import time
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import torch
+from tqdm.auto import tqdm
 
 from daim_torchrl.algorithms import ALGORITHMS, load_checkpoint, run, save_checkpoint
 from daim_torchrl.algorithms.base import CHECKPOINT_NAME
-from daim_torchrl.config import from_dict, to_dict
+from daim_torchrl.config import ConfigError, field_docs, from_dict, to_dict
 from daim_torchrl.envs import MiningEnv
-from daim_torchrl.logging import (
-    LOGGERS,
-    log_metrics,
-    make_logger,
-    plot_behavior_spaces,
-    plot_series,
-    save_gif,
-)
+from daim_torchrl.logging import LOGGERS, METRICS_CSV, RunLogger, plot_behavior_spaces, plot_series, save_gif
 from daim_torchrl.rollout import render_team
+from daim_torchrl.rundir import (
+    check_same_run,
+    check_writable,
+    claim_new,
+    resolve_resume,
+    run_directory,
+    write_config,
+)
+from daim_torchrl.stopping import StopOnSignal
+
+
+@dataclass
+class WandbConfig:
+    """W&B run settings, passed to ``wandb.init`` (as CleanRL and BenchMARL expose them)."""
+
+    project: str = "daim-torchrl"
+    """W&B project."""
+    entity: str | None = None
+    """W&B entity (user or team); null: the account's default."""
+    group: str | None = None
+    """Run group; null: "<name>-<problem>-c<coupling>", so the seeds of one experiment group together."""
+    name: str | None = None
+    """Run name; null: "<name>-seed<seed>"."""
+    tags: tuple[str, ...] = ()
+    """Run tags."""
+    job_type: str = "train"
+    """W&B job type."""
+    mode: Literal["online", "offline", "disabled"] | None = None
+    """null: W&B's own choice (``WANDB_MODE``), and "offline" when no API key is configured."""
+    artifact: bool | None = None
+    """Log the final checkpoint as a W&B artifact; null: only when online."""
 
 
 @dataclass
@@ -36,39 +63,53 @@ class RunConfig:
     """How long to run and where to write (not part of the algorithm)."""
 
     max_frames: int | None = 1_000_000
-    """Frame budget (team-environment steps)."""
+    """Frame budget (team-environment steps). Checked at every generation boundary: a DA-IM iteration is cut
+    after the generation that reaches it (the log says so; ``resume=`` with a larger budget finishes it)."""
     max_iterations: int | None = None
     """Iteration budget (generations for CCEA); the first of the two budgets to run out stops the run."""
     logger: str = "csv"
-    """"csv" (default, no account), "wandb" (set WANDB_MODE=offline without an account), "tensorboard",
-    "none"."""
+    """"csv" (default, no account), "wandb" (offline without an API key), "tensorboard", "none". Every logger
+    also writes ``metrics.csv``."""
     out_dir: str = "runs"
-    """Runs go to ``<out_dir>/<name>/``."""
+    """Runs go to ``<out_dir>/<name>/seed<seed>/``."""
     checkpoint_every: int = 10
-    """Iterations between checkpoints (0: only at the end)."""
+    """Iterations between checkpoints (0: only by time, on a signal and at the end)."""
+    checkpoint_seconds: float | None = 300.0
+    """Also checkpoint at the first generation boundary this many seconds after the last one (null: never by
+    time). A SIGKILL loses at most this much, plus the iteration's island phase in progress."""
     checkpoint_buffers: bool = True
     """Save the replay buffers and the episode store in checkpoints (DA-IM). Needed for a resume that repeats the
     uninterrupted run exactly; False makes checkpoints much smaller and a resumed run refills them."""
     resume: str | None = None
-    """A run directory (or checkpoint file) to continue from; the config must match the saved one."""
+    """A run directory (or its checkpoint file) to continue; "auto": this run's own directory if it holds a
+    checkpoint, else a new run. The recipe, problem and config must match the saved ones."""
     threads: int = 2
     """torch intra-op threads."""
     progress: bool = True
-    """Show a tqdm progress bar."""
+    """Show a tqdm progress bar (updated every generation)."""
     plots: bool = True
-    """Write PNG plots at the end."""
+    """Write PNG plots and the best team's GIF every ``media_every`` iterations and at the end."""
+    media_every: int = 10
+    """Iterations between plots and videos (also sent to W&B / TensorBoard); 0: only at the end."""
+    wandb: WandbConfig = field(default_factory=lambda: WandbConfig())
+    """W&B settings (``logger=wandb``): ``wandb.project=...``, ``wandb.tags=[a,b]``, ..."""
 
     def __post_init__(self) -> None:
         if self.logger not in LOGGERS:
-            raise ValueError(f"logger must be one of {LOGGERS}, got {self.logger!r}")
+            raise ConfigError("logger", f"expected one of {', '.join(map(repr, LOGGERS))}, got {self.logger!r}")
         if self.max_frames is None and self.max_iterations is None:
-            raise ValueError("max_frames or max_iterations must be set")
+            raise ConfigError("max_frames", "at least one of max_frames and max_iterations must be set; both are null")
         for name in ("max_frames", "max_iterations"):
             v = getattr(self, name)
-            if v is not None and (not isinstance(v, int) or v < 0):
-                raise ValueError(f"{name} must be a non-negative integer or null, got {v!r}")
-        if not isinstance(self.threads, int) or self.threads < 1:
-            raise ValueError(f"threads must be an integer >= 1, got {self.threads!r}")
+            if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 0):
+                raise ConfigError(name, f"must be a non-negative integer or null, got {v!r}")
+        for name, low in (("threads", 1), ("checkpoint_every", 0), ("media_every", 0)):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < low:
+                raise ConfigError(name, f"must be an integer >= {low}, got {v!r}")
+        v = self.checkpoint_seconds
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int | float) or not v > 0):
+            raise ConfigError("checkpoint_seconds", f"must be a number of seconds > 0 or null, got {v!r}")
 
 
 def recipe_schema(algorithm: str) -> dict[str, Any]:
@@ -92,142 +133,300 @@ RECIPES = {
 
 
 def register_hydra_configs() -> None:
-    """Register every algorithm's schema (``<algorithm>_schema``) and DA-IM's presets with hydra."""
+    """Register with hydra every algorithm's schema (``<algorithm>_schema``), its ``--help`` page and the presets.
+
+    The schema is ``recipe_schema(algorithm)``; it selects ``hydra/help: <algorithm>_help``, whose template is
+    :func:`help_text` (every field with its default and docstring). A preset (group ``preset``, package
+    ``_global_``) is only the override dict of ``PRESETS[name]``, so it changes exactly the fields it names.
+    """
     from hydra.core.config_store import ConfigStore
 
     from daim_torchrl.algorithms import PRESETS
 
     store = ConfigStore.instance()
     for algorithm in ALGORITHMS:
-        store.store(name=f"{algorithm}_schema", node=recipe_schema(algorithm))
-    for preset, make in PRESETS.items():
-        store.store(group="preset", name=preset, node=to_dict(make()), package="_global_")
+        text = help_text(algorithm).replace("${", "$ {").replace("$", "$$")  # literal for OmegaConf and string.Template
+        store.store(group="hydra/help", name=f"{algorithm}_help", node={
+            "app_name": "${hydra.job.name}",
+            "header": f"${{hydra.help.app_name}}: the {algorithm} recipe (daim-torchrl), run with hydra.",
+            "footer": "--cfg job prints the composed config without running; --hydra-help lists hydra's own flags.",
+            "template": "${hydra.help.header}\n\n== Config groups (group=option) ==\n$APP_CONFIG_GROUPS\n\n"
+                        f"{text}\n\n${{hydra.help.footer}}\n",
+        })
+        node = {"defaults": [{"override /hydra/help": f"{algorithm}_help"}, "_self_"], **recipe_schema(algorithm)}
+        store.store(name=f"{algorithm}_schema", node=node)
+    for preset, overrides in PRESETS.items():
+        store.store(group="preset", name=preset, node=to_dict(overrides), package="_global_")
+
+
+def help_text(algorithm: str) -> str:
+    """The fields of a recipe for ``algorithm``, grouped by sub-config: ``name=default  docstring`` per line.
+
+    The docstrings are the dataclasses' field docstrings (:func:`daim_torchrl.config.field_docs`); the defaults
+    are the dataclasses' (a recipe's YAML and its preset change some: ``--cfg job`` prints the composed config).
+    """
+    from daim_torchrl.algorithms import PRESETS
+
+    _, config_cls = ALGORITHMS[algorithm]
+    lines = [
+        "Set any field below as name=value (nested: env.coupling=6); an unknown key or a bad value stops the run",
+        "before any work. Values shown are the dataclass defaults; the recipe's YAML (recipes/configs/) and the",
+        "preset change some of them.",
+        "",
+        *_help_group(config_cls(), "", field_docs(config_cls), f"{algorithm} ({config_cls.__name__})"),
+        *_help_group(RunConfig(), "", field_docs(RunConfig), "run (RunConfig): how long to run and where to write"),
+    ]
+    lines.insert(lines.index("== run (RunConfig): how long to run and where to write ==") + 1,
+                 _wrap(f"name={algorithm}", "The run's name (each recipe's YAML sets its own): it writes to `<out_dir>/<name>/`."))
+    if hasattr(config_cls, "preset"):
+        lines.append("== presets (preset=<name>): the fields each one changes ==")
+        for preset, overrides in PRESETS.items():
+            changes = " ".join(f"{k}={_help_value(v)}" for k, v in _flatten(overrides))
+            lines.append(_wrap(f"{preset}:", changes or "(the defaults)"))
+    return "\n".join(lines).rstrip()
+
+
+def _help_group(obj: Any, prefix: str, docs: dict[str, str], title: str) -> list[str]:
+    scalars, nested = [], []
+    for f in dataclasses.fields(obj):
+        value, key = getattr(obj, f.name), prefix + f.name
+        if dataclasses.is_dataclass(value):
+            nested.append((key, value))
+        else:
+            scalars.append(_wrap(f"{key}={_help_value(value)}", docs.get(key, "")))
+    out = [f"== {title} ==", *scalars, ""] if scalars else []
+    for key, value in nested:
+        summary = " ".join((type(value).__doc__ or "").strip().split("\n\n")[0].split()).split(". ")[0].rstrip(".")
+        sub = _help_group(value, key + ".", docs, f"{key} ({type(value).__name__}): {summary}")
+        if key in docs and sub:
+            sub.insert(1, _wrap("", docs[key]))
+        out += sub
+    return out
+
+
+def _help_value(value: Any) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, tuple | list):
+        return "[" + ", ".join(_help_value(v) for v in value) + "]"
+    return str(value)
+
+
+def _wrap(head: str, doc: str = "") -> str:
+    import textwrap
+
+    doc = " ".join(doc.replace("``", "`").split())
+    text = f"{head}  {doc}" if head and doc else head or doc
+    return textwrap.fill(text, width=116, initial_indent="  ", subsequent_indent="      ", break_long_words=False,
+                         break_on_hyphens=False)
+
+
+def _flatten(tree: dict, prefix: str = "") -> list[tuple[str, Any]]:
+    out = []
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            out += _flatten(value, f"{prefix}{key}.")
+        else:
+            out.append((f"{prefix}{key}", value))
+    return out
 
 
 def parse(algorithm: str, data: dict[str, Any]):
-    """Validate a flat recipe config dict. Raises ValueError naming the first bad key, before any work.
+    """Validate a flat recipe config dict, before any work.
+
+    Raises:
+        ConfigError: the first bad field, named by its dotted path (``env.coupling: must be an integer >= 1,
+            got 0``): an unknown key, a value of the wrong type or out of range, a device this machine lacks.
 
     Returns:
         (name, algorithm config, RunConfig).
     """
     if algorithm not in ALGORITHMS:
-        raise ValueError(f"unknown algorithm {algorithm!r}; registered: {sorted(ALGORITHMS)}")
+        raise ConfigError("algorithm", f"expected one of {', '.join(map(repr, ALGORITHMS))}, got {algorithm!r}")
     _, config_cls = ALGORITHMS[algorithm]
     algo_fields = {f.name for f in dataclasses.fields(config_cls)}
     run_fields = {f.name for f in dataclasses.fields(RunConfig)}
     data = dict(data)
-    unknown = sorted(set(data) - algo_fields - run_fields - {"name"})
+    unknown = sorted(set(data) - algo_fields - run_fields - {"name"}, key=str)
     if unknown:
-        raise ValueError(f"unknown config key(s) {unknown}; allowed: {sorted(algo_fields | run_fields | {'name'})}")
-    name = str(data.get("name", algorithm))
+        also = f" (also unknown: {', '.join(map(str, unknown[1:]))})" if len(unknown) > 1 else ""
+        allowed = ", ".join(sorted(algo_fields | run_fields | {"name"}))
+        raise ConfigError(str(unknown[0]), f"unknown key{also}; allowed at the top level: {allowed}")
+    name = data.get("name", algorithm)
+    if not isinstance(name, str | int) or isinstance(name, bool) or not str(name):
+        raise ConfigError("name", f"expected a non-empty string (the run's directory name), got {name!r}")
     algo = from_dict(config_cls, {k: v for k, v in data.items() if k in algo_fields})
     run_cfg = from_dict(RunConfig, {k: v for k, v in data.items() if k in run_fields})
-    return name, algo, run_cfg
+    return str(name), algo, run_cfg
+
+
+class RunInterrupted(Exception):
+    """A run stopped by SIGINT / SIGTERM after writing its checkpoint. ``exit_code``: 128 + the signal."""
+
+    def __init__(self, message: str, exit_code: int) -> None:
+        super().__init__(message)
+        self.exit_code = exit_code
 
 
 def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
-    """Build, run (or resume), log, checkpoint and plot. Returns the run directory.
+    """Build, run (or resume), log, checkpoint and plot one run. Returns its run directory.
 
-    Ctrl-C stops the run: the latest complete checkpoint stays valid (checkpoints are written atomically) and
-    every logged scalar is already flushed to disk.
+    The run lives in ``<out_dir>/<name>/seed<seed>/`` (:mod:`daim_torchrl.rundir`): a new run refuses a
+    directory that holds another run's files, ``resume=`` continues one after checking recipe, problem and
+    config. SIGINT or SIGTERM stop at the next generation boundary, write a checkpoint and raise
+    :class:`RunInterrupted`; checkpoints are also written every ``checkpoint_every`` iterations and every
+    ``checkpoint_seconds``.
+
+    Raises:
+        ConfigError: a bad field (before any work).
+        RunError: the run directory or the resume cannot be used (before any work).
+        RunInterrupted: a signal stopped the run (its checkpoint is written).
     """
     name, algo_cfg, run_cfg = parse(algorithm, data)
+    seed = algo_cfg.seed
+    own_dir = run_directory(run_cfg.out_dir, name, seed)
+    resume_dir = resolve_resume(run_cfg.resume, own_dir) if run_cfg.resume else None
+    run_dir = resume_dir or own_dir
+    saved = {"name": name, "algorithm": algorithm, "config": to_dict(algo_cfg), "run": to_dict(run_cfg)}
+    if resume_dir is not None:
+        check_same_run(resume_dir, saved)
+    else:
+        check_writable(run_dir.parent)
+        claim_new(run_dir)
+    check_writable(run_dir)
+
     torch.set_num_threads(run_cfg.threads)
     logging.getLogger("torchrl").setLevel(logging.WARNING)  # TorchRL logs every storage allocation at INFO
-    run_dir = Path(run_cfg.out_dir) / name
+    say = _run_log(run_dir)
     algo_cls, _ = ALGORITHMS[algorithm]
-    saved = {"name": name, "algorithm": to_dict(algo_cfg)}
     algo = algo_cls(algo_cfg)
-    logger_state, history = None, []
-    if run_cfg.resume:
-        resume = Path(run_cfg.resume)
-        config_file = (resume if resume.is_dir() else resume.parent) / "config.json"
-        if config_file.is_file():
-            before = json.loads(config_file.read_text())
-            if before.get("algorithm") != saved["algorithm"]:
-                diff = _diff(before.get("algorithm", {}), saved["algorithm"], "")
-                raise ValueError(f"resume: config differs from the saved run at {diff}")
-        extra = load_checkpoint(resume, algo)
-        logger_state, history = extra.get("logger"), list(extra.get("history", []))
-        run_dir = resume if resume.is_dir() else resume.parent
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.json").write_text(json.dumps(saved, indent=2))
-    logger = make_logger(run_cfg.logger, run_dir, name, config=saved, state_dict=logger_state)
+    logger_state = None
+    if resume_dir is not None:
+        extra = load_checkpoint(resume_dir, algo)
+        logger_state = extra.get("logger")
+        say(f"resumed {run_dir} at iteration {algo.iteration}, {algo.frames:,} frames"
+            + (" (inside an iteration cut at a generation boundary)" if algo.mid_iteration else ""))
+    else:
+        say(f"new run in {run_dir}")
+    write_config(run_dir, saved)
+    env_cfg = algo_cfg.env
+    wandb = {**to_dict(run_cfg.wandb)}
+    wandb["group"] = wandb["group"] or f"{name}-{env_cfg.name}-c{env_cfg.coupling}"
+    wandb["name"] = wandb["name"] or f"{name}-seed{seed}"
+    artifact = wandb.pop("artifact")
+    logger = RunLogger(run_cfg.logger, run_dir, exp_name=name, config=saved, seed=seed, wandb=wandb, state=logger_state)
 
-    def record(a, metrics: dict) -> None:
-        history.append(dict(metrics))
-        log_metrics(logger, {k: v for k, v in metrics.items() if k != "frames"}, a.frames)
+    def row(kind: str, a, metrics: dict) -> None:
+        iteration = a.iteration if kind == "iteration" else a.iteration + 1
+        values = {k: v for k, v in metrics.items() if k not in ("frames", "iteration")}
+        logger.log(kind, values, frames=a.frames, iteration=iteration, generation=a.generation)
 
-    algo.on_iteration(record)
-    if hasattr(algo, "on_generation"):
-        algo.on_generation(record)
+    def media(final: bool = False) -> None:
+        if run_cfg.plots:
+            write_plots(algo, name, run_dir, logger, video=final or run_cfg.logger in ("wandb", "tensorboard"))
+
+    def on_iteration(a, metrics: dict) -> None:
+        row("iteration", a, metrics)
+        if run_cfg.media_every and a.iteration % run_cfg.media_every == 0:
+            media()
+
+    algo.on_iteration(on_iteration)
+    algo.on_generation(lambda a, metrics: row("generation", a, metrics))
     if hasattr(algo, "checkpoint_buffers"):
         algo.checkpoint_buffers = run_cfg.checkpoint_buffers
 
     def checkpoint() -> None:
-        extra = {"history": history}
-        if logger is not None and hasattr(logger, "state_dict"):
-            extra["logger"] = logger.state_dict()
-        save_checkpoint(run_dir / CHECKPOINT_NAME, algo, extra)
+        try:
+            save_checkpoint(run_dir / CHECKPOINT_NAME, algo, {"logger": logger.state_dict()})
+        except OSError as err:  # a full disk: the previous checkpoint is intact; the run goes on
+            say(f"checkpoint not written ({err.strerror or err}); {run_dir / CHECKPOINT_NAME} is still the previous one")
 
     try:
-        run(
-            algo,
-            max_frames=run_cfg.max_frames,
-            max_iterations=run_cfg.max_iterations,
-            progress=run_cfg.progress,
-            on_checkpoint=checkpoint,
-            checkpoint_every=run_cfg.checkpoint_every,
-        )
-    except KeyboardInterrupt:
-        print(f"interrupted: the last checkpoint in {run_dir} is complete; resume with resume={run_dir}")
-        raise
-    if run_cfg.plots:
-        write_plots(algo, name, history, run_dir, logger)
-    if logger is not None and run_cfg.logger == "wandb":
-        import wandb
-
-        wandb.finish()
+        with StopOnSignal(notify=say) as stop:
+            result = run(
+                algo,
+                max_frames=run_cfg.max_frames,
+                max_iterations=run_cfg.max_iterations,
+                progress=run_cfg.progress,
+                on_checkpoint=checkpoint,
+                checkpoint_every=run_cfg.checkpoint_every,
+                checkpoint_seconds=run_cfg.checkpoint_seconds,
+                stop=stop,
+            )
+        where = f"iteration {algo.iteration}, generation {algo.generation}, {algo.frames:,} frames"
+        if result.reason == "stopped":
+            raise RunInterrupted(
+                f"interrupted at {where}: checkpoint written to {run_dir / CHECKPOINT_NAME}; "
+                f"continue with resume={run_dir}", stop.exit_code,
+            )
+        if algo.mid_iteration:
+            say(f"max_frames={run_cfg.max_frames:,} reached inside an iteration: stopped at {where}, a generation "
+                "boundary (resume with a larger max_frames to finish the iteration)")
+        else:
+            say(f"finished ({result.reason}) at {where}")
+        media(final=True)
+        if run_cfg.logger == "wandb" and (artifact if artifact is not None else logger.online):
+            logger.log_artifact(run_dir / CHECKPOINT_NAME, name=f"{wandb['name']}-checkpoint")
+    finally:
+        logger.close()
     return run_dir
 
 
-def write_plots(algo, name: str, history: list[dict], run_dir: Path, logger) -> list[Path]:
-    """The end-of-run figures (and, for W&B, the same as images plus a video of the best team)."""
+def _run_log(run_dir: Path):
+    """``say(message)``: one line to the terminal (above the progress bar) and to ``<run_dir>/log.txt``."""
+    path = run_dir / "log.txt"
+
+    def say(message: str) -> None:
+        tqdm.write(message, file=sys.stderr)
+        with path.open("a") as fh:
+            fh.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {message}\n")
+
+    return say
+
+
+def write_plots(algo, name: str, run_dir: Path, logger: RunLogger | None = None, *, video: bool = True) -> list[Path]:
+    """Figures from ``metrics.csv`` (fitness, mu, EAV), the behavior spaces, the best team's GIF; sent to the
+    logger as images and a video where it takes them."""
+    history = read_metrics(run_dir / METRICS_CSV)
     env_cfg = algo.config.env
-    title = f"{name}: {env_cfg.name}, c={env_cfg.coupling}"
+    title = f"{name}: {env_cfg.name}, c={env_cfg.coupling}, seed {algo.config.seed}"
     names = algo.env.config.class_names
     fitness = [h for h in history if "mainland/mean_phi" in h]
     paths = [
-        plot_series(fitness, ["mainland/best_phi", "mainland/mean_phi"], run_dir / "fitness.png", title=title, ylabel="team fitness phi"),
+        plot_series(fitness, ["mainland/best_phi_so_far", "mainland/best_phi", "mainland/mean_phi"], run_dir / "fitness.png",
+                    title=title, ylabel="team fitness phi"),
         plot_series(history, [f"alignment/mu/{n}" for n in names], run_dir / "mu.png", title=title, ylabel="mu (team composition)"),
         plot_series(history, [f"eval/eav/{n}" for n in names], run_dir / "eav.png", title=title, ylabel="EAV"),
     ]
-    if hasattr(algo, "islands"):
+    if getattr(algo, "islands", None):
         paths.append(plot_behavior_spaces(algo.islands, names, run_dir / "behavior_space.png", title=title))
     paths = [p for p in paths if p is not None]
-    video = None
-    if algo.mainland.elites is not None:
+    if logger is not None:
+        logger.log_images(paths, frames=algo.frames)
+    if video and algo.mainland.elites is not None:
         env = MiningEnv(algo.env.config, num_envs=1, device=algo.env.device, seed=0)
-        video = render_team(env, algo.mainland.pools, algo.mainland.elites[0])
-        paths.append(save_gif(video, run_dir / "best_team.gif"))
-    if logger is not None and type(logger).__name__ == "WandbLogger":
-        import wandb
-
-        logger.experiment.log({f"plots/{p.stem}": wandb.Image(str(p)) for p in paths if p.suffix == ".png"})
-    if logger is not None and video is not None and type(logger).__name__ in ("WandbLogger", "TensorboardLogger"):
-        logger.log_video("eval/best_team", torch.from_numpy(video).permute(0, 3, 1, 2).unsqueeze(0), step=algo.frames)
+        frames = render_team(env, algo.mainland.pools, algo.mainland.elites[0])
+        paths.append(save_gif(frames, run_dir / "best_team.gif"))
+        if logger is not None:
+            logger.log_video("eval/best_team", frames, frames=algo.frames)
     return paths
 
 
-def _diff(a: dict, b: dict, prefix: str) -> list[str]:
-    out = []
-    for key in sorted(set(a) | set(b)):
-        va, vb = a.get(key), b.get(key)
-        if isinstance(va, dict) and isinstance(vb, dict):
-            out += _diff(va, vb, f"{prefix}{key}.")
-        elif va != vb:
-            out.append(f"{prefix}{key}: saved {va!r}, now {vb!r}")
-    return out
+def read_metrics(path: Path) -> list[dict[str, float]]:
+    """The rows of a run's ``metrics.csv`` as dicts of floats (empty cells and the ``kind`` column left out,
+    ``kind`` kept as a string)."""
+    if not path.is_file():
+        return []
+    with path.open(newline="") as fh:
+        rows = []
+        for raw in csv.DictReader(fh):
+            row: dict[str, Any] = {"kind": raw.pop("kind", "")}
+            row.update({k: float(v) for k, v in raw.items() if v not in ("", None)})
+            rows.append(row)
+        return rows
 
 
-__all__ = ["RECIPES", "RunConfig", "parse", "recipe_schema", "register_hydra_configs", "run_recipe", "write_plots"]
+__all__ = ["RECIPES", "RunConfig", "RunInterrupted", "WandbConfig", "help_text", "parse", "read_metrics", "recipe_schema",
+           "register_hydra_configs", "run_recipe", "write_plots"]

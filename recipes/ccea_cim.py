@@ -1,31 +1,18 @@
-"""CCEA (the mainland alone, Algorithm 3) on common interest mining, logging best and mean phi against frames.
+"""CCEA (the mainland alone, Algorithm 3) on common interest mining.
 
-    python recipes/ccea_cim.py                                   # defaults: c=3, 1M frames, CSV logger
-    python recipes/ccea_cim.py env.coupling=6 seed=3 max_frames=200000
-    python recipes/ccea_cim.py resume=runs/ccea_cim          # continue a stopped run
+    python recipes/ccea_cim.py                                  # writes runs/ccea_cim/seed0/
+    python recipes/ccea_cim.py env.coupling=6 seed=3 logger=wandb
+    python recipes/ccea_cim.py --multirun seed=0,1,2            # runs/ccea_cim/seed0/, seed1/, seed2/
+    python recipes/ccea_cim.py resume=runs/ccea_cim/seed0         # continue a stopped run (or resume=auto)
+    python recipes/ccea_cim.py --help                           # every field with its default and docstring
 
-Every field of ``CCEAConfig`` (``daim_torchrl/algorithms/ccea.py``) and ``RunConfig``
-(``daim_torchrl/recipe.py``) can be overridden as ``<field>=...`` (nested: ``env.coupling=6``); an
-unknown key stops the run before any work.
+Writes ``runs/<name>/seed<seed>/``: ``config.json``, ``metrics.csv``, ``log.txt``, ``checkpoint.pt``, the
+logger's files and the plots. Every field of ``CCEAConfig`` (``daim_torchrl/algorithms/ccea.py``) and ``RunConfig``
+(``daim_torchrl/recipe.py``) can be overridden as ``<field>=...`` (nested: ``env.coupling=6``); a bad field
+stops the run before any work with one line naming it. Also runnable as ``daim ccea_cim [overrides]``.
 """
 
-from __future__ import annotations
-
-from pathlib import Path
-
-import hydra
-from omegaconf import DictConfig, OmegaConf
-
-from daim_torchrl.recipe import register_hydra_configs, run_recipe
-
-register_hydra_configs()
-
-
-@hydra.main(version_base="1.3", config_path=str(Path(__file__).parent / "configs"), config_name="ccea_cim")
-def main(cfg: DictConfig) -> None:
-    run_dir = run_recipe("ccea", OmegaConf.to_container(cfg, resolve=True))
-    print(f"run written to {run_dir}/")
-
+from daim_torchrl.launch import launch
 
 if __name__ == "__main__":
-    main()
+    launch("ccea_cim")

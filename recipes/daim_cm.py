@@ -1,33 +1,19 @@
 """DA-IM (Algorithm 2) on cooperative mining.
 
-    python recipes/daim_cm.py                                  # laptop preset: about 10 minutes on 2 cores
+    python recipes/daim_cm.py                                  # writes runs/daim_cm/seed0/
     python recipes/daim_cm.py preset=paper                     # the paper's N = 1000 (hours on a laptop)
     python recipes/daim_cm.py env.coupling=6 seed=3 logger=wandb
-    python recipes/daim_cm.py resume=runs/daim_cm         # continue a stopped run
+    python recipes/daim_cm.py --multirun seed=0,1,2            # runs/daim_cm/seed0/, seed1/, seed2/
+    python recipes/daim_cm.py resume=runs/daim_cm/seed0         # continue a stopped run (or resume=auto)
+    python recipes/daim_cm.py --help                           # every field with its default and docstring
 
-Writes ``runs/<name>/``: ``config.json``, ``checkpoint.pt``, the logger's files, ``fitness.png``, ``mu.png``,
-``eav.png``, ``behavior_space.png`` and ``best_team.gif``. Every field of ``DAIMConfig``
-(``daim_torchrl/algorithms/daim.py``) and ``RunConfig`` (``daim_torchrl/recipe.py``) can be overridden as
-``<field>=...`` (nested: ``env.coupling=6``, ``mainland.num_elites=20``); an unknown key stops the run before any work.
+Writes ``runs/<name>/seed<seed>/``: ``config.json``, ``metrics.csv``, ``log.txt``, ``checkpoint.pt``, the
+logger's files and the plots. Every field of ``DAIMConfig`` (``daim_torchrl/algorithms/daim.py``) and ``RunConfig``
+(``daim_torchrl/recipe.py``) can be overridden as ``<field>=...`` (nested: ``env.coupling=6``); a bad field
+stops the run before any work with one line naming it. Also runnable as ``daim daim_cm [overrides]``.
 """
 
-from __future__ import annotations
-
-from pathlib import Path
-
-import hydra
-from omegaconf import DictConfig, OmegaConf
-
-from daim_torchrl.recipe import register_hydra_configs, run_recipe
-
-register_hydra_configs()
-
-
-@hydra.main(version_base="1.3", config_path=str(Path(__file__).parent / "configs"), config_name="daim_cm")
-def main(cfg: DictConfig) -> None:
-    run_dir = run_recipe("daim", OmegaConf.to_container(cfg, resolve=True))
-    print(f"run written to {run_dir}/")
-
+from daim_torchrl.launch import launch
 
 if __name__ == "__main__":
-    main()
+    launch("daim_cm")

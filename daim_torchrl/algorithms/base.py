@@ -6,7 +6,9 @@ import os
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import torch
@@ -22,6 +24,13 @@ def split_seeds(seed: int, names: tuple[str, ...]) -> dict[str, int]:
     return {name: int(child.generate_state(1, dtype=np.uint64)[0] >> np.uint64(1)) for name, child in zip(names, children, strict=True)}
 
 
+class StopRequested(Exception):
+    """Raised inside :meth:`Algorithm.step` at a generation boundary when ``should_stop()`` is true.
+
+    The algorithm's state is consistent there: a checkpoint taken now resumes the unfinished iteration exactly.
+    """
+
+
 class Algorithm(ABC):
     """Base of every algorithm: ``step()`` runs one iteration and returns its metrics.
 
@@ -29,6 +38,11 @@ class Algorithm(ABC):
         frames: team-environment steps used so far (the x axis of every learning curve).
         iteration: iterations completed.
         hooks: callables ``hook(algorithm, metrics)`` run after every step (logging, evaluation, checkpoints).
+        generation_hooks: ``hook(algorithm, metrics)`` after every mainland generation inside a step (algorithms
+            whose iteration is one generation never call them).
+        best_phi: the best team fitness seen so far (progress bars, summaries).
+        should_stop: polled at every generation boundary; when it returns True the step raises
+            :class:`StopRequested` and the state stays checkpointable (budget, Ctrl-C).
     """
 
     kind: str = "algorithm"
@@ -37,11 +51,29 @@ class Algorithm(ABC):
         self.frames = 0
         self.iteration = 0
         self.hooks: list[Callable[[Algorithm, dict], None]] = []
+        self.generation_hooks: list[Callable[[Algorithm, dict], None]] = []
+        self.should_stop: Callable[[], bool] = _never
+        self.best_phi = 0.0
 
     def on_iteration(self, hook: Callable[[Algorithm, dict], None]) -> Callable[[Algorithm, dict], None]:
         """Register ``hook(algorithm, metrics)``, called after every :meth:`step` (usable as a decorator)."""
         self.hooks.append(hook)
         return hook
+
+    def on_generation(self, hook: Callable[[Algorithm, dict], None]) -> Callable[[Algorithm, dict], None]:
+        """Register ``hook(algorithm, metrics)``, called after every mainland generation inside a step."""
+        self.generation_hooks.append(hook)
+        return hook
+
+    @property
+    def generation(self) -> int:
+        """Mainland generations completed (the iteration count for algorithms without a mainland)."""
+        return self.iteration
+
+    @property
+    def mid_iteration(self) -> bool:
+        """True when a :class:`StopRequested` left the current iteration unfinished (the next step resumes it)."""
+        return False
 
     @abstractmethod
     def _step(self) -> dict[str, float]:
@@ -62,6 +94,10 @@ class Algorithm(ABC):
     def load_state_dict(self, state: dict) -> None: ...
 
 
+def _never() -> bool:
+    return False
+
+
 def save_checkpoint(path: str | Path, algorithm: Algorithm, extra: dict | None = None) -> Path:
     """Write ``algorithm.state_dict()`` atomically: to a temporary file, fsync, then rename over ``path``.
 
@@ -78,11 +114,15 @@ def save_checkpoint(path: str | Path, algorithm: Algorithm, extra: dict | None =
         "extra": extra or {},
     }
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with tmp.open("wb") as fh:
-        torch.save(payload, fh)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    try:
+        with tmp.open("wb") as fh:
+            torch.save(payload, fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:  # a full disk, a kill signal turned exception: the previous checkpoint stays
+        tmp.unlink(missing_ok=True)
+        raise
     return path
 
 
@@ -115,6 +155,15 @@ def load_checkpoint(path: str | Path, algorithm: Algorithm) -> dict:
     return payload["extra"]
 
 
+@dataclass
+class RunResult:
+    """What :func:`run` did: the metrics of every iteration it ran and why it stopped."""
+
+    history: list[dict[str, float]]
+    reason: Literal["max_frames", "max_iterations", "stopped"]
+    """"stopped": ``stop()`` became true (a signal); the others: that budget ran out."""
+
+
 def run(
     algorithm: Algorithm,
     *,
@@ -123,46 +172,82 @@ def run(
     progress: bool = True,
     on_checkpoint: Callable[[], None] | None = None,
     checkpoint_every: int = 0,
-) -> list[dict[str, float]]:
-    """Step ``algorithm`` until ``max_frames`` or ``max_iterations`` (whichever comes first).
+    checkpoint_seconds: float | None = None,
+    stop: Callable[[], bool] | None = None,
+) -> RunResult:
+    """Step ``algorithm`` until ``max_frames`` or ``max_iterations`` runs out, or ``stop()`` becomes true.
+
+    Budgets and ``stop`` are checked at every generation boundary: a DA-IM iteration is cut after the
+    generation that reaches ``max_frames`` (the next :meth:`Algorithm.step` finishes it).
 
     Args:
         algorithm: the algorithm.
-        max_frames: frame budget (checked after each iteration).
+        max_frames: frame budget.
         max_iterations: iteration budget (total, counting iterations done before a resume).
-        progress: show a tqdm bar of frames with best phi and the estimated time left.
-        on_checkpoint: called every ``checkpoint_every`` iterations and at the end.
-        checkpoint_every: 0 disables periodic checkpoints.
-
-    Returns:
-        the metrics of every iteration run by this call.
+        progress: a tqdm bar of frames, updated every generation, with best phi and the time left.
+        on_checkpoint: writes a checkpoint; called every ``checkpoint_every`` iterations, at the first
+            generation boundary ``checkpoint_seconds`` after the last checkpoint, and at the end.
+        checkpoint_every: 0 disables periodic checkpoints by iteration.
+        checkpoint_seconds: None disables checkpoints by wall time.
+        stop: polled at generation boundaries (e.g. a flag set by a signal handler).
     """
     if max_frames is None and max_iterations is None:
         raise ValueError("run needs max_frames or max_iterations")
-    history = []
-    total = max_frames if max_frames is not None else None
-    bar = tqdm(total=total, initial=algorithm.frames, unit="frame", disable=not progress, dynamic_ncols=True)
-    start = time.perf_counter()
+    history: list[dict[str, float]] = []
+    bar = tqdm(total=max_frames, unit="frame", disable=not progress, dynamic_ncols=True)
+    last_checkpoint = time.monotonic()
+
+    def frames_spent() -> bool:
+        return max_frames is not None and algorithm.frames >= max_frames
+
+    def refresh() -> None:
+        shown = algorithm.frames if max_frames is None else min(algorithm.frames, max_frames)
+        bar.n = shown  # absolute, so a resumed run starts where it was and the percentage never exceeds 100
+        bar.set_postfix({"frames": f"{algorithm.frames:,}", "it": algorithm.iteration, "best_phi": f"{algorithm.best_phi:.3f}"},
+                        refresh=False)
+        bar.refresh()
+
+    def maybe_checkpoint_by_time() -> None:
+        nonlocal last_checkpoint
+        if on_checkpoint is not None and checkpoint_seconds is not None and time.monotonic() - last_checkpoint >= checkpoint_seconds:
+            on_checkpoint()
+            last_checkpoint = time.monotonic()
+
+    def at_generation(_algorithm: Algorithm, _metrics: dict) -> None:
+        refresh()
+        maybe_checkpoint_by_time()
+
+    previous_stop = algorithm.should_stop
+    algorithm.should_stop = lambda: frames_spent() or (stop is not None and stop())
+    algorithm.generation_hooks.append(at_generation)
+    reason: str
+    refresh()
     try:
         while True:
+            if stop is not None and stop():
+                reason = "stopped"
+                break
             if max_iterations is not None and algorithm.iteration >= max_iterations:
+                reason = "max_iterations"
                 break
-            if max_frames is not None and algorithm.frames >= max_frames:
+            if frames_spent():
+                reason = "max_frames"
                 break
-            before = algorithm.frames
-            metrics = algorithm.step()
-            history.append(metrics)
-            bar.update(algorithm.frames - before)
-            best = metrics.get("mainland/best_phi_so_far", metrics.get("mainland/best_phi"))
-            postfix = {"it": algorithm.iteration}
-            if best is not None:
-                postfix["best_phi"] = f"{best:.3f}"
-            postfix["s/it"] = f"{(time.perf_counter() - start) / len(history):.2f}"
-            bar.set_postfix(postfix)
+            try:
+                history.append(algorithm.step())
+            except StopRequested:
+                reason = "stopped" if stop is not None and stop() else "max_frames"
+                break
+            refresh()
             if on_checkpoint is not None and checkpoint_every and algorithm.iteration % checkpoint_every == 0:
                 on_checkpoint()
+                last_checkpoint = time.monotonic()
+            else:
+                maybe_checkpoint_by_time()
     finally:
+        algorithm.generation_hooks.remove(at_generation)
+        algorithm.should_stop = previous_stop
         bar.close()
     if on_checkpoint is not None:
         on_checkpoint()
-    return history
+    return RunResult(history, reason)  # type: ignore[arg-type]

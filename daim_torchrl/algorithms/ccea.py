@@ -12,7 +12,8 @@ import torch
 
 from daim_torchrl import keys
 from daim_torchrl.algorithms.base import Algorithm, split_seeds
-from daim_torchrl.envs import MiningConfig, MiningEnv
+from daim_torchrl.config import ConfigError, check_device
+from daim_torchrl.envs import ENVS, MiningConfig, MiningEnv
 from daim_torchrl.mainland import Mainland, MainlandConfig
 from daim_torchrl.policies import ActorConfig
 from daim_torchrl.rollout import evaluate_teams
@@ -22,15 +23,17 @@ from daim_torchrl.rollout import evaluate_teams
 class EnvConfig:
     """Which mining problem a recipe runs on."""
 
-    name: str = "common_interest_mining"
-    """"cooperative_mining" or "common_interest_mining"."""
+    name: Literal["common_interest_mining", "cooperative_mining"] = "common_interest_mining"
+    """Which mining problem (``daim_torchrl.envs.ENVS``)."""
     coupling: int = 3
     """c, agents of a class needed at an ore (paper: 3 and 6)."""
     randomize_layout: bool = False
     """New ore map at every reset instead of one shared map."""
 
     def __post_init__(self) -> None:
-        self.mining_config()  # validates name and coupling with the env's own messages
+        if self.name not in ENVS:
+            raise ConfigError("name", f"expected one of {', '.join(map(repr, ENVS))}, got {self.name!r}")
+        self.mining_config()  # validates coupling with the env's own message
 
     def mining_config(self) -> MiningConfig:
         return MiningConfig.from_name(self.name, coupling=self.coupling, randomize_layout=self.randomize_layout)
@@ -60,14 +63,17 @@ class CCEAConfig:
     (``GatheredPolicies(compile=True)``): the same run to float tolerance (not bit-identical to eager), faster
     generations after a one-off compilation at the first one (docs/performance.md)."""
     seed: int = 0
+    """Root seed, split into one seed per component (``split_seeds``): same seed, same run on CPU."""
     device: str = "cpu"
+    """torch device: "cpu", "cuda", "cuda:<index>" or "mps"; checked against what this machine has."""
 
     def __post_init__(self) -> None:
         if self.tie_break not in ("none", "transitions", "transitions_dense"):
-            raise ValueError(f"tie_break must be 'none', 'transitions' or 'transitions_dense', got {self.tie_break!r}")
+            raise ConfigError("tie_break", f"must be 'none', 'transitions' or 'transitions_dense', got {self.tie_break!r}")
         if not isinstance(self.episodes_per_team, int) or self.episodes_per_team < 1:
-            raise ValueError(f"episodes_per_team must be an integer >= 1, got {self.episodes_per_team!r}")
+            raise ConfigError("episodes_per_team", f"must be an integer >= 1, got {self.episodes_per_team!r}")
         ActorConfig(obs_dim=1, hidden_dim=self.hidden_dim)
+        check_device(self.device)
 
 
 def tie_break_keys(result, rule: str) -> torch.Tensor | None:
@@ -111,6 +117,10 @@ class CCEA(Algorithm):
         )
         self._workspace: dict = {}
 
+    @property
+    def generation(self) -> int:
+        return self.mainland.generation
+
     def _step(self) -> dict[str, float]:
         teams = self.mainland.ask()
         result = evaluate_teams(
@@ -124,16 +134,20 @@ class CCEA(Algorithm):
         )
         info = self.mainland.tell(result[keys.PHI], tie_break=tie_break_keys(result, self.config.tie_break))
         self.frames += int(result["frames"].sum())
+        self.best_phi = max(self.best_phi, info["best_phi"])
         return {
             "mainland/best_transitions": float(result[keys.CLASS_FITNESS].sum(-1).max()),
             "mainland/best_phi": info["best_phi"],
+            "mainland/best_phi_so_far": self.best_phi,
             "mainland/mean_phi": info["mean_phi"],
             "mainland/mutated": info["mutated"],
+            "mainland/generation": float(self.mainland.generation),
         }
 
     def state_dict(self) -> dict:
-        return {"mainland": self.mainland.state_dict(), "env": self.env.get_rng_state()}
+        return {"mainland": self.mainland.state_dict(), "env": self.env.get_rng_state(), "best_phi": self.best_phi}
 
     def load_state_dict(self, state: dict) -> None:
         self.mainland.load_state_dict(state["mainland"])
         self.env.set_rng_state(state["env"])
+        self.best_phi = state["best_phi"]

@@ -15,24 +15,22 @@ will run them concurrently without changing this file's logic.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any, Literal
 
 import torch
 from tensordict import TensorDict
 
 from daim_torchrl import keys
-from daim_torchrl.algorithms.base import Algorithm, split_seeds
+from daim_torchrl.algorithms.base import Algorithm, StopRequested, split_seeds
 from daim_torchrl.algorithms.ccea import EnvConfig, tie_break_keys
 from daim_torchrl.alignment import AlignmentConfig, TeamComposition
-from daim_torchrl.behavior import BehaviorConfig
 from daim_torchrl.buffers import ClassReplayBuffers, EpisodeStore, ReplayConfig
-from daim_torchrl.es import ESConfig
+from daim_torchrl.config import ConfigError, apply_overrides, check_device
 from daim_torchrl.island import EliteContext, Island, IslandConfig
-from daim_torchrl.learners import DDPGConfig
 from daim_torchrl.mainland import Mainland, MainlandConfig
 from daim_torchrl.metrics import eav_per_class, states_from_trajectories
-from daim_torchrl.policies import ActorConfig
+from daim_torchrl.policies import ActorConfig, PolicyPool
 from daim_torchrl.rollout import evaluate_teams
 
 
@@ -50,7 +48,7 @@ class DAIMConfig:
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     hidden_dim: int = 64
     """Actor width (paper: not given)."""
-    tie_break: str = "none"
+    tie_break: Literal["none", "transitions", "transitions_dense"] = "none"
     """Mainland ranking of equal-phi teams, as in ``CCEAConfig.tie_break`` ("none": the paper's)."""
     shared_init: bool = True
     """Initial teams start with one random policy per class and team (``Mainland.random``)."""
@@ -60,46 +58,68 @@ class DAIMConfig:
     """``torch.compile`` the mainland's env rules and policy forward, as ``CCEAConfig.compile`` (the islands'
     rollouts stay eager)."""
     seed: int = 0
+    """Root seed, split into one seed per component (``split_seeds``): same seed, same run on CPU."""
     device: str = "cpu"
+    """torch device: "cpu", "cuda", "cuda:<index>" or "mps"; checked against what this machine has."""
 
     def __post_init__(self) -> None:
         for name in ("generations", "eav_states"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < (1 if name == "generations" else 0):
-                raise ValueError(f"DAIMConfig.{name} must be an integer >= {1 if name == 'generations' else 0}, got {value!r}")
+                raise ConfigError(name, f"must be an integer >= {1 if name == 'generations' else 0}, got {value!r}")
         if self.tie_break not in ("none", "transitions", "transitions_dense"):
-            raise ValueError(f"tie_break must be 'none', 'transitions' or 'transitions_dense', got {self.tie_break!r}")
+            raise ConfigError("tie_break", f"must be 'none', 'transitions' or 'transitions_dense', got {self.tie_break!r}")
         if self.mainland.num_elites < 1:
-            raise ValueError("DA-IM needs mainland.num_elites >= 1 (elite teams feed the archives and the islands)")
+            raise ConfigError(
+                "mainland.num_elites",
+                f"DA-IM needs >= 1 (elite teams feed the archives and the islands), got {self.mainland.num_elites}",
+            )
+        ActorConfig(obs_dim=1, hidden_dim=self.hidden_dim)
+        check_device(self.device)
 
     @classmethod
-    def paper(cls, **kwargs) -> DAIMConfig:
-        """The paper's settings (N = 1000 generations and island updates per iteration)."""
-        return cls(**kwargs)
+    def preset(cls, name: str, **overrides) -> DAIMConfig:
+        """The default config with preset ``name``'s overrides (``PRESETS[name]``), then ``overrides``, applied.
+
+        ``overrides`` are fields (``generations=3``); a dict value changes only the sub-fields it names
+        (``island={"num_updates": 10}``), a dataclass value replaces the whole sub-config.
+        """
+        if name not in PRESETS:
+            raise ConfigError("preset", f"expected one of {', '.join(map(repr, PRESETS))}, got {name!r}")
+        return apply_overrides(apply_overrides(cls(), PRESETS[name]), overrides)
 
     @classmethod
-    def laptop(cls, **kwargs) -> DAIMConfig:
-        """A run of about 10 minutes on 2 CPU cores: smaller population, N = 20, short ES and fits."""
-        defaults = dict(
-            mainland=MainlandConfig(population_size=50, num_elites=5),
-            generations=10,
-            island=IslandConfig(
-                num_updates=100,
-                es_steps=5,
-                es=ESConfig(num_perturbations=8),
-                behavior=BehaviorConfig(epochs=3),
-                ddpg=DDPGConfig(),
-                elite_capacity=500,
-                novelty_capacity=2000,
-                product_episodes=2,
-            ),
-            replay=ReplayConfig(capacity=50_000, episode_capacity=1024),
-        )
-        defaults.update(kwargs)
-        return cls(**defaults)
+    def paper(cls, **overrides) -> DAIMConfig:
+        """The paper's settings (N = 1000 generations and island updates per iteration): the defaults."""
+        return cls.preset("paper", **overrides)
+
+    @classmethod
+    def laptop(cls, **overrides) -> DAIMConfig:
+        """A run of about 10 minutes on 2 CPU cores: ``PRESETS["laptop"]`` (smaller population, N = 10, short ES
+        and fits). It keeps the island's ES settings (centred ranks, antithetic pairs) and changes only Z; the
+        laptop preset used to reset rank_normalize/antithetic to ``ESConfig``'s bare defaults (docs/deviations.md).
+        """
+        return cls.preset("laptop", **overrides)
 
 
-PRESETS: dict[str, Callable[..., DAIMConfig]] = {"laptop": DAIMConfig.laptop, "paper": DAIMConfig.paper}
+#: Presets of the daim recipes (``preset=<name>``): nested dicts of the fields each one changes from the
+#: defaults, applied by ``config.apply_overrides`` (and registered with hydra as these dicts only).
+PRESETS: dict[str, dict[str, Any]] = {
+    "laptop": {
+        "mainland": {"population_size": 50, "num_elites": 5},
+        "generations": 10,
+        "island": {
+            "num_updates": 100,
+            "es_steps": 5,
+            "es": {"num_perturbations": 8},
+            "behavior": {"epochs": 3},
+            "elite_capacity": 500,
+            "novelty_capacity": 2000,
+        },
+        "replay": {"capacity": 50_000, "episode_capacity": 1024},
+    },
+    "paper": {},
+}
 
 
 class DAIM(Algorithm):
@@ -111,7 +131,6 @@ class DAIM(Algorithm):
         islands: one :class:`Island` per class (Algorithm 4).
         composition: mu(w) and team sampling (Algorithm 2 lines 6, 13, 14).
         buffers: R_i. episodes: the autoencoder dataset.
-        generation_hooks: ``hook(daim, metrics)`` after every mainland generation (for learning curves).
     """
 
     kind = "daim"
@@ -148,24 +167,24 @@ class DAIM(Algorithm):
             for c in range(num_classes)
         ]
         self.metrics_generator = torch.Generator(device=device).manual_seed(seeds["metrics"])
-        self.generation_hooks: list[Callable[[DAIM, dict], None]] = []
         self._workspace: dict = {}
-        self.best_phi = 0.0
+        #: Generations of the current iteration already run, and the last one's result and pools (a cut iteration).
+        self._generations_done = 0
+        self._last: tuple[TensorDict, list[PolicyPool]] | None = None
         #: Include R_i and the episode store in ``state_dict`` (needed for an exact resume; the largest part).
         self.checkpoint_buffers = True
-
-    def on_generation(self, hook: Callable[[DAIM, dict], None]) -> Callable[[DAIM, dict], None]:
-        """Register ``hook(daim, metrics)``, called after every mainland generation (for learning curves)."""
-        self.generation_hooks.append(hook)
-        return hook
 
     # ------------------------------------------------------------------ Algorithm 2
     def _step(self) -> dict[str, float]:
         cfg = self.config
         timings = {}
         t0 = time.perf_counter()
-        last, last_pools = self._mainland(cfg.generations)  # line 10
+        self._mainland(cfg.generations - self._generations_done)  # line 10 (the rest of a cut iteration)
         timings["time/mainland"] = time.perf_counter() - t0
+        if self.should_stop():  # the N generations are kept; the next step starts at the islands
+            raise StopRequested
+        last, last_pools = self._last
+        self._generations_done, self._last = 0, None
         elites = self.mainland.elites
         context = EliteContext(elites, self.mainland.pools)
         metrics: dict[str, float] = {}
@@ -199,11 +218,20 @@ class DAIM(Algorithm):
         metrics["mainland/best_phi_so_far"] = self.best_phi
         return metrics
 
-    def _mainland(self, generations: int) -> tuple[TensorDict, list]:
+    @property
+    def generation(self) -> int:
+        return self.mainland.generation
+
+    @property
+    def mid_iteration(self) -> bool:
+        return self._generations_done > 0
+
+    def _mainland(self, generations: int) -> None:
         """Line 10: N generations of Algorithm 3, every rollout's experience into R_i and the episode store.
 
-        Returns the last generation's ``evaluate_teams`` result and the pools its policy ids index."""
-        last = None
+        Keeps the last generation's ``evaluate_teams`` result and the pools its policy ids index in
+        ``self._last``. Raises :class:`StopRequested` after a generation when ``should_stop()``: the state is
+        then a consistent generation boundary, saved by :meth:`state_dict`."""
         for _ in range(generations):
             teams = self.mainland.ask()
             result = evaluate_teams(
@@ -214,8 +242,10 @@ class DAIM(Algorithm):
             uids = self.mainland.team_uids(teams)
             self.episodes.extend(trajectories, policy_uid=uids.unsqueeze(1))
             result.set(keys.POLICY_UID, uids)
-            last = (result, self.mainland.pools)  # the pools the result's policy ids index
+            pools = self.mainland.pools  # the pools the result's policy ids index
             info = self.mainland.tell(result[keys.PHI], tie_break=tie_break_keys(result, self.config.tie_break))
+            self._last = (result, pools)
+            self._generations_done += 1
             self.frames += int(result[keys.FRAMES].sum())
             self.best_phi = max(self.best_phi, info["best_phi"])
             gen_metrics = {
@@ -226,8 +256,8 @@ class DAIM(Algorithm):
             }
             for hook in self.generation_hooks:
                 hook(self, gen_metrics)
-        assert last is not None
-        return last
+            if self.should_stop() and self._generations_done < self.config.generations:
+                raise StopRequested
 
     def _archive_mainland(self, last: TensorDict, pools: list, elite_rows: torch.Tensor) -> None:
         """Line 12: elite teams' policies to A^E and A^N; every policy of the last generation to A^N."""
@@ -290,7 +320,14 @@ class DAIM(Algorithm):
             "env": self.env.get_rng_state(),
             "metrics_generator": self.metrics_generator.get_state(),
             "best_phi": self.best_phi,
+            "cut_iteration": self._cut_iteration_state(),
         }
+
+    def _cut_iteration_state(self) -> dict | None:
+        if self._last is None:
+            return None
+        result, pools = self._last
+        return {"generations_done": self._generations_done, "last": result, "pools": [p.state_dict() for p in pools]}
 
     def load_state_dict(self, state: dict) -> None:
         self.mainland.load_state_dict(state["mainland"])
@@ -304,3 +341,13 @@ class DAIM(Algorithm):
         self.env.set_rng_state(state["env"])
         self.metrics_generator.set_state(state["metrics_generator"])
         self.best_phi = state["best_phi"]
+        cut = state.get("cut_iteration")
+        self._generations_done, self._last = 0, None
+        if cut is not None:
+            pools = []
+            for current, saved in zip(self.mainland.pools, cut["pools"], strict=True):
+                pool = PolicyPool(current.cfg, 1, device=self.env.device)
+                pool.load_state_dict(saved)
+                pools.append(pool)
+            self._generations_done = cut["generations_done"]
+            self._last = (cut["last"].to(self.env.device), pools)

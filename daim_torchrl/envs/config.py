@@ -25,6 +25,9 @@ import torch
 
 Problem = Literal["cooperative_mining", "common_interest_mining"]
 PROBLEMS: tuple[str, ...] = ("cooperative_mining", "common_interest_mining")
+AgentReward = Literal["dense", "team", "mixed"]
+#: What ``("agents", "reward")`` can be (see ``MiningConfig.agent_reward``).
+AGENT_REWARDS: tuple[str, ...] = ("dense", "team", "mixed")
 
 NUM_CLASSES = 3
 
@@ -133,6 +136,13 @@ class MiningConfig:
     """Names of the three classes (for logs, plots and rendering)."""
     ore_kind_names: tuple[str, ...] = field(default=ORE_KIND_NAMES["cooperative_mining"])
     """Names of the ore kinds."""
+    agent_reward: AgentReward = "dense"
+    """What the env's reward key ``("agents", "reward")`` is, per agent: "dense" the island reward r_d (DA-IM's
+    islands train on it), "team" the team reward (increase of phi) for every agent, "mixed"
+    ``(1 - team_reward_weight) * r_d + team_reward_weight * team reward``. Our addition, for running standard
+    multi-agent RL on the env; the team reward itself is always ``("team", "reward")``."""
+    team_reward_weight: float = 0.5
+    """Weight w of the team reward in ``agent_reward="mixed"``, in [0, 1] (our choice; unused otherwise)."""
 
     def __post_init__(self) -> None:
         if self.problem not in PROBLEMS:
@@ -172,6 +182,11 @@ class MiningConfig:
             raise ValueError(
                 f"ore_distance_range must satisfy 0 <= low <= high <= world_size / 2, got {self.ore_distance_range}"
             )
+        if self.agent_reward not in AGENT_REWARDS:
+            raise ValueError(f"agent_reward must be one of {AGENT_REWARDS}, got {self.agent_reward!r}")
+        w = self.team_reward_weight
+        if isinstance(w, bool) or not isinstance(w, int | float) or not 0.0 <= w <= 1.0:
+            raise ValueError(f"team_reward_weight must be a number in [0, 1], got {self.team_reward_weight!r}")
         if self.classes is not None:
             if len(self.classes) != self.team_size:
                 raise ValueError(f"classes must have team_size={self.team_size} entries, got {len(self.classes)}")

@@ -3,16 +3,21 @@
 TorchRL's ``EnvBase.register_gym`` only handles flat single-agent envs, so the batched multi-agent
 :class:`~daim_torchrl.envs.MiningEnv` gets this small adapter instead. It wraps a ``MiningEnv`` with
 ``num_envs=1``: the observation is the whole team's ``(team_size, obs_dim)`` array, the action the whole team's
-``(team_size, 3)`` array, and the reward is the team (root) reward, whose episode sum is the team fitness phi.
+``(team_size, 3)`` array, and the reward is the team reward ``("team", "reward")``, whose episode sum is the
+team fitness phi.
 
-Importing this module registers (idempotently, see :func:`register_envs`):
+Importing this module registers (idempotently, see :func:`register_envs`), each with
+``max_episode_steps=50`` (the paper's episode length, :attr:`MiningConfig.max_steps`):
 
 * ``daim_torchrl/CooperativeMining-v0`` (cooperative mining, paper section 4.1);
 * ``daim_torchrl/CommonInterestMining-v0`` (common interest mining, paper section 4.2).
 
 Keyword arguments of ``gymnasium.make`` are :class:`~daim_torchrl.envs.MiningConfig` overrides (plus
-``render_mode``, ``render_size``, ``seed``, ``device``). Gymnasium 1.x no longer loads ``gymnasium.envs``
-entry points by itself, so import this module first, or use gymnasium's ``"module:id"`` form.
+``render_mode``, ``render_size``, ``seed``, ``device``); any other name raises ``TypeError("... unexpected
+keyword argument 'name'")``, the error TorchRL's ``GymEnv`` expects when it retries without ``frameskip``, so
+``torchrl.envs.GymEnv(id)`` builds both ids. Gymnasium 1.x has no plugin loader (it reads no
+``gymnasium.envs`` entry points), so import this module first, or use gymnasium's ``"module:id"`` form:
+``gymnasium.make("daim_torchrl.envs.gym:daim_torchrl/CommonInterestMining-v0")`` needs no import.
 
 Examples:
     >>> import gymnasium
@@ -28,6 +33,7 @@ Examples:
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any, ClassVar
 
 import gymnasium
@@ -45,6 +51,9 @@ GYM_IDS: dict[str, str] = {
     "daim_torchrl/CooperativeMining-v0": "cooperative_mining",
     "daim_torchrl/CommonInterestMining-v0": "common_interest_mining",
 }
+
+#: ``max_episode_steps`` of the registered specs (gymnasium's ``TimeLimit``), the default ``max_steps``.
+MAX_EPISODE_STEPS = 50
 
 #: ``reset(options=...)`` names -> the state key they override for that reset (see ``MiningEnv.reset``).
 RESET_OPTIONS: dict[str, tuple[str, str]] = {
@@ -68,7 +77,7 @@ class MiningGymEnv(gymnasium.Env):
     * action: ``Box(-1, 1, (S, 3), float32)``, row ``s`` is slot ``s``'s ``(dx, dy, fire)``; finite out-of-range
       values are clipped, NaN/inf raise ``ValueError``.
 
-    ``step`` returns the team reward (increase of phi this step), ``terminated`` (every ore refined),
+    ``step`` returns the team reward (increase of phi this step, ``("team", "reward")`` of the wrapped env), ``terminated`` (every ore refined),
     ``truncated`` (``max_steps`` reached) and ``info`` with ``"fitness"`` (phi so far, float),
     ``"class_fitness"`` ((3,) float32, f_i of Algorithm 2 line 13), ``"agent_reward"`` ((S,) float32 dense
     rewards r_d) and ``"step_count"`` (int); ``reset`` returns the same ``info`` keys.
@@ -87,7 +96,9 @@ class MiningGymEnv(gymnasium.Env):
         **overrides: :class:`MiningConfig` fields (``coupling=2``, ``max_speed=3.0``, ...).
 
     Raises:
-        ValueError: unknown problem, unknown or out-of-range override, unsupported ``render_mode``.
+        TypeError: a keyword argument that is not a :class:`MiningConfig` field (named in the message, in the
+            form TorchRL's ``GymEnv`` recognises for ``frameskip``).
+        ValueError: unknown problem, out-of-range override, unsupported ``render_mode``.
 
     Examples:
         >>> env = MiningGymEnv("common_interest_mining", coupling=3, render_mode="rgb_array")
@@ -108,6 +119,10 @@ class MiningGymEnv(gymnasium.Env):
         device: torch.device | str = "cpu",
         **overrides: Any,
     ) -> None:
+        unknown = sorted(set(overrides) - {f.name for f in dataclasses.fields(MiningConfig)})
+        if unknown:
+            # Python's own wording: TorchRL's GymEnv drops ``frameskip`` and retries on exactly this message.
+            raise TypeError(f"MiningGymEnv.__init__() got an unexpected keyword argument '{unknown[0]}'")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}"
@@ -157,7 +172,7 @@ class MiningGymEnv(gymnasium.Env):
             {keys.ACTION: tensor}, batch_size=self.mining_env.batch_size, device=self.mining_env.device
         )
         nxt = self.mining_env.step(td).get(keys.NEXT)
-        reward = float(nxt.get(keys.REWARD).item())
+        reward = float(nxt.get(keys.TEAM_REWARD).item())
         terminated = bool(nxt.get(keys.TERMINATED).item())
         truncated = bool(nxt.get(keys.TRUNCATED).item())
         info = self._info(nxt)
@@ -215,7 +230,12 @@ def register_envs() -> None:
     for env_id, problem in GYM_IDS.items():
         if env_id in gymnasium.registry:
             continue
-        gymnasium.register(id=env_id, entry_point=MiningGymEnv, kwargs={"problem": problem})
+        gymnasium.register(
+            id=env_id,
+            entry_point=MiningGymEnv,
+            max_episode_steps=MAX_EPISODE_STEPS,
+            kwargs={"problem": problem},
+        )
 
 
 register_envs()

@@ -11,7 +11,8 @@ Order within a step (paper sections 4.1, 4.2, 4.4.1):
    for every class the rules require at its stage, at least ``coupling`` agents of that class lie within
    ``interaction_radius`` (raw distance ``<=``) and fire (third action component ``> 0``);
 3. observations (equations 2 and 3), dense rewards r_d and the team fitness phi (equation 4, normalized to
-   [0, 1]) on the new state.
+   [0, 1]) on the new state; the team reward is the increase of phi, and the agents' reward is r_d, the team
+   reward or a mix of the two (``MiningConfig.agent_reward``).
 """
 
 from __future__ import annotations
@@ -44,22 +45,24 @@ def _quadrant_float(dx: torch.Tensor, dy: torch.Tensor) -> torch.Tensor:
 
 
 class StepTensors(NamedTuple):
-    """What :meth:`MiningEnv.step_tensors` returns (B = num_envs, S = team_size)."""
+    """What :meth:`MiningEnv.step_tensors` returns (B = num_envs, S = team_size): each field is the value
+    :meth:`MiningEnv.step` writes under the key named in its docstring."""
 
     observation: torch.Tensor
-    """(B, S, obs_dim), as ``("next", "agents", "observation")``."""
+    """(B, S, obs_dim), ``("next", "agents", "observation")``."""
     agent_reward: torch.Tensor
-    """(B, S, 1) dense r_d, as ``("next", "agents", "reward")``."""
+    """(B, S, 1), ``("next", "agents", "reward")``: the agents' reward chosen by ``MiningConfig.agent_reward``
+    (the dense r_d by default)."""
     reward: torch.Tensor
-    """(B, 1) increase of phi, as ``("next", "reward")``."""
+    """(B, 1) team reward, the increase of phi, ``("next", "team", "reward")``."""
     fitness: torch.Tensor
-    """(B,) phi so far (``("next", "team", "fitness")`` without its trailing dim)."""
+    """(B,) phi so far, ``("next", "team", "fitness")`` without its trailing dim."""
     class_fitness: torch.Tensor
-    """(B, 3) f_i so far."""
+    """(B, 3) f_i so far, ``("next", "team", "class_fitness")``."""
     terminated: torch.Tensor
-    """(B, 1) bool."""
+    """(B, 1) bool, ``("next", "terminated")``."""
     truncated: torch.Tensor
-    """(B, 1) bool."""
+    """(B, 1) bool, ``("next", "truncated")``."""
 
 
 class MiningEnv(EnvBase):
@@ -70,10 +73,16 @@ class MiningEnv(EnvBase):
     * action ``("agents", "action")`` (B, S, 3) float32 in [-1, 1]: (dx, dy, fire). Finite out-of-range values
       are clipped; NaN/inf raise ``ValueError``.
     * observation ``("agents", "observation")`` (B, S, obs_dim): 4 quadrants x (3 classes + ore kinds).
-    * ``("agents", "reward")`` (B, S, 1): dense island reward r_d = 1/max(d, 1) to the closest ore the class
-      can advance alone, 0 if none. Root ``"reward"`` (B, 1): increase of phi this step.
+    * ``("agents", "reward")`` (B, S, 1), the only reward key (``env.reward_key``): by default
+      (``MiningConfig.agent_reward="dense"``) the dense island reward r_d = 1/max(d, 1) to the closest ore the
+      class can advance alone, 0 if none; ``"team"``: the team reward for every agent; ``"mixed"``:
+      ``(1 - w) * r_d + w * team reward`` with ``w = team_reward_weight``.
+    * ``("team", "reward")`` (B, 1): team reward, the increase of phi this step (0 at reset). An observation
+      entry, so that the env declares a single reward key.
     * ``("team", "fitness")`` (B, 1): phi so far (refined value / total value, equation 4);
       ``("team", "class_fitness")`` (B, 3): f_i, ore transitions each class took part in (Algorithm 2 line 13).
+    * ``"done"``, ``"terminated"`` (every ore refined), ``"truncated"`` (``max_steps`` reached): (B, 1) bool,
+      at the root only (as VMAS; expand them to (B, S, 1) where a loss wants the reward's shape).
     * state: ``("agents", "class" | "position" | "observation_radius")``,
       ``("ores", "position" | "kind" | "stage" | "value")``; ``reset(td)`` honours any of them as overrides.
 
@@ -95,6 +104,8 @@ class MiningEnv(EnvBase):
         >>> td = env.rollout(50, break_when_any_done=False)
         >>> td["next", "team", "fitness"].shape
         torch.Size([8, 50, 1])
+        >>> env.reward_key, env.n_agents
+        (('agents', 'reward'), 12)
     """
 
     batch_locked = True
@@ -179,6 +190,7 @@ class MiningEnv(EnvBase):
                 keys.TEAM: Composite(
                     fitness=Bounded(0.0, 1.0, shape=(1,), dtype=torch.float32),
                     class_fitness=Unbounded(shape=(NUM_CLASSES,), dtype=torch.float32),
+                    reward=Unbounded(shape=(1,), dtype=torch.float32),
                 ),
             }
         )
@@ -191,10 +203,7 @@ class MiningEnv(EnvBase):
             }
         )
         self.full_reward_spec_unbatched = Composite(
-            {
-                keys.REWARD: Unbounded(shape=(1,), dtype=torch.float32),
-                keys.AGENTS: Composite(reward=Unbounded(shape=(S, 1), dtype=torch.float32), shape=(S,)),
-            }
+            {keys.AGENTS: Composite(reward=Unbounded(shape=(S, 1), dtype=torch.float32), shape=(S,))}
         )
         self.full_done_spec_unbatched = Composite(
             {
@@ -352,8 +361,10 @@ class MiningEnv(EnvBase):
         return out
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        new, obs, dense, reward, terminated, truncated = self._checked_advance(tensordict.get(keys.ACTION, None))
-        return self._output(new, obs, dense, reward, terminated, truncated)
+        new, obs, agent_reward, reward, terminated, truncated = self._checked_advance(
+            tensordict.get(keys.ACTION, None)
+        )
+        return self._output(new, obs, agent_reward, reward, terminated, truncated)
 
     def step_tensors(self, action: torch.Tensor) -> StepTensors:
         """One step of every row, as plain tensors: the rules of :meth:`step` without TorchRL's bookkeeping.
@@ -370,8 +381,8 @@ class MiningEnv(EnvBase):
         Returns:
             :class:`StepTensors` of the new state.
         """
-        new, obs, dense, reward, terminated, truncated = self._checked_advance(action)
-        return StepTensors(obs, dense, reward, new["fitness"], new["class_fitness"], terminated, truncated)
+        new, obs, agent_reward, reward, terminated, truncated = self._checked_advance(action)
+        return StepTensors(obs, agent_reward, reward, new["fitness"], new["class_fitness"], terminated, truncated)
 
     def act_and_step(
         self, policy: Callable[..., torch.Tensor], *args: torch.Tensor
@@ -398,8 +409,10 @@ class MiningEnv(EnvBase):
         if self._obs is None:
             raise RuntimeError("act_and_step needs a current observation: reset the env first")
         action, *advanced = self._act_advance(self._state, self._obs, policy, *args)
-        new, obs, dense, reward, terminated, truncated = self._commit(*advanced)
-        return action, StepTensors(obs, dense, reward, new["fitness"], new["class_fitness"], terminated, truncated)
+        new, obs, agent_reward, reward, terminated, truncated = self._commit(*advanced)
+        return action, StepTensors(
+            obs, agent_reward, reward, new["fitness"], new["class_fitness"], terminated, truncated
+        )
 
     def _act_advance_eager(self, st: dict[str, torch.Tensor], obs: torch.Tensor, policy, *args: torch.Tensor):
         """``policy(obs, *args)`` then :meth:`_advance_eager`, pure tensor code (compiled by :meth:`act_and_step`)."""
@@ -424,8 +437,8 @@ class MiningEnv(EnvBase):
         """One step on state ``st`` with ``action`` (B, S, 3): the whole rule set, pure tensor code.
 
         Returns whether every action value is finite (a 0-dim bool; the caller raises and discards the step when
-        not), the new state dict, obs (B, S, obs_dim), dense r_d (B, S, 1), root reward (B, 1), terminated and
-        truncated (B, 1). ``MiningEnv(compile_rules=True)`` runs this function through ``torch.compile``.
+        not), the new state dict, obs (B, S, obs_dim), the agents' reward (B, S, 1) (see
+        :meth:`_agent_reward`), the team reward (B, 1), terminated and truncated (B, 1). ``MiningEnv(compile_rules=True)`` runs this function through ``torch.compile``.
         """
         cfg = self.config
         S = self.team_size
@@ -460,7 +473,19 @@ class MiningEnv(EnvBase):
         reward = (new["fitness"] - st["fitness"]).unsqueeze(-1)
         terminated = refined.all(-1, keepdim=True)
         truncated = (new["step_count"] >= cfg.max_steps).unsqueeze(-1)
-        return finite, new, obs, dense, reward, terminated, truncated
+        return finite, new, obs, self._agent_reward(dense, reward), reward, terminated, truncated
+
+    def _agent_reward(self, dense: torch.Tensor, reward: torch.Tensor) -> torch.Tensor:
+        """``("agents", "reward")`` (B, S, 1) from the dense r_d (B, S, 1) and the team reward (B, 1), by
+        ``MiningConfig.agent_reward``. "dense" returns ``dense`` itself (the islands' reward, bit for bit)."""
+        mode = self.config.agent_reward
+        if mode == "dense":
+            return dense
+        team = reward.unsqueeze(1).expand_as(dense)
+        if mode == "team":
+            return team.clone()
+        w = self.config.team_reward_weight
+        return dense * (1.0 - w) + team * w
 
     def _check_action(self, action: torch.Tensor | None) -> torch.Tensor:
         shape = (self.num_envs, self.team_size, 3)
@@ -518,9 +543,13 @@ class MiningEnv(EnvBase):
         refined = stage == self.config.num_stages
         return obs, dense, refined
 
-    def _output(self, st, obs, dense, reward, terminated, truncated) -> TensorDict:
-        """Pack state, observation and (at step time, not reset) rewards into the output TensorDict."""
+    def _output(self, st, obs, agent_reward, reward, terminated, truncated) -> TensorDict:
+        """Pack state, observation and rewards into the output TensorDict.
+
+        At reset (``reward`` None) the team reward is 0 and there is no ``("agents", "reward")``.
+        """
         B, S, K = self.num_envs, self.team_size, self.num_ores
+        team_reward = reward if reward is not None else torch.zeros(B, 1, device=self.device)
         agents = {
             "observation": obs,
             "class": st["class"],
@@ -541,7 +570,11 @@ class MiningEnv(EnvBase):
                     device=self.device,
                 ),
                 keys.TEAM: TensorDict(
-                    {"fitness": st["fitness"].unsqueeze(-1), "class_fitness": st["class_fitness"]},
+                    {
+                        "fitness": st["fitness"].unsqueeze(-1),
+                        "class_fitness": st["class_fitness"],
+                        "reward": team_reward,
+                    },
                     batch_size=(B,),
                     device=self.device,
                 ),
@@ -553,8 +586,7 @@ class MiningEnv(EnvBase):
             device=self.device,
         )
         if reward is not None:
-            out.set(keys.REWARD, reward)
-            out.set(keys.AGENT_REWARD, dense)
+            out.set(keys.AGENT_REWARD, agent_reward)
         return out
 
     # ------------------------------------------------------------------ checkpointing
@@ -567,6 +599,11 @@ class MiningEnv(EnvBase):
         self._layout = {k: state[f"layout_{k}"].to(self.device) for k in ("position", "kind", "value")}
 
     # ------------------------------------------------------------------ inspection
+    @property
+    def n_agents(self) -> int:
+        """Agents per team, ``config.team_size`` (the name VMAS and TorchRL's multi-agent scripts use)."""
+        return self.team_size
+
     @property
     def state(self) -> dict[str, torch.Tensor]:
         """Current internal state (read-only view; tensors are never modified in place)."""

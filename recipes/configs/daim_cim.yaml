@@ -4,6 +4,7 @@
 defaults:
   - daim_schema
   - preset: laptop
+  - override hydra/job_logging: stdout
   - _self_
 
 name: daim_cim
@@ -11,9 +12,13 @@ max_frames: 3000000  # the paper's budget (Figures 3 and 4 reach ~0.8 within 3M 
 env:
   name: common_interest_mining
 
+# hydra writes nothing of its own: each run's files go to its run directory (<out_dir>/<name>/seed<seed>/).
 hydra:
   run:
-    dir: ${out_dir}/${name}/hydra
+    dir: .
+  sweep:  # --multirun: hydra's multirun.yaml goes to <out_dir>/<name>/
+    dir: ${out_dir}/${name}
+    subdir: .
   output_subdir: null
   job:
     chdir: false

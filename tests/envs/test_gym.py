@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import warnings
 
 import gymnasium
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
+from torchrl.envs import GymEnv
+from torchrl.envs.utils import check_env_specs
 
 import daim_torchrl.envs.gym as mining_gym
 from daim_torchrl.envs.config import MiningConfig
@@ -61,8 +65,48 @@ def test_make_by_id_passes_config_overrides(env_id):
 
 
 def test_unknown_override_is_rejected_by_name():
-    with pytest.raises(ValueError, match="not_a_field"):
+    """A TypeError in Python's own wording, which TorchRL's GymEnv recognises for ``frameskip``."""
+    with pytest.raises(TypeError, match="unexpected keyword argument 'not_a_field'"):
         gymnasium.make(IDS[0], not_a_field=1)
+    with pytest.raises(TypeError, match="unexpected keyword argument 'frameskip'"):
+        MiningGymEnv("cooperative_mining", frameskip=1)
+    with pytest.raises(ValueError, match="coupling"):  # a known field out of range stays a ValueError
+        gymnasium.make(IDS[0], coupling=0)
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_spec_max_episode_steps(env_id):
+    assert gymnasium.spec(env_id).max_episode_steps == 50
+    assert gymnasium.make(env_id).spec.max_episode_steps == 50
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_torchrl_gym_env_builds_and_passes_check_env_specs(env_id):
+    """TorchRL's GymEnv passes ``frameskip``; the adapter's TypeError makes it retry without."""
+    env = GymEnv(env_id, coupling=2)
+    check_env_specs(env, seed=0)
+    cfg = MiningConfig.from_name(GYM_IDS[env_id], coupling=2)
+    assert env.observation_spec["observation"].shape == (cfg.team_size, cfg.obs_dim)
+    assert env.action_spec.shape == (cfg.team_size, 3)
+    td = env.rollout(60, break_when_any_done=True)
+    assert td.batch_size == (50,)  # TimeLimit / max_steps end the episode at step 50
+    assert td["next", "truncated"][-1].item() and not td["next", "done"][:-1].any()
+    assert GymEnv(env_id).frame_skip == 1
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_module_form_makes_in_a_fresh_process(env_id):
+    """``gymnasium.make("daim_torchrl.envs.gym:<id>")`` needs no import of daim_torchrl first (gymnasium 1.x
+    reads no ``gymnasium.envs`` entry points, so the bare id needs one)."""
+    code = (
+        "import sys, gymnasium\n"
+        f"env = gymnasium.make('daim_torchrl.envs.gym:{env_id}')\n"
+        "obs, info = env.reset(seed=0)\n"
+        "print(env.spec.id, env.spec.max_episode_steps, obs.shape, 'daim_torchrl' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    problem = MiningConfig.from_name(GYM_IDS[env_id])
+    assert out.stdout.split() == [env_id, "50", f"({problem.team_size},", f"{problem.obs_dim})", "True"]
 
 
 def test_register_envs_is_idempotent_and_runs_on_import():

@@ -100,12 +100,56 @@ def test_reset_and_step_shapes_and_dtypes(preset):
     td = env.step(td.set(keys.ACTION, env.full_action_spec[keys.ACTION].rand()))
     nxt = td["next"]
     step_expected = dict(expected)
-    step_expected[keys.REWARD] = ((3, 1), torch.float32)
+    step_expected[keys.TEAM_REWARD] = ((3, 1), torch.float32)
     step_expected[keys.AGENT_REWARD] = ((3, env.team_size, 1), torch.float32)
     for key, (shape, dtype) in step_expected.items():
         assert nxt.get(key).shape == shape, key
         assert nxt.get(key).dtype == dtype, key
     assert td.get(keys.ACTION).dtype == torch.float32
+
+
+def test_one_reward_key_team_reward_is_an_observation(preset):
+    """TorchRL conformance: ``env.reward_key`` is ("agents", "reward"); the team reward is in the observation
+    spec, (B, 1), at reset (0) and after every step; ``n_agents`` is the team size."""
+    env = make_env(preset, num_envs=3, seed=0, coupling=2)
+    assert env.reward_keys == [keys.AGENT_REWARD]
+    assert env.reward_key == keys.AGENT_REWARD
+    assert env.n_agents == env.team_size == env.config.team_size == 8
+    assert env.full_observation_spec[keys.TEAM_REWARD].shape == (3, 1)
+    assert keys.TEAM_REWARD not in env.full_reward_spec.keys(True)
+    assert env.done_keys == [keys.DONE, keys.TERMINATED, keys.TRUNCATED]  # root only, as VMAS
+    td = env.reset()
+    assert torch.equal(td[keys.TEAM_REWARD], torch.zeros(3, 1))
+    td = env.rollout(4)
+    assert td["next", keys.TEAM_REWARD].shape == (3, 4, 1)
+    assert td[keys.TEAM_REWARD].shape == (3, 4, 1)  # carried to the root by step_mdp, as any observation
+    assert torch.equal(td[keys.TEAM_REWARD][:, 1:], td["next", keys.TEAM_REWARD][:, :-1])
+
+
+@pytest.mark.parametrize("mode", ["dense", "team", "mixed"])
+def test_agent_reward_modes(preset, mode, centred, action_sequence):
+    """("agents", "reward") by ``agent_reward``, against the default env (whose agents' reward is r_d) run on
+    the same seed and actions: the rules, observations and team reward are the same in every mode."""
+    w = 0.25
+    dense_env = make_env(preset, num_envs=4, seed=3, **centred)
+    env = make_env(preset, num_envs=4, seed=3, agent_reward=mode, team_reward_weight=w, **centred)
+    check_env_specs(env, seed=0)
+    dense_env.set_seed(0)
+    env.set_seed(0)
+    actions = action_sequence(env, 6, seed=1)
+    actions[..., :2] *= 0.2  # small moves around the centre, always firing: ores get refined
+    actions[..., 2] = 1.0
+    (_, d), (_, m) = _run(dense_env, actions), _run(env, actions)
+    for key in (keys.OBSERVATION, keys.TEAM_REWARD, keys.TEAM_FITNESS, keys.ORE_STAGE, keys.DONE):
+        assert torch.equal(d.get(key), m.get(key)), key
+    r_d, team = d.get(keys.AGENT_REWARD), d.get(keys.TEAM_REWARD).unsqueeze(-2).expand_as(d.get(keys.AGENT_REWARD))
+    expected = {"dense": r_d, "team": team, "mixed": (1 - w) * r_d + w * team}[mode]
+    got = m.get(keys.AGENT_REWARD)
+    assert got.shape == (4, 6, env.n_agents, 1)
+    torch.testing.assert_close(got, expected, rtol=0, atol=1e-7)
+    assert team.sum() > 0 and r_d.sum() > 0  # centred ores are refined, so every mode is non-trivial here
+    if mode != "dense":
+        assert not torch.equal(got, r_d)
 
 
 def test_default_classes_team_size_obs_dim(preset):
@@ -150,7 +194,7 @@ def test_step_tensors_equals_step(preset, action_sequence):
         nxt = ra[:, t]
         assert torch.equal(out.observation, nxt[keys.OBSERVATION])
         assert torch.equal(out.agent_reward, nxt[keys.AGENT_REWARD])
-        assert torch.equal(out.reward, nxt[keys.REWARD])
+        assert torch.equal(out.reward, nxt[keys.TEAM_REWARD])
         assert torch.equal(out.fitness, nxt[keys.TEAM_FITNESS].squeeze(-1))
         assert torch.equal(out.class_fitness, nxt[keys.CLASS_FITNESS])
         assert torch.equal(out.terminated, nxt[keys.TERMINATED])
@@ -174,7 +218,7 @@ def test_compile_rules_matches_eager(preset, action_sequence):
             torch.testing.assert_close(c0.get(key), e0.get(key), rtol=1e-5, atol=1e-5)
         else:
             assert torch.equal(c0.get(key), e0.get(key)), key
-    for key in (keys.OBSERVATION, keys.AGENT_REWARD, keys.REWARD, keys.TEAM_FITNESS, keys.AGENT_POSITION):
+    for key in (keys.OBSERVATION, keys.AGENT_REWARD, keys.TEAM_REWARD, keys.TEAM_FITNESS, keys.AGENT_POSITION):
         torch.testing.assert_close(c.get(key), e.get(key), rtol=1e-5, atol=1e-5)
     for key in (keys.ORE_STAGE, keys.CLASS_FITNESS, keys.DONE, keys.TERMINATED, keys.TRUNCATED):
         assert torch.equal(c.get(key), e.get(key)), key
@@ -514,7 +558,8 @@ def test_collector_rewards_sum_to_fitness(preset, centred, fire_policy):
     stages = NUM_STAGES[preset]
     episodes, B = 3, 4
     T = episodes * stages
-    env = TransformedEnv(make_env(preset, num_envs=B, seed=0, **centred), RewardSum())
+    # agent_reward="team": the default RewardSum (on the env's one reward key) sums the team reward per agent
+    env = TransformedEnv(make_env(preset, num_envs=B, seed=0, agent_reward="team", **centred), RewardSum())
     collector = Collector(
         env, fire_policy, frames_per_batch=B * T, total_frames=2 * B * T, auto_register_policy_transforms=False
     )
@@ -524,13 +569,15 @@ def test_collector_rewards_sum_to_fitness(preset, centred, fire_policy):
             batches += 1
             assert batch.batch_size == (B, T)
             nxt = batch["next"]
-            reward = nxt[keys.REWARD].squeeze(-1)
+            reward = nxt[keys.TEAM_REWARD].squeeze(-1)
             terminated = nxt[keys.TERMINATED].squeeze(-1)
             # every `stages` steps all ores are refined: phi = 1 per episode, rewards sum to it
             assert torch.equal(terminated.sum(-1), torch.full((B,), episodes))
             assert torch.allclose(reward.sum(-1), torch.full((B,), float(episodes)))
             assert torch.all(nxt[keys.TEAM_FITNESS].squeeze(-1)[terminated] == 1.0)
-            assert torch.allclose(nxt["episode_reward"], nxt[keys.TEAM_FITNESS])
+            S = env.base_env.n_agents
+            fitness = nxt[keys.TEAM_FITNESS].unsqueeze(-2).expand(B, T, S, 1)
+            assert torch.allclose(nxt[keys.AGENTS]["episode_reward"], fitness)
     finally:
         collector.shutdown()
     assert batches == 2
@@ -546,7 +593,7 @@ def test_serial_env(preset, centred, fire_policy):
         td = env.rollout(NUM_STAGES[preset], fire_policy)
         assert td.batch_size == (2, 3, NUM_STAGES[preset])
         assert td["next"][keys.OBSERVATION].shape == (2, 3, NUM_STAGES[preset], 12, OBS_DIM[preset])
-        assert torch.allclose(td["next", keys.REWARD].sum(-2), torch.ones(2, 3, 1))
+        assert torch.allclose(td["next", keys.TEAM_REWARD].sum(-2), torch.ones(2, 3, 1))
         assert torch.all(td["next", keys.TERMINATED][..., -1, :])
         assert torch.all(td["next"][keys.TEAM_FITNESS][..., -1, :] == 1.0)
     finally:
@@ -608,11 +655,11 @@ def test_reward_sum_transform(preset, centred):
     td = env.rollout(20, policy, break_when_any_done=False)
     assert td.batch_size == (6, 20)
     nxt = td["next"]
+    assert "episode_reward" not in nxt.keys()  # one reward key, ("agents", "reward"): nothing at the root
     done = nxt[keys.DONE]
-    reward = nxt[keys.REWARD]
-    assert torch.allclose(nxt["episode_reward"], _episode_cumsum(reward, done))
-    # summed root reward is phi so far (phi at a default reset is 0)
-    assert torch.allclose(nxt["episode_reward"], nxt[keys.TEAM_FITNESS], atol=1e-6)
+    reward = nxt[keys.TEAM_REWARD]
+    # summed team reward is phi so far (phi at a default reset is 0)
+    assert torch.allclose(_episode_cumsum(reward, done), nxt[keys.TEAM_FITNESS], atol=1e-6)
     agent_sum = nxt[keys.AGENTS]["episode_reward"]
     assert torch.allclose(agent_sum, _episode_cumsum(nxt[keys.AGENT_REWARD], done), atol=1e-5)
     # the jittering agents on centred ores refine some ores, so the check is not vacuous

@@ -87,6 +87,8 @@ def configs(draw) -> MiningConfig:
         ore_counts=ore_counts,
         max_steps=draw(st.integers(1, 4)),
         ore_distance_range=(0.0, world / 2),
+        agent_reward=draw(st.sampled_from(["dense", "team", "mixed"])),
+        team_reward_weight=draw(st.sampled_from([0.0, 0.25, 0.5, 1.0])),
     )
     if problem == "cooperative_mining":
         return MiningConfig.cooperative(**overrides)
@@ -250,6 +252,21 @@ def near_boundary(cfg: MiningConfig, state: ref.State) -> bool:
     return False
 
 
+def agent_rewards(cfg: MiningConfig, result) -> list[float]:
+    """The oracle's ``("agents", "reward")`` for ``cfg.agent_reward``, one agent at a time, from its dense
+    rewards r_d and its team reward."""
+    w = cfg.team_reward_weight
+    out = []
+    for r_d in result.dense_rewards:
+        if cfg.agent_reward == "dense":
+            out.append(r_d)
+        elif cfg.agent_reward == "team":
+            out.append(result.team_reward)
+        else:
+            out.append((1 - w) * r_d + w * result.team_reward)
+    return out
+
+
 def close(got: torch.Tensor, expected, what: str) -> None:
     expected = torch.as_tensor(expected, dtype=torch.float64).reshape(got.shape)
     torch.testing.assert_close(got.double(), expected, rtol=RTOL, atol=ATOL, msg=lambda m: f"{what}: {m}")
@@ -279,6 +296,7 @@ def run_scenario(cfg, mode, rows, acts) -> None:
     close(td[keys.OBSERVATION], [ref.observe(cfg, s) for s in states], "reset observation")
     close(td[keys.TEAM_FITNESS], [[ref.fitness(cfg, s)] for s in states], "reset fitness")
     close(td[keys.CLASS_FITNESS], [[0.0] * 3 for _ in states], "reset class fitness")
+    close(td[keys.TEAM_REWARD], [[0.0] for _ in states], "reset team reward")
 
     for t, action in enumerate(acts):
         results = [ref.step(cfg, s, a) for s, a in zip(states, action, strict=True)]
@@ -291,8 +309,8 @@ def run_scenario(cfg, mode, rows, acts) -> None:
         what = f"step {t}"
         check_state(nxt, states, what)
         close(nxt[keys.OBSERVATION], [r.observations for r in results], f"{what} observation")
-        close(nxt[keys.AGENT_REWARD], [r.dense_rewards for r in results], f"{what} dense reward")
-        close(nxt[keys.REWARD], [[r.team_reward] for r in results], f"{what} team reward")
+        close(nxt[keys.AGENT_REWARD], [agent_rewards(cfg, r) for r in results], f"{what} {cfg.agent_reward} reward")
+        close(nxt[keys.TEAM_REWARD], [[r.team_reward] for r in results], f"{what} team reward")
         close(nxt[keys.TEAM_FITNESS], [[r.fitness] for r in results], f"{what} fitness")
         assert nxt[keys.CLASS_FITNESS].tolist() == [r.class_fitness for r in results], f"{what} class fitness"
         assert nxt[keys.TERMINATED].reshape(B).tolist() == [r.terminated for r in results], (
@@ -308,7 +326,7 @@ def run_scenario(cfg, mode, rows, acts) -> None:
 @SETTINGS
 @given(scenarios())
 def test_env_matches_reference(scenario):
-    """Observations, dense and team rewards, state, fitness, class fitness and done flags agree with the
+    """Observations, agents' rewards (dense, team or mixed), team rewards, state, fitness, class fitness and done flags agree with the
     oracle at reset and after every step, for random states and actions of both problems."""
     run_scenario(*scenario)
 
@@ -373,3 +391,30 @@ def test_reference_differs_from_a_broken_rule(problem):
     assert ref.step(cfg, state, fire).state.ores[0].stage == 1
     one = [[0.0, 0.0, 1.0], [0.0, 0.0, 0.0]]
     assert ref.step(cfg, state, one).state.ores[0].stage == 0
+
+
+@pytest.mark.parametrize("agent_reward", ["dense", "team", "mixed"])
+@pytest.mark.parametrize("problem", PROBLEMS)
+def test_agent_reward_modes_match_reference(problem, agent_reward):
+    """Each ``agent_reward`` mode on a fixed scenario where one team refines an ore (team reward > 0) and the
+    other only moves (dense reward > 0, team reward 0), so that the three modes give three different answers."""
+    preset = MiningConfig.cooperative if problem == "cooperative_mining" else MiningConfig.common_interest
+    cfg = preset(coupling=2, team_size=4, world_size=20.0, agent_reward=agent_reward, team_reward_weight=0.25)
+    final = cfg.num_stages - 1
+    refiner = 2
+    K = cfg.num_ores
+    row = dict(
+        classes=[refiner, refiner, 0, 1],
+        positions=[(10.0, 10.0), (10.0, 11.0), (4.0, 4.0), (16.0, 4.0)],
+        radii=[8.0] * 4,
+        ore_pos=[(10.0, 10.0)] + [(2.0 + 4 * k, 18.0) for k in range(K - 1)],
+        kinds=[0] * K,
+        stages=[final] + [0] * (K - 1),
+        values=None,
+    )
+    idle = dict(row, positions=[(4.0, 10.0), (4.0, 11.0), (4.0, 4.0), (16.0, 4.0)])
+    fire = [[0.0, 0.0, 1.0]] * 4
+    run_scenario(cfg, "coarse", [row, idle], [[fire, fire]])
+    results = [ref.step(cfg, reference_state(cfg, r), fire) for r in (row, idle)]
+    assert results[0].team_reward > 0 and results[1].team_reward == 0
+    assert any(d > 0 for d in results[1].dense_rewards)

@@ -135,7 +135,7 @@ def test_c_minus_one_agents_do_nothing(problem, kind, stage, cls, coupling):
     nxt = step(env, td, [FIRE] * (coupling - 1) + [IDLE])
     assert stages(nxt) == [stage]
     assert class_fitness(nxt) == [0.0, 0.0, 0.0]
-    assert nxt[keys.REWARD].item() == 0.0
+    assert nxt[keys.TEAM_REWARD].item() == 0.0
 
 
 @pytest.mark.parametrize(("problem", "kind", "stage", "cls"), SINGLE_CLASS_RULES)
@@ -221,7 +221,7 @@ def test_gold_needs_excavators_and_drillers_in_the_same_step(coupling):
     both = step(env, t3, [FIRE] * n)
     assert stages(both) == [1]
     assert class_fitness(both) == [1.0, 1.0, 0.0]
-    assert both[keys.REWARD].item() == 0.0  # extracted, not refined yet
+    assert both[keys.TEAM_REWARD].item() == 0.0  # extracted, not refined yet
 
 
 def test_gold_is_refined_by_refiners_only():
@@ -268,7 +268,7 @@ def test_refined_ores_never_move_back_or_transition_again(problem, final, kind):
         td = step(env, td, [FIRE] * len(agents))
         assert stages(td) == [final]
         assert class_fitness(td) == [0.0, 0.0, 0.0]
-        assert td[keys.REWARD].item() == 0.0
+        assert td[keys.TEAM_REWARD].item() == 0.0
         assert td[keys.TERMINATED].item()
 
 
@@ -325,7 +325,7 @@ def test_full_cm_episode_class_fitness_and_termination():
         assert td[keys.TERMINATED].item() == (t == 2)
         assert td[keys.DONE].item() == (t == 2)
         assert not td[keys.TRUNCATED].item()
-        assert td[keys.REWARD].item() == (1.0 if t == 2 else 0.0)
+        assert td[keys.TEAM_REWARD].item() == (1.0 if t == 2 else 0.0)
     assert class_fitness(td) == [1.0, 1.0, 1.0]
     assert td[keys.TEAM_FITNESS].item() == 1.0
 
@@ -342,7 +342,7 @@ def test_root_rewards_sum_to_final_phi_minus_reset_phi():
     rewards = []
     for plan in plans:
         td = step(env, td, plan)
-        rewards.append(td[keys.REWARD].item())
+        rewards.append(td[keys.TEAM_REWARD].item())
         total += rewards[-1]
     assert stages(td) == [2, 2, 2, 0]
     phi = td[keys.TEAM_FITNESS].item()

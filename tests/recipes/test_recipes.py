@@ -17,6 +17,7 @@ import torch
 from daim_torchrl.algorithms import CCEA, CCEAConfig, load_checkpoint, save_checkpoint
 from daim_torchrl.mainland import MainlandConfig
 from daim_torchrl.recipe import run_recipe
+from daim_torchrl.rundir import RunError
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -65,8 +66,8 @@ def read_scalar(path: Path) -> list[tuple[float, float]]:
 def test_recipe_smoke(tmp_path, recipe, logger):
     tiny = TINY_DAIM if recipe.startswith("daim") else TINY_CCEA
     run_script(recipe, tmp_path, *tiny, "max_iterations=2", f"logger={logger}", f"name={recipe}")
-    run_dir = tmp_path / recipe
-    for name in ("config.json", "checkpoint.pt", "fitness.png", "best_team.gif"):
+    run_dir = tmp_path / recipe / "seed0"
+    for name in ("config.json", "checkpoint.pt", "fitness.png", "best_team.gif", "metrics.csv", "log.txt"):
         assert (run_dir / name).is_file(), name
     if recipe.startswith("daim"):
         for name in ("mu.png", "eav.png", "behavior_space.png"):
@@ -77,7 +78,7 @@ def test_recipe_smoke(tmp_path, recipe, logger):
         steps = [s for s, _ in best]
         assert len(steps) >= 2 and all(b > a for a, b in itertools.pairwise(steps)), steps
         assert all(0.0 <= v <= 1.0 for _, v in best)
-        expected = {"mainland/best_phi", "mainland/mean_phi", "iteration"}
+        expected = {"mainland/best_phi", "mainland/mean_phi", "mainland/best_phi_so_far"}
         if recipe.startswith("daim"):
             expected |= {"alignment/mu/refiner", "alignment/entropy", "eval/eav/refiner", "time/mainland",
                          "mainland/best_phi_so_far"}
@@ -92,15 +93,18 @@ def test_recipe_smoke(tmp_path, recipe, logger):
 def test_unknown_key_fails_before_any_work(tmp_path):
     proc = run_script("daim_cim", tmp_path, "bogus=1", check=False)
     assert proc.returncode != 0
-    assert "bogus" in proc.stderr
-    assert not (tmp_path / "runs").exists() and not (tmp_path / "daim_cim" / "checkpoint.pt").exists()
+    assert proc.returncode == 2 and "bogus" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr  # one line, no traceback
+    assert not (tmp_path / "runs").exists() and not (tmp_path / "daim_cim").exists()
 
 
 def test_out_of_range_value_names_the_key(tmp_path):
     proc = run_script("ccea_cim", tmp_path, "mainland.num_elites=500", check=False)
-    assert proc.returncode != 0
-    assert "num_elites" in proc.stderr
-    assert not (tmp_path / "ccea_cim" / "checkpoint.pt").exists()
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        "error: mainland.num_elites: must be an integer in [0, population_size=100], got 500"
+    ]
+    assert not (tmp_path / "ccea_cim").exists()
 
 
 def test_resume_gives_the_metrics_of_the_uninterrupted_run(tmp_path):
@@ -108,26 +112,27 @@ def test_resume_gives_the_metrics_of_the_uninterrupted_run(tmp_path):
     full = run_recipe("daim", {**tiny_daim_dict(max_iterations=3, out_dir=str(tmp_path / "a"), plots=False)})
     run_recipe("daim", {**tiny_daim_dict(max_iterations=1, out_dir=str(tmp_path / "b"), plots=False)})
     resumed = run_recipe(
-        "daim", tiny_daim_dict(max_iterations=3, out_dir=str(tmp_path / "b"), plots=False, resume=str(tmp_path / "b" / "resume"))
+        "daim", tiny_daim_dict(max_iterations=3, out_dir=str(tmp_path / "b"), plots=False, resume=str(tmp_path / "b" / "resume" / "seed0"))
     )
-    hist_a = torch.load(full / "checkpoint.pt", weights_only=False)["extra"]["history"]
-    hist_b = torch.load(resumed / "checkpoint.pt", weights_only=False)["extra"]["history"]
-
-    def strip(history):
-        return [{k: v for k, v in h.items() if not k.startswith("time/")} for h in history]
-
-    assert len(hist_a) == len(hist_b) > 3
-    assert strip(hist_a) == strip(hist_b)
+    rows_a, rows_b = read_rows(full / "metrics.csv"), read_rows(resumed / "metrics.csv")
+    assert len(rows_a) == len(rows_b) > 3
+    assert rows_a == rows_b
     # the CSV of the resumed run continues the same files, with rising steps
-    steps = [s for s, _ in read_scalar(resumed / "resume" / "scalars" / "mainland" / "best_phi.csv")]
+    steps = [s for s, _ in read_scalar(resumed / "resume" / "scalars" / "mainland" / "best_phi_so_far.csv")]
     assert all(b > a for a, b in itertools.pairwise(steps))
+
+
+def read_rows(path: Path) -> list[dict]:
+    """metrics.csv rows without the wall-clock columns (time/...), which no two runs share."""
+    with path.open(newline="") as fh:
+        return [{k: v for k, v in row.items() if not k.startswith("time/")} for row in csv.DictReader(fh)]
 
 
 def test_resume_with_a_different_config_is_refused(tmp_path):
     run_recipe("daim", tiny_daim_dict(max_iterations=1, out_dir=str(tmp_path), plots=False))
-    changed = tiny_daim_dict(max_iterations=2, out_dir=str(tmp_path), plots=False, resume=str(tmp_path / "resume"))
+    changed = tiny_daim_dict(max_iterations=2, out_dir=str(tmp_path), plots=False, resume=str(tmp_path / "resume" / "seed0"))
     changed["generations"] = 2
-    with pytest.raises(ValueError, match=r"config differs from the saved run at \['generations"):
+    with pytest.raises(RunError, match=r"config differs from the saved run's at generations \(saved 1, now 2\)"):
         run_recipe("daim", changed)
 
 
@@ -199,7 +204,7 @@ def test_ctrl_c_leaves_a_valid_checkpoint_and_flushed_csv(tmp_path):
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "MPLBACKEND": "Agg"},
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    ckpt = tmp_path / "stop" / "checkpoint.pt"
+    ckpt = tmp_path / "stop" / "seed0" / "checkpoint.pt"
     try:
         deadline = time.time() + 180
         while not ckpt.exists():
@@ -211,12 +216,13 @@ def test_ctrl_c_leaves_a_valid_checkpoint_and_flushed_csv(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode != 0
+    assert proc.returncode == 128 + signal.SIGINT, _err
+    assert "checkpoint written" in _err and "resume=" in _err
     algo = CCEA(CCEAConfig(mainland=MainlandConfig(population_size=6, num_elites=2)))
     load_checkpoint(ckpt, algo)
     assert algo.iteration >= 1
-    rows = read_scalar(tmp_path / "stop" / "stop" / "scalars" / "mainland" / "best_phi.csv")
-    assert len(rows) >= algo.iteration
+    rows = read_scalar(tmp_path / "stop" / "seed0" / "stop" / "scalars" / "mainland" / "best_phi.csv")
+    assert len(rows) == algo.iteration  # the checkpoint holds every logged generation, and no more
 
 
 def test_presets_compose(tmp_path):

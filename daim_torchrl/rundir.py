@@ -1,0 +1,105 @@
+"""Run directories: one per run, named so that seeds and variants never collide, and never overwritten.
+
+A run lives in ``<out_dir>/<name>/seed<seed>/``. A new run refuses a directory that already holds another
+run's files; ``resume=`` continues a run in its own directory after checking that it is the same recipe, the
+same problem and the same config.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from daim_torchrl.algorithms.base import CHECKPOINT_NAME
+
+CONFIG_NAME = "config.json"
+
+
+class RunError(RuntimeError):
+    """A run that cannot start or resume as asked; ``str(err)`` is one line, printed instead of a traceback."""
+
+
+def run_directory(out_dir: str | Path, name: str, seed: int) -> Path:
+    """``<out_dir>/<name>/seed<seed>``: seeds of one experiment sit side by side under its name."""
+    return Path(out_dir) / name / f"seed{seed}"
+
+
+def check_writable(directory: Path) -> None:
+    """Create ``directory`` and prove it takes a file, or raise :class:`RunError` naming it."""
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=directory, prefix=".write-test-"):
+            pass
+    except OSError as err:
+        raise RunError(f"out_dir: cannot write to {directory} ({err.strerror or err})") from err
+
+
+def claim_new(run_dir: Path) -> None:
+    """A new run may only start in a missing or empty directory: another run's files are never touched."""
+    if run_dir.is_dir():
+        held = sorted(p.name for p in run_dir.iterdir())
+        if held:
+            shown = ", ".join(held[:4]) + (", ..." if len(held) > 4 else "")
+            raise RunError(
+                f"{run_dir} already holds a run ({shown}): continue it with resume={run_dir} (or resume=auto), "
+                "or start a new one with another name= or seed= or out_dir="
+            )
+    elif run_dir.exists():
+        raise RunError(f"{run_dir} exists and is not a directory")
+
+
+def resolve_resume(resume: str, default_dir: Path) -> Path | None:
+    """The run directory to continue: ``resume`` as a run directory or a checkpoint file; ``"auto"``: the
+    run's own directory if it holds a checkpoint, else None (start afresh)."""
+    if resume == "auto":
+        return default_dir if (default_dir / CHECKPOINT_NAME).is_file() else None
+    path = Path(resume)
+    run_dir = path.parent if path.is_file() else path
+    if not run_dir.is_dir():
+        raise RunError(f"resume: no run directory at {path}")
+    if not (run_dir / CHECKPOINT_NAME).is_file():
+        raise RunError(f"resume: {run_dir} holds no {CHECKPOINT_NAME} (the run stopped before its first checkpoint)")
+    return run_dir
+
+
+def check_same_run(run_dir: Path, saved: dict[str, Any]) -> None:
+    """Refuse to resume ``run_dir`` with another recipe, problem or config; name what differs."""
+    config_file = run_dir / CONFIG_NAME
+    if not config_file.is_file():
+        raise RunError(f"resume: {run_dir} has no {CONFIG_NAME}; it is not a daim-torchrl run directory")
+    before = json.loads(config_file.read_text())
+    if before.get("algorithm") != saved["algorithm"]:
+        raise RunError(
+            f"resume: {run_dir} is a {before.get('algorithm')!r} run, not {saved['algorithm']!r} (another recipe)"
+        )
+    old_env, new_env = before.get("config", {}).get("env", {}), saved["config"].get("env", {})
+    if old_env.get("name") != new_env.get("name"):
+        raise RunError(f"resume: {run_dir} ran {old_env.get('name')!r}, not {new_env.get('name')!r} (another problem)")
+    diff = _diff(before.get("config", {}), saved["config"], "")
+    if diff:
+        raise RunError(f"resume: the config differs from the saved run's at {'; '.join(diff)}")
+
+
+def write_config(run_dir: Path, saved: dict[str, Any]) -> None:
+    """Write ``config.json`` atomically."""
+    tmp = run_dir / f".{CONFIG_NAME}.tmp-{os.getpid()}"
+    tmp.write_text(json.dumps(saved, indent=2))
+    os.replace(tmp, run_dir / CONFIG_NAME)
+
+
+def _diff(a: dict, b: dict, prefix: str) -> list[str]:
+    out = []
+    for key in sorted(set(a) | set(b)):
+        va, vb = a.get(key), b.get(key)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            out += _diff(va, vb, f"{prefix}{key}.")
+        elif va != vb:
+            out.append(f"{prefix}{key} (saved {va!r}, now {vb!r})")
+    return out
+
+
+__all__ = ["CONFIG_NAME", "RunError", "check_same_run", "check_writable", "claim_new", "resolve_resume",
+           "run_directory", "write_config"]
