@@ -1,11 +1,10 @@
-"""Plot best (or mean) phi against frames for several runs on one figure, from their CSV logs.
+"""Plot best (or mean) phi against frames for several runs on one figure, from their ``metrics.csv``.
 
-    python benchmarks/compare_runs.py runs/daim_cim runs/ccea_cim --out docs/img/cim_c3.png
-    python benchmarks/compare_runs.py runs/daim_cim --metric mainland/mean_phi --title "CIM c=3"
+    python benchmarks/compare_runs.py runs/daim_cim/seed0 runs/ccea_cim/seed0 --out docs/img/cim_c3.png
+    python benchmarks/compare_runs.py runs/daim_cim/seed0 --metric mainland/mean_phi --title "CIM c=3"
 
-Each run directory is what a recipe writes (``<out_dir>/<name>/``); the TorchRL CSV logger keeps one
-``<name>/scalars/<metric>.csv`` of ``frames,value`` rows per metric. Also prints a table of the metric's running
-maximum at a few frame counts.
+Each run directory is what a recipe writes (``<out_dir>/<name>/seed<seed>/``). Also prints a table of the
+metric's running maximum at a few frame counts.
 """
 
 from __future__ import annotations
@@ -16,11 +15,11 @@ from pathlib import Path
 
 
 def read(run: Path, metric: str) -> list[tuple[float, float]]:
-    found = sorted(run.glob(f"*/scalars/{metric}.csv"))
-    if not found:
-        raise FileNotFoundError(f"no {metric}.csv under {run}/*/scalars/ (is {run} a run directory?)")
-    with found[0].open() as fh:
-        return [(float(a), float(b)) for a, b in csv.reader(fh)]
+    path = run / "metrics.csv"
+    if not path.is_file():
+        raise FileNotFoundError(f"no {path} (is {run} a run directory, <out_dir>/<name>/seed<seed>?)")
+    with path.open(newline="") as fh:
+        return [(float(r["frames"]), float(r[metric])) for r in csv.DictReader(fh) if r.get(metric)]
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -31,7 +30,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--title", default="")
     parser.add_argument("--at", type=float, nargs="+", default=[2.5e5, 5e5, 1e6, 2e6, 3e6, 6e6])
     args = parser.parse_args(argv)
-    series = {run.name: read(run, args.metric) for run in args.runs}
+    series = {f"{run.parent.name}/{run.name}": read(run, args.metric) for run in args.runs}
     print(f"running max of {args.metric} at frames:")
     print(f"{'run':<24} | " + " | ".join(f"{a:>9,.0f}" for a in args.at))
     for name, pts in series.items():

@@ -32,7 +32,7 @@ def main(argv: list[str] | None = None) -> None:
     warnings.filterwarnings("ignore", message="Got conflicting batch_sizes")  # sampling more than the DDPG batch
     saved = json.loads((args.run / "config.json").read_text())
     algo_cls, config_cls = ALGORITHMS["daim"]
-    algo = algo_cls(from_dict(config_cls, saved["algorithm"]))
+    algo = algo_cls(from_dict(config_cls, saved["config"]))
     load_checkpoint(args.run, algo)
     names = algo.env.config.class_names
     print(f"# {args.run}: {algo.frames:,} frames, iteration {algo.iteration}, {args.samples} states per class")

@@ -470,7 +470,9 @@ class TeamComposition:
             f: ``(I,)`` cumulative fitness of each class, or ``(num_teams, I)`` per team (e.g. the elite
                 teams' ``("team", "class_fitness")`` from :func:`~daim_torchrl.rollout.evaluate_teams`),
                 reduced by the mean over teams. Section 4.4.1: ``f_i`` counts the ores marked, excavated or
-                refined by class ``i``. Any finite values; only differences between classes matter.
+                refined by class ``i``. Any finite values; only differences between classes matter, and their
+                size sets the step: DA-IM passes the ``(I,)`` total over every team of the iteration's N
+                generations by default (``DAIMConfig.class_fitness="cumulative"``, docs/alignment.md).
 
         Returns:
             ``{"grad": (I,), "mu": (I,) after the step, "w": (I,) after the step, "f": (I,) the reduced f,

@@ -11,6 +11,9 @@ OpenAI-ES. :meth:`Island.step` runs Algorithm 4:
 4. N DDPG minibatches from R_i on the dense reward (line 6);
 5. theta^pg and theta^n are evaluated in elite teams and added to both archives (line 7).
 
+How theta^pg gets its class action (the fire output) is :attr:`IslandConfig.fire`: r_d depends on distance
+only, so DDPG alone gives the fire output no useful gradient (issue 11; ``docs/islands.md``).
+
 The ES rollouts are the only environment use of an island; they go through
 :func:`daim_torchrl.rollout.evaluate_teams`, and their frames are counted in ``Island.frames``.
 """
@@ -20,6 +23,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Literal
 
 import torch
 from tensordict import TensorDict
@@ -28,6 +32,7 @@ from daim_torchrl import keys
 from daim_torchrl.archives import EliteArchive, NoveltyArchive
 from daim_torchrl.behavior import BehaviorConfig, BehaviorSpace
 from daim_torchrl.buffers import EpisodeStore
+from daim_torchrl.diagnostics import actable_kinds, ore_in_reach
 from daim_torchrl.envs import MiningConfig, MiningEnv
 from daim_torchrl.es import ESConfig, OpenAIES
 from daim_torchrl.learners import DDPGConfig, DDPGLearner
@@ -59,6 +64,24 @@ class IslandConfig:
     """Policies kept in the novelty archive (least recently seen evicted)."""
     product_episodes: int = 2
     """Elite teams each island product (theta^pg, theta^n) is evaluated in to get its Phi and episode."""
+    fire: Literal["learned", "parent", "shaped"] = "learned"
+    """How theta^pg's class action (the fire output, third action) is obtained; not in the paper (issue 11).
+
+    * "learned": the paper as written: DDPG trains all three outputs of its own actor on r_d, one lineage that
+      continues across iterations. r_d depends on distance only, so the fire output gets no useful gradient.
+    * "parent": each iteration the DDPG actor starts from theta^n's start policy (the elite drawn by Algorithm 4
+      line 3; its own weights while A^E is empty) and DDPG trains (dx, dy) only, with the fire output held as
+      the parent's exact function of the state: the hidden layers and the last layer's fire row stay the
+      parent's and only the last layer's (dx, dy) rows learn (``DDPGLearner.update(frozen_outputs=(2,))``).
+      theta^pg's parent uid is then that elite's.
+    * "shaped": the learner's reward adds ``fire_bonus * reach(s_t) * clip(a_fire, -1, 1)`` to r_d, where
+      reach(s_t) is 1 when an ore the class can act on is in view in the stored state
+      (:func:`~daim_torchrl.diagnostics.ore_in_reach`): an algorithm-side shaping of r_d (docs/deviations.md).
+    """
+    fire_bonus: float = 2.0
+    """Weight of the firing term of ``fire="shaped"`` (ours, measured: cooperative mining, laptop preset, seed 0,
+    8 iterations: the excavators' theta^pg fired on 0% of the within-reach elite states with 0.5 and 1.0 and on
+    100% with 2.0; the rovers' on 100% with each). r_d lies in [0, 1]."""
 
     def __post_init__(self) -> None:
         for name in ("num_updates", "novelty_k", "elite_capacity", "novelty_capacity", "product_episodes"):
@@ -67,6 +90,11 @@ class IslandConfig:
                 raise ValueError(f"IslandConfig.{name} must be a positive integer, got {value!r}")
         if self.es_steps is not None and (not isinstance(self.es_steps, int) or self.es_steps < 0):
             raise ValueError(f"IslandConfig.es_steps must be a non-negative integer or None, got {self.es_steps!r}")
+        if self.fire not in ("learned", "parent", "shaped"):
+            raise ValueError(f"IslandConfig.fire must be 'learned', 'parent' or 'shaped', got {self.fire!r}")
+        bonus = self.fire_bonus
+        if isinstance(bonus, bool) or not isinstance(bonus, int | float) or not 0.0 <= bonus < float("inf"):
+            raise ValueError(f"IslandConfig.fire_bonus must be a finite number >= 0, got {bonus!r}")
 
     @property
     def num_es_steps(self) -> int:
@@ -139,6 +167,13 @@ class Island:
         self.ddpg_uid = int(new_uids(1)[0])  # the DDPG actor is one lineage; each archived copy gets a new uid
         #: (uids (2,), parent uids (2,)) of the theta^pg and theta^n archived by the last step, or None.
         self.last_products: tuple[torch.Tensor, torch.Tensor] | None = None
+        #: (2, P) parameters and (2,) Phi of the last step's theta^pg and theta^n (archived or not), or None.
+        self.last_product_params: torch.Tensor | None = None
+        self.last_product_phi: torch.Tensor | None = None
+        #: (n,) int64 uids of every product this island has archived (the migration diagnostic looks for them).
+        self.product_uids = torch.zeros(0, dtype=torch.long, device=self.device)
+        #: (3, num_kinds) bool: the ore kinds each class acts on (the reach test of ``fire="shaped"``).
+        self.actable = actable_kinds(self.es_env.rules)
         self._workspace: dict = {}
 
     # ------------------------------------------------------------------ Algorithm 4
@@ -157,7 +192,7 @@ class Island:
         teams = self._teams_with_class(context.teams)
         metrics: dict[str, float] = {}
         frames_before = self.frames
-        self.last_products = None
+        self.last_products = self.last_product_params = self.last_product_phi = None
         clock = time.perf_counter()
         # Line 2: update_projection.
         if len(self.episode_store[self.cls]) > 0:
@@ -167,21 +202,32 @@ class Island:
             self.novelty.update_projection(self.behavior)
         metrics["time_projection"], clock = time.perf_counter() - clock, time.perf_counter()
         # Line 3: theta^n ~ Categorical(Phi / sum Phi) over A^E; the DDPG actor if A^E is still empty.
-        if len(self.elite) > 0:
+        drawn = len(self.elite) > 0
+        if drawn:
             index, theta = self.elite.sample(1, generator=self.generator)
             parent_uid = int(self.elite.uids[index[0]])
             theta = theta[0]
         else:
             theta, parent_uid = self.learner.actor_flat(), self.ddpg_uid
+        start, start_uid = theta.clone(), parent_uid  # fire="parent": theta^pg's start
         # Lines 4-5: N ES steps on novelty.
         if cfg.num_es_steps and self.behavior.fitted:
             theta, es_metrics = self.diversity_search(theta, EliteContext(teams, context.pools))
             metrics.update(es_metrics)
         metrics["time_es"], clock = time.perf_counter() - clock, time.perf_counter()
         # Line 6: N DDPG minibatches from R_i (a documented no-op while R_i is empty).
+        pg_parent = self.ddpg_uid
         if cfg.num_updates and len(self.replay) > 0:
+            options = {}
+            if cfg.fire == "parent":
+                if drawn:  # DDPG starts from the elite; else it continues its own actor
+                    self.learner.load_actor_flat(start)
+                    pg_parent = start_uid
+                options["frozen_outputs"] = (2,)
+            elif cfg.fire == "shaped":
+                options["reward_fn"] = self.shaped_reward
             try:
-                stats = self.learner.update(self.replay, cfg.num_updates)
+                stats = self.learner.update(self.replay, cfg.num_updates, **options)
             except (FloatingPointError, RuntimeError) as err:
                 raise IslandError(f"island {self.cls}, iteration {self.iterations}: DDPG failed: {err}") from err
             metrics.update({"ddpg_loss_actor": stats["loss_actor"], "ddpg_loss_value": stats["loss_value"]})
@@ -191,15 +237,17 @@ class Island:
         if not bool(torch.isfinite(products).all()):
             raise IslandError(f"island {self.cls}, iteration {self.iterations}: non-finite ES or DDPG parameters")
         phi, episodes = self.evaluate_policies(products, teams, context.pools)
+        self.last_product_params, self.last_product_phi = products, phi
         if self.behavior.fitted:
             descriptors = self.behavior.encode(episodes)
             if not bool(torch.isfinite(descriptors).all()):
                 raise IslandError(f"island {self.cls}, iteration {self.iterations}: non-finite descriptors")
             uids = self.new_uids(2).to(self.device)
-            parents = torch.tensor([self.ddpg_uid, parent_uid], device=self.device)
+            parents = torch.tensor([pg_parent, parent_uid], device=self.device)
             for archive in (self.elite, self.novelty):
                 archive.add(products, episodes, descriptors, phi, uids, parents)
             self.last_products = (uids, parents)
+            self.product_uids = torch.cat([self.product_uids, uids])
             metrics["product_phi_pg"], metrics["product_phi_es"] = float(phi[0]), float(phi[1])
         metrics["time_archive"] = time.perf_counter() - clock
         metrics["elite_size"] = float(len(self.elite))
@@ -207,6 +255,20 @@ class Island:
         metrics["frames"] = float(self.frames - frames_before)
         self.iterations += 1
         return metrics
+
+    def shaped_reward(self, batch: TensorDict) -> torch.Tensor:
+        """The learner's reward under ``fire="shaped"``: r_d + fire_bonus * reach(s_t) * clip(a_fire, -1, 1).
+
+        Args:
+            batch: replay rows (N,) of this class (``buffers.TRANSITION_KEYS``).
+
+        Returns:
+            (N, 1) rewards, the shape of ``("next", "agents", "reward")``.
+        """
+        reach = ore_in_reach(batch.get(keys.OBSERVATION), self.cls, self.actable)  # (N,)
+        fire = batch.get(keys.ACTION)[..., 2].clamp(-1.0, 1.0)
+        bonus = self.config.fire_bonus * reach.to(fire.dtype) * fire
+        return batch.get(keys.NEXT_AGENT_REWARD) + bonus.unsqueeze(-1)
 
     def _teams_with_class(self, teams: TeamBatch) -> TeamBatch:
         has = (teams.classes == self.cls).any(1)
@@ -333,6 +395,7 @@ class Island:
             "frames": self.frames,
             "iterations": self.iterations,
             "ddpg_uid": self.ddpg_uid,
+            "product_uids": self.product_uids.clone(),
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -346,6 +409,8 @@ class Island:
         self.frames = state["frames"]
         self.iterations = state["iterations"]
         self.ddpg_uid = state["ddpg_uid"]
+        # Checkpoints from before issue 11 lack it: the migration diagnostic then counts only later products.
+        self.product_uids = state.get("product_uids", torch.zeros(0, dtype=torch.long)).to(self.device)
 
 
 __all__ = ["EliteContext", "Island", "IslandConfig", "IslandError"]

@@ -39,6 +39,14 @@ class MainlandConfig:
     tournament_size: int = 2
     """Non-elite parent t_y of each crossover is the fittest of this many uniform draws from T - E (binary
     tournament, section 3.1); 1 gives Algorithm 3's plain U(T - E)."""
+    crossover: Literal["single_point", "class_blocks"] = "single_point"
+    """Crossover of Algorithm 3 line 8 (the paper does not define it). "single_point": a cut k ~ U{1..S-1} on the
+    slot order; the child takes slots [0, k) (class and policy) from t_x and [k, S) from t_y, so a child of
+    parents with different compositions can have a third composition and can lose a class. "class_blocks": the
+    child keeps t_x's class of every slot, and for each class independently (probability 1/2) takes that class's
+    policies from t_y instead (t_y's slots of the class in slot order, cycled when t_y has fewer; t_x's own when
+    t_y has none), :func:`class_block_crossover`. Default "single_point" until measured (issue 11,
+    docs/mainland.md)."""
     mutation_prob: float = 0.6
     """m_p: probability that a policy of a new team is mutated (paper 4.4.2)."""
     mutation_frac: float = 0.15
@@ -86,6 +94,7 @@ class MainlandConfig:
         for name in ("mutation_std", "super_mutation_std", "weight_limit"):
             check(name, getattr(self, name) >= 0.0, ">= 0")
         check("noise", self.noise in ("additive", "proportional"), "'additive' or 'proportional'")
+        check("crossover", self.crossover in ("single_point", "class_blocks"), "'single_point' or 'class_blocks'")
         check("max_redraws", isinstance(self.max_redraws, int) and self.max_redraws >= 0, "an integer >= 0")
 
 
@@ -233,6 +242,80 @@ def _perturb_once(flat: torch.Tensor, config: MainlandConfig, generator: torch.G
     return idx, new.clamp_(-config.weight_limit, config.weight_limit)
 
 
+def rank_teams(phi: torch.Tensor, tie_break: torch.Tensor | None = None) -> torch.Tensor:
+    """The ranking of Algorithm 3 line 4: team indices, best first, by phi and then by the tie-break keys.
+
+    The one ranking of the mainland: :meth:`Mainland.tell` keeps its first ``num_elites`` teams, and DA-IM reads
+    the elites it archives and feeds to mu from the same order (:attr:`Mainland.last_order`). Stable sorts, least
+    important key first, so the result is lexicographic in ``(phi, key_0, key_1, ...)``, all descending, and
+    teams equal on every key keep their population order. Keys are compared in float32, as ``tell`` sees them.
+
+    Args:
+        phi: (num_teams,) team fitness.
+        tie_break: ``None`` (phi alone, the paper's ranking), or (num_teams,) or (num_teams, k) secondary keys,
+            most important first.
+
+    Returns:
+        (num_teams,) int64 order: ``order[0]`` is the best team.
+
+    Examples:
+        >>> rank_teams(torch.tensor([0.0, 1.0, 0.0]), torch.tensor([0.0, 0.0, 5.0])).tolist()
+        [1, 2, 0]
+    """
+    phi = phi.float().reshape(-1)
+    n = phi.numel()
+    order = torch.arange(n, device=phi.device)
+    keys_last_first = [] if tie_break is None else list(tie_break.float().reshape(n, -1).unbind(1))[::-1]
+    for key in [*keys_last_first, phi]:
+        order = order[torch.argsort(key[order], descending=True, stable=True)]
+    return order
+
+
+def class_block_crossover(
+    classes_x: torch.Tensor,
+    ids_x: torch.Tensor,
+    classes_y: torch.Tensor,
+    ids_y: torch.Tensor,
+    from_y: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Class-block crossover of Algorithm 3 line 8 (``MainlandConfig.crossover="class_blocks"``), all children at once.
+
+    The child keeps t_x's class of every slot (so its composition, slot order included, is t_x's). For each
+    class ``c`` with ``from_y[j, c]``, the ``k``-th class-``c`` slot of child ``j`` (in slot order) takes the
+    policy of t_y's ``(k mod m)``-th class-``c`` slot, ``m`` the number of class-``c`` slots of t_y (cycled when
+    t_y has fewer than t_x); with ``m = 0``, or ``from_y[j, c]`` false, the slots of class ``c`` keep t_x's
+    policies. A class's agents thus all come from one parent, and no class is ever lost.
+
+    Args:
+        classes_x, ids_x: (n, S) classes and policy ids of each child's first parent t_x (an elite).
+        classes_y, ids_y: (n, S) classes and policy ids of each child's second parent t_y.
+        from_y: (n, C) bool, ``C`` the number of classes: which classes child ``j`` takes from t_y.
+
+    Returns:
+        classes (n, S) (a copy of ``classes_x``) and policy ids (n, S) of the children.
+
+    Examples:
+        >>> cls, ids = class_block_crossover(torch.tensor([[0, 0, 1]]), torch.tensor([[5, 6, 7]]),
+        ...                                  torch.tensor([[0, 1, 1]]), torch.tensor([[1, 2, 3]]),
+        ...                                  torch.tensor([[False, True, False]]))   # class 1 from t_y
+        >>> cls.tolist(), ids.tolist()
+        ([[0, 0, 1]], [[5, 6, 2]])
+    """
+    S = classes_x.shape[1]
+    C = from_y.shape[1]
+    one_hot_x = torch.nn.functional.one_hot(classes_x, C)  # (n, S, C)
+    occurrence = (one_hot_x.cumsum(1) * one_hot_x).sum(-1) - 1  # (n, S): k of each slot within its class
+    count_y = torch.nn.functional.one_hot(classes_y, C).sum(1)  # (n, C)
+    start_y = count_y.cumsum(1) - count_y  # (n, C): first position of each class in by_class_y
+    slot = torch.arange(S, device=classes_y.device)
+    by_class_y = (classes_y * S + slot).argsort(1)  # (n, S): t_y's slots grouped by class, slot order within
+    m = count_y.gather(1, classes_x)  # (n, S): t_y's number of slots of each child slot's class
+    pos = start_y.gather(1, classes_x) + occurrence % m.clamp(min=1)
+    slot_y = by_class_y.gather(1, pos.clamp(max=S - 1))  # the clamp only touches slots with m = 0 (unused)
+    take = from_y.gather(1, classes_x) & (m > 0)
+    return classes_x.clone(), torch.where(take, ids_y.gather(1, slot_y), ids_x)
+
+
 class Mainland:
     """CCEA over teams with an ask/tell interface (Algorithm 3).
 
@@ -283,6 +366,10 @@ class Mainland:
         }
         self._asked = False
         self.last_phi: torch.Tensor | None = None
+        #: (population_size,) the ranking the last ``tell`` acted on (:func:`rank_teams`): indices into the told
+        #: (asked) population, best first, so ``last_order[:num_elites]`` are the rows of the teams kept as
+        #: elites. ``None`` before the first ``tell`` and after ``load_state_dict`` (not checkpointed).
+        self.last_order: torch.Tensor | None = None
         #: The elite teams of the last ``tell`` (the first ``num_elites`` teams of the population), with ids into
         #: the current :attr:`pools`; ``None`` before the first ``tell``.
         self.elites: TeamBatch | None = None
@@ -355,6 +442,9 @@ class Mainland:
                 first: teams with equal phi are ranked by them lexicographically (e.g. the number of ore
                 transitions, then the dense-reward return). ``None`` ranks by phi alone, as Algorithm 3 line 4.
 
+        The ranking (:func:`rank_teams`) is kept as :attr:`last_order`; its first ``num_elites`` rows are the
+        teams kept as elites. Children are made by ``config.crossover``.
+
         Returns:
             summary: ``best_phi``, ``mean_phi``, ``mutated`` (policies created), ``generation``.
         """
@@ -374,11 +464,9 @@ class Mainland:
         self._asked = False
         self.last_phi = phi
         g = self.generator
-        # Line 4: rank by phi (then by tie_break): a stable sort on the secondary key, then on phi.
-        order = torch.arange(P, device=self.device)
-        keys_last_first = [] if tie_break is None else list(tie_break.unbind(1))[::-1]
-        for key in [*keys_last_first, phi]:  # stable sorts, least important key first: lexicographic
-            order = order[torch.argsort(key[order], descending=True, stable=True)]
+        # Line 4: rank by phi (then by tie_break), the one ranking DA-IM also reads (last_order).
+        order = rank_teams(phi, tie_break)
+        self.last_order = order
         rank = torch.empty_like(order)
         rank[order] = torch.arange(P, device=self.device)  # 0 = best
         elite_idx, rest_idx = order[:e], order[e:]
@@ -388,16 +476,22 @@ class Mainland:
         if n_new == 0:
             self.generation += 1
             return self._summary(phi, 0)
-        # Lines 6-8: t_x ~ U(E), t_y by tournament over T - E, single-point crossover on the slot order.
+        # Lines 6-8: t_x ~ U(E), t_y by tournament over T - E, then crossover (config.crossover).
         S = pop.team_size
         parents_pool = elite_idx if e > 0 else order  # with no elites, crossover within the population
         t_x = parents_pool[torch.randint(parents_pool.numel(), (n_new,), generator=g, device=self.device)]
         draws = rest_idx[torch.randint(rest_idx.numel(), (n_new, self.config.tournament_size), generator=g, device=self.device)]
         t_y = draws.gather(1, rank[draws].argmin(1, keepdim=True)).squeeze(1)
-        cut = torch.randint(1, S, (n_new, 1), generator=g, device=self.device) if S > 1 else torch.ones(n_new, 1, dtype=torch.long, device=self.device)
-        from_x = torch.arange(S, device=self.device).unsqueeze(0) < cut  # (n_new, S)
-        child_cls = torch.where(from_x, pop.classes[t_x], pop.classes[t_y])
-        child_ids = torch.where(from_x, pop.policy_ids[t_x], pop.policy_ids[t_y])
+        if self.config.crossover == "class_blocks":
+            from_y = torch.rand((n_new, len(self.pools)), generator=g, device=self.device) < 0.5
+            child_cls, child_ids = class_block_crossover(
+                pop.classes[t_x], pop.policy_ids[t_x], pop.classes[t_y], pop.policy_ids[t_y], from_y
+            )
+        else:  # single point on the slot order
+            cut = torch.randint(1, S, (n_new, 1), generator=g, device=self.device) if S > 1 else torch.ones(n_new, 1, dtype=torch.long, device=self.device)
+            from_x = torch.arange(S, device=self.device).unsqueeze(0) < cut  # (n_new, S)
+            child_cls = torch.where(from_x, pop.classes[t_x], pop.classes[t_y])
+            child_ids = torch.where(from_x, pop.policy_ids[t_x], pop.policy_ids[t_y])
         # Line 9: mutate every policy of the new teams; mutated policies become new pool entries. Line 11:
         # T <- S u E, each class's pool rebuilt from the policies the next population uses.
         next_cls = torch.cat([self.elites.classes, child_cls])

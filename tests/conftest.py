@@ -104,3 +104,12 @@ class _StandAndFire(torch.nn.Module):
 def fire_policy() -> TensorDictModule:
     """A TensorDictModule writing ``("agents", "action")`` = (0, 0, 1) for every agent."""
     return TensorDictModule(_StandAndFire(), in_keys=[keys.OBSERVATION], out_keys=[keys.ACTION])
+
+
+@pytest.fixture
+def one_thread():
+    """torch on one thread for the test (tests that time-share the 2 cores with a parallel worker)."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)

@@ -442,3 +442,25 @@ def test_state_dict_round_trip_continues_the_same_stream():
         TeamComposition(2, 12, coupling=3).load_state_dict(state)
     with pytest.raises(ValueError, match="w must be"):
         b.load_state_dict({**state, "w": torch.tensor([0.0, float("inf"), 0.0])})
+
+
+# ---------------------------------------------------------------------- cumulative f_i (issue 11)
+def test_cumulative_f_step_is_the_closed_form_and_moves_mu_where_the_elite_mean_does_not():
+    """f_i as DA-IM's class_fitness="cumulative" feeds it: the (3,) sum over every team of N generations. One step
+    is w + alpha * J_mu^T (f - nu log mu) exactly; at the paper's alpha = 1e-5 it moves mu by percents, while the
+    mean over a generation's elite teams (class_fitness="last_elites") leaves mu within 1e-4 of where it was."""
+    gen = torch.Generator().manual_seed(7)
+    rates = torch.tensor([0.5, 2.0, 1.0], dtype=torch.float64)  # ores per team and episode; class 1 does the most
+    per_team = torch.poisson(rates.expand(100 * 50, 3), generator=gen)  # 100 teams x 50 generations
+    cumulative = per_team.sum(0)
+    for f, moves in ((cumulative, True), (per_team[:10], False)):
+        comp = TeamComposition(3, 12, AlignmentConfig(), coupling=3, generator=torch.Generator().manual_seed(0))
+        w0, mu0 = comp.w, comp.mu
+        info = comp.update(f)
+        f_fed = f if f.dim() == 1 else f.mean(0)
+        torch.testing.assert_close(info["f"], f_fed, rtol=0, atol=0)
+        torch.testing.assert_close(comp.w, w0 + 1e-5 * composition_gradient(w0, f_fed, 0.01), rtol=0, atol=1e-15)
+        gain = float(comp.mu[1] - mu0[1])
+        assert gain > 0  # the class with the largest f_i gains weight
+        assert float(comp.mu[0] - mu0[0]) < 0  # the smallest loses it
+        assert (gain > 1e-3) if moves else (gain < 1e-4), gain

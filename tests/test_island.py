@@ -4,24 +4,26 @@ from __future__ import annotations
 
 import pytest
 import torch
+from tensordict import TensorDict
 
 from daim_torchrl import keys
 from daim_torchrl.algorithms import CCEA, CCEAConfig
 from daim_torchrl.behavior import BehaviorConfig
 from daim_torchrl.buffers import ClassReplayBuffers, EpisodeStore, ReplayConfig
+from daim_torchrl.diagnostics import actable_kinds, ore_in_reach
+from daim_torchrl.envs import MiningConfig, MiningEnv
 from daim_torchrl.es import ESConfig
 from daim_torchrl.island import EliteContext, Island, IslandConfig, IslandError
 from daim_torchrl.mainland import MainlandConfig
+from daim_torchrl.policies import flat_to_module, make_actor
 from daim_torchrl.rollout import evaluate_teams
 from daim_torchrl.teams import TeamBatch
 
+#: DDPG minibatches of the "shaped" test (see the test).
+SHAPED_UPDATES = 300
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def setup(seed=0, *, num_updates=5, es_steps=3, fill_replay=True, Z=4):
@@ -142,3 +144,107 @@ def test_products_are_reported_for_the_lineage():
     uids, parents = island.last_products
     assert uids.numel() == 2 and int(parents[0]) == island.ddpg_uid
     assert torch.equal(island.elite.uids[island.elite.slots_of(uids) >= 0].sort().values, uids.sort().values)
+
+
+# ---------------------------------------------------------------------------------------------- issue 11: fire
+def excavator_scene() -> torch.Tensor:
+    """(1, 24) observation of a CIM excavator 1.5 units from a fresh iron ore, its own ore (within
+    ``interaction_radius``), with the calcite and gold ores and every other agent out of view."""
+    cfg = MiningConfig.common_interest(coupling=1, team_size=1, ore_counts=(1, 1, 1))
+    env = MiningEnv(cfg, num_envs=1, seed=0)
+    agents = TensorDict({"class": torch.tensor([[0]]), "position": torch.tensor([[[50.0, 50.0]]]),
+                         "observation_radius": torch.full((1, 1), 10.0)}, batch_size=[1, 1])
+    ores = TensorDict({"position": torch.tensor([[[51.5, 50.0], [10.0, 10.0], [90.0, 90.0]]]),
+                       "kind": torch.tensor([[0, 1, 2]]), "stage": torch.zeros(1, 3, dtype=torch.long)}, batch_size=[1, 3])
+    obs = env.reset(TensorDict({keys.AGENTS: agents, keys.ORES: ores}, batch_size=[1]))[keys.OBSERVATION][0]
+    assert ore_in_reach(obs, 0, actable_kinds(env.rules)).all()
+    return obs
+
+
+@torch.no_grad()
+def fire_output(flat: torch.Tensor, actor_cfg, obs: torch.Tensor) -> torch.Tensor:
+    actor = flat_to_module(flat, make_actor(actor_cfg))
+    return actor.module(obs)[..., 2]
+
+
+def fire_layer(flat: torch.Tensor, actor_cfg) -> tuple[torch.Tensor, torch.Tensor]:
+    """(weight row, bias) of the fire output in the last layer of ``flat``."""
+    last = flat_to_module(flat, make_actor(actor_cfg)).module[-2]
+    return last.weight[2].detach(), last.bias[2].detach()
+
+
+def reach_rows(island: Island) -> torch.Tensor:
+    rows = island.replay[: len(island.replay)]
+    obs = rows[keys.OBSERVATION]
+    return obs[ore_in_reach(obs, island.cls, island.actable)]
+
+
+def test_config_rejects_unknown_fire_options():
+    with pytest.raises(ValueError, match=r"IslandConfig\.fire must"):
+        IslandConfig(fire="always")
+    with pytest.raises(ValueError, match=r"IslandConfig\.fire_bonus"):
+        IslandConfig(fire_bonus=-1.0)
+
+
+def test_shaped_reward_adds_the_firing_term_where_an_actable_ore_is_in_view():
+    _, island = setup()
+    island.config.fire, island.config.fire_bonus = "shaped", 0.25
+    batch = island.replay.sample()
+    got = island.shaped_reward(batch)
+    obs, act, r = batch[keys.OBSERVATION], batch[keys.ACTION], batch[keys.NEXT_AGENT_REWARD]
+    for i in range(batch.shape[0]):  # excavators act on iron (kind 0) and gold (kind 2): ore slots 12-15, 20-23
+        seen = bool((obs[i, 12:16] > 0).any() or (obs[i, 20:24] > 0).any())
+        expected = float(r[i, 0]) + (0.25 * float(act[i, 2].clamp(-1, 1)) if seen else 0.0)
+        assert abs(float(got[i, 0]) - expected) < 1e-6
+
+
+@pytest.mark.parametrize("seed", [1, 3])
+def test_shaped_product_fires_next_to_an_ore_its_class_can_act_on(seed):
+    """Issue 11's Must show: with ``fire="shaped"`` theta^pg (DDPG from its random init, on the mainland's replay)
+    fires in the scripted scene and on the replay's states with an actable ore in view.
+
+    The seeds are two where ``fire="learned"`` fails (measured, same settings: its fire output in the scene is
+    -0.92 and -0.59, and it fires on 0% of the within-reach replay states; on seeds 0 and 2 it happens to fire).
+    """
+    m, island = setup(seed, num_updates=SHAPED_UPDATES, es_steps=0)
+    island.config.fire = "shaped"
+    island.step(EliteContext(m.elites, m.pools))
+    pg = island.last_product_params[0]
+    assert float(fire_output(pg, island.actor, excavator_scene())) > 0
+    assert float((fire_output(pg, island.actor, reach_rows(island)) > 0).float().mean()) >= 0.9
+
+
+def test_parent_product_keeps_its_elite_parent_s_fire_output():
+    """``fire="parent"``: theta^pg starts from the elite drawn at line 3 (its uid is the product's parent), DDPG
+    trains (dx, dy) only and the fire output is the parent's on every replay state, bit for bit; an always-firing
+    parent gives a product that fires in the scripted scene."""
+    m, island = setup()
+    context = EliteContext(m.elites, m.pools)
+    island.step(context)
+    firing = island.elite.flat[0].clone()
+    firing[-1] = 3.0  # the fire bias: this elite fires everywhere
+    episodes = island.elite.episodes[:1]
+    island.elite.add(firing[None], episodes, island.behavior.encode(episodes), torch.ones(1), torch.tensor([10**6]))
+    island.elite._phi[: len(island.elite)][island.elite.uids != 10**6] = 0.0  # the only Phi > 0: line 3 draws it
+    island.config.fire = "parent"
+    island.step(context)
+    _, parents = island.last_products
+    assert int(parents[0]) == 10**6
+    pg = island.last_product_params[0]
+    for a, b in zip(fire_layer(pg, island.actor), fire_layer(firing, island.actor), strict=True):
+        assert torch.equal(a, b)
+    assert not torch.equal(pg, firing)  # (dx, dy) trained
+    states = island.replay[: len(island.replay)][keys.OBSERVATION]
+    assert torch.equal(fire_output(pg, island.actor, states), fire_output(firing, island.actor, states))
+    assert float(fire_output(pg, island.actor, excavator_scene())) > 0
+
+
+def test_product_uids_are_recorded_and_checkpointed():
+    m, island = setup()
+    island.step(EliteContext(m.elites, m.pools))
+    island.step(EliteContext(m.elites, m.pools))
+    assert island.product_uids.numel() == 4
+    assert torch.equal(island.product_uids[2:], island.last_products[0])
+    _, other = setup(seed=7)
+    other.load_state_dict(island.state_dict())
+    assert torch.equal(other.product_uids, island.product_uids)

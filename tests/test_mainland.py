@@ -12,6 +12,8 @@ import math
 
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from daim_torchrl import mainland as mainland_mod
 from daim_torchrl.mainland import Mainland, MainlandConfig, mutate, perturb
@@ -411,3 +413,119 @@ def test_a_class_can_vanish_from_the_population_without_breaking_compaction():
         m.tell(torch.tensor([1.0, 0.0, 0.0, 0.0]))
     assert len(m.pools[2]) == 0  # class 2 never appears
     m.population.validate([len(p) for p in m.pools])
+
+
+# ---------------------------------------------------------------------- ranking and class-block crossover (issue 11)
+def test_tell_keeps_the_ranking_of_rank_teams_as_last_order():
+    m = make(pop=6, elites=3)
+    uids = m.team_uids(m.population)
+    m.ask()
+    phi = torch.tensor([0.0, 0.5, 0.0, 0.0, 0.0, 0.0])
+    keys = torch.tensor([[1.0, 0.0], [0.0, 0.0], [2.0, 0.1], [2.0, 0.3], [0.0, 9.0], [1.0, 0.0]])
+    m.tell(phi, tie_break=keys)
+    order = mainland_mod.rank_teams(phi, keys)
+    assert order.tolist() == [1, 3, 2, 0, 5, 4]  # phi, then transitions, then dense; 0 before 5 (stable)
+    assert torch.equal(m.last_order, order)
+    assert torch.equal(m.team_uids(m.elites), uids[order[:3]])
+
+
+def test_crossover_option_is_validated():
+    with pytest.raises(ValueError, match="crossover"):
+        MainlandConfig(crossover="uniform")
+
+
+def class_blocks_reference(cx, ix, cy, iy, from_y):
+    """One child, one slot at a time: class-c slot number k of t_x takes t_y's (k mod m)-th class-c policy."""
+    out = ix.clone()
+    n, S = cx.shape
+    for j in range(n):
+        for s in range(S):
+            c = int(cx[j, s])
+            k = sum(1 for t in range(s) if int(cx[j, t]) == c)
+            y_slots = [t for t in range(S) if int(cy[j, t]) == c]
+            if bool(from_y[j, c]) and y_slots:
+                out[j, s] = iy[j, y_slots[k % len(y_slots)]]
+    return cx.clone(), out
+
+
+@settings(max_examples=60, deadline=None)
+@given(n=st.integers(1, 6), S=st.integers(1, 9), seed=st.integers(0, 2**31 - 1), class_sorted=st.booleans())
+def test_class_block_crossover_matches_a_per_child_reference(n, S, seed, class_sorted):
+    g = torch.Generator().manual_seed(seed)
+    cx, cy = torch.randint(0, 3, (n, S), generator=g), torch.randint(0, 3, (n, S), generator=g)
+    if class_sorted:  # DA-IM's teams are sorted by class
+        cx, cy = cx.sort(1).values, cy.sort(1).values
+    ix = torch.randint(0, 50, (n, S), generator=g)
+    iy = torch.randint(50, 100, (n, S), generator=g)
+    from_y = torch.rand(n, 3, generator=g) < 0.5
+    cls, ids = mainland_mod.class_block_crossover(cx, ix, cy, iy, from_y)
+    ref_cls, ref_ids = class_blocks_reference(cx, ix, cy, iy, from_y)
+    assert torch.equal(cls, ref_cls) and torch.equal(cls, cx)
+    assert torch.equal(ids, ref_ids)
+
+
+def explains(cls_x, uid_x, cls_y, uid_y, child_cls, child_uid) -> bool:
+    """Is the child t_x's composition with each class's policies all from t_x or all from t_y (cycled)?"""
+    if not torch.equal(child_cls, cls_x):
+        return False
+    for c in range(3):
+        mine, xs, ys = child_uid[child_cls == c].tolist(), uid_x[cls_x == c].tolist(), uid_y[cls_y == c].tolist()
+        cycled = [ys[k % len(ys)] for k in range(len(xs))] if ys else xs
+        if mine not in (xs, cycled):
+            return False
+    return True
+
+
+@settings(max_examples=40, deadline=None)
+@given(pop=st.integers(3, 10), S=st.integers(1, 7), seed=st.integers(0, 2**31 - 1), class_sorted=st.booleans())
+def test_class_block_children_keep_their_elite_parents_composition(pop, S, seed, class_sorted):
+    """Random compositions (one own policy per slot, so a uid names its team and slot): every child of tell has
+    the slot classes (so the class multiset) of an elite t_x, and each class's policies are t_x's or, cycled, those
+    of the same-class slots of one non-elite t_y."""
+    g = torch.Generator().manual_seed(seed)
+    e = 1 + seed % (pop - 1)
+    classes = torch.randint(0, 3, (pop, S), generator=g)
+    if class_sorted:
+        classes = classes.sort(1).values
+    pools, ids = [], torch.zeros_like(classes)
+    for c in range(3):
+        mask = classes == c
+        pool = PolicyPool(TINY, max(1, int(mask.sum())), generator=g)
+        if bool(mask.any()):
+            ids[mask] = pool.init_random(int(mask.sum()))
+        pools.append(pool)
+    config = MainlandConfig(population_size=pop, num_elites=e, crossover="class_blocks", mutation_prob=0.0)
+    m = Mainland(config, pools, TeamBatch(classes, ids), generator=g)
+    uids = m.team_uids(m.population)
+    m.ask()
+    m.tell(torch.randint(0, 3, (pop,), generator=g).float())  # ties included
+    elites, rest = m.last_order[:e].tolist(), m.last_order[e:].tolist()
+    child_classes, child_uids = m.population.classes[e:], m.team_uids(m.population)[e:]
+    elite_counts = {tuple(classes[x].bincount(minlength=3).tolist()) for x in elites}
+    for cc, cu in zip(child_classes, child_uids, strict=True):
+        assert tuple(cc.bincount(minlength=3).tolist()) in elite_counts
+        assert any(
+            explains(classes[x], uids[x], classes[y], uids[y], cc, cu) for x in elites for y in rest
+        ), (cc.tolist(), cu.tolist())
+    m.population.validate([len(p) for p in m.pools])
+
+
+def test_single_point_can_drop_a_class_that_class_blocks_keeps():
+    """The cause of issue 11's lost drillers: elite [0, 0, 1, 2] x non-elite [1, 1, 2, 2] cut at 2 is [0, 0, 2, 2]."""
+    classes = torch.tensor([[0, 0, 1, 2], [1, 1, 2, 2]])
+
+    def children(crossover: str, seed: int) -> torch.Tensor:
+        pools = [PolicyPool(TINY, 2) for _ in range(3)]
+        for p in pools:
+            p.init_random(2)
+        config = MainlandConfig(population_size=2, num_elites=1, crossover=crossover, mutation_prob=0.0)
+        m = Mainland(config, pools, TeamBatch(classes, torch.zeros(2, 4, dtype=torch.long)),
+                     generator=torch.Generator().manual_seed(seed))
+        m.ask()
+        m.tell(torch.tensor([1.0, 0.0]))
+        return m.population.classes[1]
+
+    single = [children("single_point", s) for s in range(30)]
+    assert any(not bool((c == 1).any()) for c in single)  # a child without class 1
+    assert all(torch.equal(children("class_blocks", s), classes[0]) for s in range(30))
+

@@ -27,8 +27,9 @@ from daim_torchrl.algorithms.ccea import EnvConfig, tie_break_keys
 from daim_torchrl.alignment import AlignmentConfig, TeamComposition
 from daim_torchrl.buffers import ClassReplayBuffers, EpisodeStore, ReplayConfig
 from daim_torchrl.config import ConfigError, apply_overrides, check_device
+from daim_torchrl.diagnostics import daim_diagnostics
 from daim_torchrl.island import EliteContext, Island, IslandConfig
-from daim_torchrl.mainland import Mainland, MainlandConfig
+from daim_torchrl.mainland import Mainland, MainlandConfig, rank_teams
 from daim_torchrl.metrics import eav_per_class, states_from_trajectories
 from daim_torchrl.policies import ActorConfig, PolicyPool
 from daim_torchrl.rollout import evaluate_teams
@@ -50,6 +51,17 @@ class DAIMConfig:
     """Actor width (paper: not given)."""
     tie_break: Literal["none", "transitions", "transitions_dense"] = "none"
     """Mainland ranking of equal-phi teams, as in ``CCEAConfig.tie_break`` ("none": the paper's)."""
+    elite_ranking: Literal["mainland", "phi"] = "mainland"
+    """Which teams of the last generation count as elite for the archives (line 12), mu (line 13) and the EAV.
+    "mainland": the teams ``Mainland.tell`` kept as elites (its ranking by phi then ``tie_break``,
+    ``Mainland.last_order``). "phi": a re-ranking by phi alone (stable), the code before issue 11, which with a
+    ``tie_break`` other than "none" archives and scores teams the mainland did not keep. Identical when
+    ``tie_break="none"``."""
+    class_fitness: Literal["cumulative", "last_elites"] = "cumulative"
+    """The f_i fed to the composition update (line 13). "cumulative": the paper's (section 4.4.1, "the total number
+    of ores marked, excavated or refined by the respective classes"): the sum of ``("team", "class_fitness")`` over
+    all teams of all N mainland generations of the iteration. "last_elites": the mean over the last generation's
+    elite teams, the code before issue 11; with alpha = 1e-5 it leaves mu at its start (docs/alignment.md)."""
     shared_init: bool = True
     """Initial teams start with one random policy per class and team (``Mainland.random``)."""
     eav_states: int = 256
@@ -69,6 +81,10 @@ class DAIMConfig:
                 raise ConfigError(name, f"must be an integer >= {1 if name == 'generations' else 0}, got {value!r}")
         if self.tie_break not in ("none", "transitions", "transitions_dense"):
             raise ConfigError("tie_break", f"must be 'none', 'transitions' or 'transitions_dense', got {self.tie_break!r}")
+        if self.elite_ranking not in ("mainland", "phi"):
+            raise ConfigError("elite_ranking", f"must be 'mainland' or 'phi', got {self.elite_ranking!r}")
+        if self.class_fitness not in ("cumulative", "last_elites"):
+            raise ConfigError("class_fitness", f"must be 'cumulative' or 'last_elites', got {self.class_fitness!r}")
         if self.mainland.num_elites < 1:
             raise ConfigError(
                 "mainland.num_elites",
@@ -171,6 +187,10 @@ class DAIM(Algorithm):
         #: Generations of the current iteration already run, and the last one's result and pools (a cut iteration).
         self._generations_done = 0
         self._last: tuple[TensorDict, list[PolicyPool]] | None = None
+        #: Rows of ``_last``'s result that ``Mainland.tell`` kept as elites (its ranking), and the (3,) float64 sum
+        #: of ("team", "class_fitness") over every team of the iteration's generations so far (line 13's f_i).
+        self._last_elite_rows: torch.Tensor | None = None
+        self._class_fitness_sum = torch.zeros(3, dtype=torch.float64, device=device)
         #: Include R_i and the episode store in ``state_dict`` (needed for an exact resume; the largest part).
         self.checkpoint_buffers = True
 
@@ -185,6 +205,8 @@ class DAIM(Algorithm):
             raise StopRequested
         last, last_pools = self._last
         self._generations_done, self._last = 0, None
+        kept_rows, class_fitness_sum = self._last_elite_rows, self._class_fitness_sum
+        self._last_elite_rows, self._class_fitness_sum = None, torch.zeros_like(class_fitness_sum)
         elites = self.mainland.elites
         context = EliteContext(elites, self.mainland.pools)
         metrics: dict[str, float] = {}
@@ -204,15 +226,25 @@ class DAIM(Algorithm):
                     timings[f"time/island/{name}/{k[len('time_'):]}"] = v
                 else:
                     metrics[f"island/{name}/{k}"] = v
-        # The last generation's elite teams, ranked as Mainland.tell ranked them (stable sort on phi).
-        elite_rows = torch.argsort(last[keys.PHI], descending=True, stable=True)[: cfg.mainland.num_elites]
+        # The last generation's elite teams: those Mainland.tell kept ("mainland"), or a re-ranking by phi alone
+        # ("phi", before issue 11: other teams than the mainland's elites once tie_break is not "none").
+        if cfg.elite_ranking == "mainland":
+            elite_rows = kept_rows
+        else:
+            elite_rows = torch.argsort(last[keys.PHI], descending=True, stable=True)[: cfg.mainland.num_elites]
         self._archive_mainland(last, last_pools, elite_rows)  # line 12
-        update = self.composition.update(last[keys.CLASS_FITNESS][elite_rows])  # line 13
+        if cfg.class_fitness == "cumulative":  # section 4.4.1: every team of the iteration's N generations
+            class_f = class_fitness_sum
+        else:
+            class_f = last[keys.CLASS_FITNESS][elite_rows]
+        update = self.composition.update(class_f)  # line 13
+        metrics.update({f"alignment/f/{names[c]}": float(update["f"][c]) for c in range(3)})
         metrics.update({f"alignment/mu/{names[c]}": float(update["mu"][c]) for c in range(3)})
         metrics["alignment/entropy"] = update["entropy"]
         self._replace_non_elites()  # lines 14-15
         if cfg.eav_states:
             metrics.update(self._eav(last, elite_rows))
+        metrics.update(daim_diagnostics(self, last, last_pools, elite_rows))  # diag/...: read-only (issue 11)
         metrics.update(timings)
         metrics["mainland/best_phi"] = float(last[keys.PHI].max())
         metrics["mainland/best_phi_so_far"] = self.best_phi
@@ -245,11 +277,14 @@ class DAIM(Algorithm):
             pools = self.mainland.pools  # the pools the result's policy ids index
             info = self.mainland.tell(result[keys.PHI], tie_break=tie_break_keys(result, self.config.tie_break))
             self._last = (result, pools)
+            self._last_elite_rows = self.mainland.last_order[: self.config.mainland.num_elites]
+            self._class_fitness_sum += result[keys.CLASS_FITNESS].to(torch.float64).sum(0)
             self._generations_done += 1
             self.frames += int(result[keys.FRAMES].sum())
             self.best_phi = max(self.best_phi, info["best_phi"])
             gen_metrics = {
                 "mainland/best_phi": info["best_phi"],
+                "mainland/best_phi_so_far": self.best_phi,
                 "mainland/mean_phi": info["mean_phi"],
                 "mainland/generation": float(self.mainland.generation),
                 "frames": float(self.frames),
@@ -327,7 +362,13 @@ class DAIM(Algorithm):
         if self._last is None:
             return None
         result, pools = self._last
-        return {"generations_done": self._generations_done, "last": result, "pools": [p.state_dict() for p in pools]}
+        return {
+            "generations_done": self._generations_done,
+            "last": result,
+            "pools": [p.state_dict() for p in pools],
+            "elite_rows": self._last_elite_rows.clone(),
+            "class_fitness_sum": self._class_fitness_sum.clone(),
+        }
 
     def load_state_dict(self, state: dict) -> None:
         self.mainland.load_state_dict(state["mainland"])
@@ -343,6 +384,7 @@ class DAIM(Algorithm):
         self.best_phi = state["best_phi"]
         cut = state.get("cut_iteration")
         self._generations_done, self._last = 0, None
+        self._last_elite_rows, self._class_fitness_sum = None, torch.zeros_like(self._class_fitness_sum)
         if cut is not None:
             pools = []
             for current, saved in zip(self.mainland.pools, cut["pools"], strict=True):
@@ -350,4 +392,12 @@ class DAIM(Algorithm):
                 pool.load_state_dict(saved)
                 pools.append(pool)
             self._generations_done = cut["generations_done"]
-            self._last = (cut["last"].to(self.env.device), pools)
+            last = cut["last"].to(self.env.device)
+            self._last = (last, pools)
+            if "elite_rows" in cut:
+                self._last_elite_rows = cut["elite_rows"].to(self.env.device)
+                self._class_fitness_sum = cut["class_fitness_sum"].to(self.env.device)
+            else:  # a checkpoint from before issue 11: the same ranking again; f_i of the last generation only
+                order = rank_teams(last[keys.PHI], tie_break_keys(last, self.config.tie_break))
+                self._last_elite_rows = order[: self.config.mainland.num_elites]
+                self._class_fitness_sum = last[keys.CLASS_FITNESS].to(torch.float64).sum(0)

@@ -20,10 +20,12 @@ loaded with :meth:`DDPGLearner.load_actor_flat` are trained from at once (the ta
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import itertools
 import math
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -249,7 +251,14 @@ class DDPGLearner:
         self.num_updates = 0
 
     # ------------------------------------------------------------------ training
-    def update(self, buffer: ReplayBuffer, num_steps: int) -> dict[str, float]:
+    def update(
+        self,
+        buffer: ReplayBuffer,
+        num_steps: int,
+        *,
+        frozen_outputs: Sequence[int] = (),
+        reward_fn: Callable[[TensorDictBase], torch.Tensor] | None = None,
+    ) -> dict[str, float]:
         """Take ``num_steps`` DDPG minibatch steps on samples of ``buffer`` (Algorithm 4 line 6).
 
         Each step samples one minibatch of the buffer's ``batch_size`` rows, computes the critic's TD(0) loss
@@ -260,6 +269,16 @@ class DDPGLearner:
             buffer: the class's replay buffer R_i (a TorchRL ``TensorDictReplayBuffer`` with a ``batch_size``,
                 e.g. ``ClassReplayBuffers[cls]``), rows as in the module docstring.
             num_steps: minibatches N (paper: 1000 per island step).
+            frozen_outputs: action components the actor does not learn (``(2,)``: the fire output, issue 11).
+                They stay the same function of the state, bit for bit: the hidden layers and these outputs'
+                rows of the last layer are held at their values from the start of the call (restored after
+                every optimizer step, as Adam's weight decay would move them), and the actor loss's gradient
+                through them is blocked; only the other outputs' rows of the last layer learn. (Holding only the
+                last-layer rows is not enough: measured on CIM replay, the mainland's policies have fire
+                pre-activations of about 0.02, and 100 to 1000 minibatches of hidden-layer learning flipped the
+                fire decision on 19% to 64% of the states for 3 of 4 policies.) The actor's forward is unchanged.
+            reward_fn: ``batch -> (N, 1)`` rewards replacing ``("next", "agents", "reward")`` in every sampled
+                minibatch (reward shaping; the buffer itself is not changed). ``None``: the stored reward.
 
         Returns:
             ``{"loss_actor": mean over steps, "loss_value": mean over steps, "num_steps": num_steps}``.
@@ -277,18 +296,27 @@ class DDPGLearner:
                 "DDPG update on an empty replay buffer: the mainland has not stored any transition of this "
                 "class yet (extend the buffer before calling update)"
             )
+        frozen = sorted({int(i) for i in frozen_outputs})
+        if any(i < 0 or i >= self.actor_cfg.action_dim for i in frozen):
+            raise ValueError(f"frozen_outputs must be action indices in [0, {self.actor_cfg.action_dim}), got {frozen}")
         sums = torch.zeros(2, device=self.device)
-        for step in range(num_steps):
-            batch = buffer.sample()
-            if step == 0:
-                _check_batch(batch)
-            losses = self._step(batch.to(self.device), step, num_steps)
-            sums += losses
+        with _frozen_outputs(self.actor, frozen) as hold:
+            for step in range(num_steps):
+                batch = buffer.sample()
+                if step == 0:
+                    _check_batch(batch)
+                batch = batch.to(self.device)
+                if reward_fn is not None:
+                    batch.set(keys.NEXT_AGENT_REWARD, _checked_reward(reward_fn(batch), batch))
+                sums += self._step(batch, step, num_steps, hold)
         means = (sums / num_steps).tolist()
         return {"loss_actor": means[0], "loss_value": means[1], "num_steps": num_steps}
 
-    def _step(self, batch: TensorDictBase, step: int, num_steps: int) -> torch.Tensor:
-        """One minibatch step; returns the detached ``(loss_actor, loss_value)``."""
+    def _step(
+        self, batch: TensorDictBase, step: int, num_steps: int, hold: Callable[[], None] | None = None
+    ) -> torch.Tensor:
+        """One minibatch step; returns the detached ``(loss_actor, loss_value)``. ``hold`` runs after the
+        optimizer steps and before the target update (it restores frozen outputs' rows)."""
         loss_value, _ = self.loss.loss_value(batch)
         loss_actor, _ = self.loss.loss_actor(batch)
         both = torch.stack([loss_actor.detach(), loss_value.detach()])
@@ -308,6 +336,8 @@ class DDPGLearner:
             torch.nn.utils.clip_grad_norm_(self._actor_params, self.cfg.grad_clip_norm)
         self.critic_optimizer.step()
         self.actor_optimizer.step()
+        if hold is not None:
+            hold()
         self.target_updater.step()
         self.num_updates += 1
         return both
@@ -372,6 +402,51 @@ class DDPGLearner:
         self.actor_optimizer.load_state_dict(copy.deepcopy(state["actor_optimizer"]))
         self.critic_optimizer.load_state_dict(copy.deepcopy(state["critic_optimizer"]))
         self.num_updates = int(state["num_updates"])
+
+
+@contextlib.contextmanager
+def _frozen_outputs(actor: TensorDictModule, frozen: list[int]) -> Iterator[Callable[[], None]]:
+    """:meth:`DDPGLearner.update`'s ``frozen_outputs``: while open, a gradient mask on the actor's output (a
+    forward hook on its network; the values are untouched); yields ``hold()``, which writes the hidden layers
+    and the frozen outputs' last-layer rows back after an optimizer step. With no frozen output it does
+    nothing."""
+    if not frozen:
+        yield lambda: None
+        return
+    net = actor.module
+    last = [m for m in net.modules() if isinstance(m, torch.nn.Linear)][-1]
+    rows = torch.tensor(frozen, device=last.weight.device)
+    weight, bias = last.weight.detach()[rows].clone(), last.bias.detach()[rows].clone()
+    own = {id(last.weight), id(last.bias)}
+    hidden = [(p, p.detach().clone()) for p in net.parameters() if id(p) not in own]
+    keep = torch.ones(last.out_features, device=last.weight.device)
+    keep[rows] = 0.0
+
+    def mask(module, inputs, output):
+        if output.requires_grad:
+            output.register_hook(lambda grad: grad * keep)
+        return output
+
+    def hold() -> None:
+        with torch.no_grad():
+            last.weight[rows] = weight
+            last.bias[rows] = bias
+            for p, saved in hidden:
+                p.copy_(saved)
+
+    handle = net.register_forward_hook(mask)
+    try:
+        yield hold
+    finally:
+        handle.remove()
+
+
+def _checked_reward(reward: torch.Tensor, batch: TensorDictBase) -> torch.Tensor:
+    expected = batch.get(keys.NEXT_AGENT_REWARD).shape
+    if not isinstance(reward, torch.Tensor) or reward.shape != expected:
+        got = tuple(reward.shape) if isinstance(reward, torch.Tensor) else type(reward).__name__
+        raise ValueError(f"DDPG reward_fn must return a tensor of the reward's shape {tuple(expected)}, got {got}")
+    return reward
 
 
 def _check_batch(batch: TensorDictBase) -> None:

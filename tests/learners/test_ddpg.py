@@ -363,3 +363,69 @@ def test_load_state_dict_rejects_another_config():
     state = make_learner().state_dict()
     with pytest.raises(ValueError, match="cfg"):
         make_learner(gamma=0.9).load_state_dict(state)
+
+
+# ---------------------------------------------------------------------------------------------- issue 11 options
+def last_layer(learner: DDPGLearner) -> torch.nn.Linear:
+    return [m for m in learner.actor.module.modules() if isinstance(m, torch.nn.Linear)][-1]
+
+
+def test_frozen_fire_output_stays_the_same_function_and_the_others_train():
+    """``frozen_outputs=(2,)`` holds the hidden layers and the fire row bit for bit (weight decay included), so
+    the fire output is unchanged on every state; the (dx, dy) rows learn; the forward is the plain actor's."""
+    learner = make_learner()
+    last = last_layer(learner)
+    before_w, before_b = last.weight.detach().clone(), last.bias.detach().clone()
+    hidden = learner.actor_flat()[: -last.weight.numel() - last.bias.numel()]
+    obs = torch.rand(64, OBS_DIM, generator=torch.Generator().manual_seed(3))
+    with torch.no_grad():
+        fire_before = learner.actor.module(obs)[:, 2]
+    buffer = make_buffer(random_rows(512))
+    learner.update(buffer, 20, frozen_outputs=(2,))
+    assert torch.equal(last.weight[2], before_w[2]) and torch.equal(last.bias[2], before_b[2])
+    assert torch.equal(learner.actor_flat()[: hidden.numel()], hidden)
+    with torch.no_grad():
+        assert torch.equal(learner.actor.module(obs)[:, 2], fire_before)
+    assert not torch.equal(last.weight[:2], before_w[:2]) and not torch.equal(last.bias[:2], before_b[:2])
+    obs = obs[:8]
+    plain = PolicyPool(ActorConfig(obs_dim=OBS_DIM), 1)
+    plain.add(learner.actor_flat().unsqueeze(0))
+    td = learner.actor(TensorDict({keys.OBSERVATION: obs}, batch_size=[8]))
+    assert torch.allclose(td[keys.ACTION], plain(obs.unsqueeze(1), torch.zeros(1, dtype=torch.long))[:, 0], atol=1e-6)
+    assert not learner.actor.module._forward_hooks  # the gradient mask is removed after the update
+
+
+def test_frozen_outputs_block_the_actor_gradient():
+    """With every output frozen and no weight decay, the actor loss reaches no actor parameter: the actor is
+    unchanged bit for bit while the critic learns. With only fire frozen it moves (the (dx, dy) gradient)."""
+    learner = make_learner(weight_decay=0.0)
+    actor0, critic0 = learner.actor_flat(), critic_flats(learner)[0]
+    buffer = make_buffer(random_rows(512))
+    learner.update(buffer, 10, frozen_outputs=(0, 1, 2))
+    assert torch.equal(learner.actor_flat(), actor0)
+    assert not torch.equal(critic_flats(learner)[0], critic0)
+    learner.update(buffer, 10, frozen_outputs=(2,))
+    assert not torch.equal(learner.actor_flat(), actor0)
+
+
+def test_frozen_outputs_reject_bad_indices():
+    with pytest.raises(ValueError, match="frozen_outputs"):
+        make_learner().update(make_buffer(random_rows(64)), 1, frozen_outputs=(3,))
+
+
+def test_reward_fn_equals_training_on_the_shaped_rewards():
+    """``reward_fn`` is exactly training on a buffer holding its rewards (same seeds, same minibatches)."""
+    rows = random_rows(256)
+
+    def shaped(batch):
+        return batch.get(keys.NEXT_AGENT_REWARD) + 0.5 * batch.get(keys.ACTION)[..., 2:]
+
+    stored = rows.clone()
+    stored.set(keys.NEXT_AGENT_REWARD, shaped(rows))
+    a, b = make_learner(), make_learner()
+    a.update(make_buffer(rows), 15, reward_fn=shaped)
+    b.update(make_buffer(stored), 15)
+    assert torch.equal(a.actor_flat(), b.actor_flat())
+    assert torch.equal(critic_flats(a)[0], critic_flats(b)[0])
+    with pytest.raises(ValueError, match="reward_fn must return"):
+        make_learner().update(make_buffer(rows), 1, reward_fn=lambda batch: torch.zeros(3))
