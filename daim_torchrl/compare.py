@@ -730,28 +730,11 @@ def _cell(value: Any) -> str:
     return repr(float(value)) if isinstance(value, float) else str(value)
 
 
-# 95% two-sided t quantiles t_{0.975, df}, df = 1..30, for machines without scipy.
-_T975 = (12.706205, 4.302653, 3.182446, 2.776445, 2.570582, 2.446912, 2.364624, 2.306004, 2.262157, 2.228139,
-         2.200985, 2.178813, 2.160369, 2.144787, 2.131450, 2.119905, 2.109816, 2.100922, 2.093024, 2.085963,
-         2.079614, 2.073873, 2.068658, 2.063899, 2.059539, 2.055529, 2.051831, 2.048407, 2.045230, 2.042272)
-
-
 def t_quantile_975(df: int) -> float:
-    """t_{0.975, df}: scipy's where installed, else a table (df <= 30) and the Cornish-Fisher expansion."""
-    try:
-        from scipy.stats import t
-    except ImportError:
-        return _t975_fallback(df)
+    """t_{0.975, df}, the two-sided 95% quantile of Student's t (scipy)."""
+    from scipy.stats import t
+
     return float(t.ppf(0.975, df))
-
-
-def _t975_fallback(df: int) -> float:
-    if df <= len(_T975):
-        return _T975[df - 1]
-    z, v = 1.959963984540054, float(df)
-    return (z + (z**3 + z) / (4 * v) + (5 * z**5 + 16 * z**3 + 3 * z) / (96 * v**2)
-            + (3 * z**7 + 19 * z**5 + 17 * z**3 - 15 * z) / (384 * v**3)
-            + (79 * z**9 + 776 * z**7 + 1482 * z**5 - 1920 * z**3 - 945 * z) / (92160 * v**4))
 
 
 def t_interval(values: Sequence[float]) -> tuple[float, float]:

@@ -199,7 +199,9 @@ def test_interrupted_and_resumed_logs_equal_the_uninterrupted_run(tmp_path, sig,
 
 
 @pytest.mark.slow
-def test_tensorboard_and_wandb_logs_continue_after_sigkill(tmp_path):
+def test_tensorboard_and_wandb_logs_continue_after_sigkill(tmp_path, monkeypatch):
+    monkeypatch.setenv("WANDB_MODE", "offline")  # CI disables W&B; this test reads its offline files
+    monkeypatch.setenv("WANDB_SILENT", "true")
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     from daim_torchrl.logging import read_wandb_offline
