@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from torchrl.record.loggers import CSVLogger, Logger, TensorboardLogger, WandbLogger, get_logger
+from torchrl.record.loggers import CSVLogger, Logger, TensorboardLogger, WandbLogger
 
 LoggerKind = Literal["csv", "wandb", "tensorboard", "none"]
 LOGGERS: tuple[str, ...] = ("csv", "wandb", "tensorboard", "none")
@@ -576,47 +576,6 @@ def read_wandb_offline(run_dir: Path) -> tuple[dict, list[dict]]:
 
 
 # --- the TorchRL logger alone (kept for callers that predate RunLogger) -----------------------------------
-
-
-def make_logger(
-    kind: LoggerKind,
-    run_dir: str | Path,
-    exp_name: str,
-    *,
-    config: Mapping | None = None,
-    state_dict: Mapping | None = None,
-) -> Logger | None:
-    """A bare TorchRL logger writing under ``run_dir``; new code uses :class:`RunLogger`.
-
-    Args:
-        kind: "csv", "wandb" (works with ``WANDB_MODE=offline``), "tensorboard", "none".
-        run_dir: the run's directory.
-        exp_name: experiment name (W&B run name).
-        config: hyperparameters to log once.
-        state_dict: a logger ``state_dict()`` from a checkpoint, to continue the same files / W&B run.
-    """
-    if kind not in LOGGERS:
-        raise ValueError(f"logger must be one of {LOGGERS}, got {kind!r}")
-    if kind == "none":
-        return None
-    kwargs = {}
-    if kind == "wandb":
-        kwargs = {"project": WANDB_PROJECT, "save_dir": str(run_dir), "log_env_packages": False}
-    logger = get_logger(kind, logger_name=str(run_dir), experiment_name=exp_name, state_dict=state_dict, **kwargs)
-    if config is not None and state_dict is None:
-        logger.log_hparams(dict(_flatten(config)))
-    return logger
-
-
-def log_metrics(logger: Logger | None, metrics: Mapping[str, float], step: int) -> None:
-    """Log every scalar of ``metrics`` at ``step`` with a bare TorchRL logger; new code uses :class:`RunLogger`."""
-    if logger is None:
-        return
-    for name, value in metrics.items():
-        logger.log_scalar(name, float(value), step=int(step))
-
-
-# --- plots -------------------------------------------------------------------------------------------------
 
 
 def _pyplot():

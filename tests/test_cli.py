@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 from daim_torchrl.__main__ import main
-from daim_torchrl.logging import make_logger
+from daim_torchrl.logging import RunLogger
 from daim_torchrl.recipe import RECIPES
 
 
@@ -20,4 +22,22 @@ def test_lists_every_recipe_and_preset(capsys):
 
 def test_unknown_logger_is_named(tmp_path):
     with pytest.raises(ValueError, match="logger must be one of"):
-        make_logger("mlflowish", tmp_path, "x")
+        RunLogger("mlflowish", tmp_path, exp_name="x", config={}, seed=0)
+
+
+def test_daim_runs_a_recipe_with_overrides(tmp_path):
+    """`daim <recipe> [overrides]` (here `python -m daim_torchrl`) runs the recipe as its script does."""
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "daim_torchrl", "ccea_cim", f"out_dir={tmp_path}", "mainland.population_size=6",
+           "mainland.num_elites=2", "max_iterations=2", "progress=false", "threads=1", "plots=false"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env={**os.environ, "MPLBACKEND": "Agg"})
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rows = (tmp_path / "ccea_cim" / "seed0" / "metrics.csv").read_text().splitlines()
+    assert len(rows) == 1 + 2  # header and the two generations asked for
+    bad = subprocess.run([*cmd[:4], "env.bogus=1"], capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2
+    assert bad.stderr.strip().splitlines() == [
+        "error: env.bogus: unknown key; allowed under env: coupling, name, randomize_layout"
+    ]
