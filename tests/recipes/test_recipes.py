@@ -243,3 +243,15 @@ def test_compile_is_a_recipe_key():
         assert algo.compile is True
         _, algo, _ = parse(algorithm, {})
         assert algo.compile is False
+
+
+def test_env_demo_smoke(tmp_path):
+    """recipes/env_demo.py: scripted teams refine everything, random ones nothing, and the frames are written."""
+    proc = subprocess.run([sys.executable, str(ROOT / "recipes" / "env_demo.py"), "--num-envs", "16", "--out", str(tmp_path)],
+                          capture_output=True, text=True, timeout=300, env={**os.environ, "MPLBACKEND": "Agg"})
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    table = [line.split() for line in proc.stdout.splitlines()]
+    rows = {(t[0], t[1]): float(t[2]) for t in table if t and t[0].endswith("_mining")}
+    assert rows[("common_interest_mining", "heuristic")] > 0.9 and rows[("common_interest_mining", "random")] < 0.1
+    assert sorted(p.name for p in tmp_path.glob("*_heuristic.png")) == ["common_interest_mining_heuristic.png",
+                                                                         "cooperative_mining_heuristic.png"]
