@@ -10,16 +10,16 @@ metric's running maximum at a few frame counts.
 from __future__ import annotations
 
 import argparse
-import csv
 from pathlib import Path
+
+from daim_torchrl.logging import METRICS_CSV, read_metrics
 
 
 def read(run: Path, metric: str) -> list[tuple[float, float]]:
-    path = run / "metrics.csv"
+    path = run / METRICS_CSV
     if not path.is_file():
         raise FileNotFoundError(f"no {path} (is {run} a run directory, <out_dir>/<name>/seed<seed>?)")
-    with path.open(newline="") as fh:
-        return [(float(r["frames"]), float(r[metric])) for r in csv.DictReader(fh) if r.get(metric)]
+    return [(r["frames"], r[metric]) for r in read_metrics(path) if metric in r]
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -10,12 +10,13 @@ its time as a range over such runs (this machine's speed swings 2-3x): docs/perf
 from __future__ import annotations
 
 import argparse
-import csv
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from daim_torchrl.logging import METRICS_CSV, read_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
 README_FRAMES = 3_000_000
@@ -32,10 +33,9 @@ def main(argv: list[str] | None = None) -> None:
         start = time.perf_counter()
         subprocess.run(cmd, check=True, cwd=out)
         wall = time.perf_counter() - start
-        with (Path(out) / args.recipe / "seed0" / "metrics.csv").open(newline="") as fh:
-            rows = list(csv.DictReader(fh))
+        rows = read_metrics(Path(out) / args.recipe / "seed0" / METRICS_CSV)
     frames = int(rows[-1]["frames"])
-    best = max(float(r["mainland/best_phi_so_far"]) for r in rows if r.get("mainland/best_phi_so_far"))
+    best = max(r["mainland/best_phi_so_far"] for r in rows if "mainland/best_phi_so_far" in r)
     rate = frames / wall
     print(f"| recipe | frames | wall | frames/s | best phi | projected to {README_FRAMES:,} frames |")
     print("|---|---|---|---|---|---|")

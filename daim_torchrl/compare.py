@@ -50,9 +50,9 @@ from tqdm.auto import tqdm
 
 from daim_torchrl.algorithms import PRESETS
 from daim_torchrl.algorithms.base import CHECKPOINT_NAME
-from daim_torchrl.config import ConfigError, field_docs, from_dict, to_dict
-from daim_torchrl.logging import METRICS_CSV
-from daim_torchrl.recipe import parse, read_metrics
+from daim_torchrl.config import ConfigError, field_docs, from_dict, leaves, merge, to_dict
+from daim_torchrl.logging import METRICS_CSV, read_metrics
+from daim_torchrl.recipe import parse
 from daim_torchrl.rundir import CONFIG_NAME, RunError, check_same_run
 
 #: The columns of ``summary.csv``, in this order (later code reads them by name).
@@ -308,28 +308,6 @@ def _check_reserved(key: str, where: str) -> None:
         raise ConfigError(where, f"{key}: set by compare.py ({RESERVED[key]}), not by a method, variant or common=")
 
 
-def _deep_merge(*trees: Mapping[str, Any]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for tree in trees:
-        for key, value in tree.items():
-            if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
-                out[key] = _deep_merge(out[key], value)
-            else:
-                out[key] = copy.deepcopy(value)
-    return out
-
-
-def _leaves(tree: Mapping[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
-    out = []
-    for key, value in tree.items():
-        if isinstance(value, Mapping) and value:
-            out += _leaves(value, f"{prefix}{key}.")
-        else:
-            out.append((f"{prefix}{key}", value))
-    return out
-
-
-# ---------------------------------------------------------------------------------------------------- the plan
 @dataclass(frozen=True)
 class Problem:
     """A mining problem at a coupling: ``cim_c3``."""
@@ -427,7 +405,7 @@ def make_plan(settings: CompareConfig) -> Plan:
     runs = []
     for name, method in methods.items():
         where = f"variant {name}" if name in variants else f"method {name}"
-        for key, _ in _leaves(method.overrides):
+        for key, _ in leaves(method.overrides):
             _check_reserved(key, where)
         _validate(method.algorithm, method.overrides, where)
         _validate(method.algorithm, common, "common")
@@ -459,8 +437,8 @@ def parse_variant(text: str, methods: Mapping[str, Method]) -> tuple[str, Method
         raise ConfigError(f"variant {name}", f"unknown method {base!r}; methods: {', '.join(methods)}")
     extra = parse_assignments(parts[2] if len(parts) == 3 else "", f"variant {name}")
     parent = methods[base]
-    changes = ", ".join(f"{k}={_show(v)}" for k, v in _leaves(extra)) or "no changes"
-    return name, Method(parent.algorithm, _deep_merge(parent.overrides, extra), f"{base} with {changes}")
+    changes = ", ".join(f"{k}={_show(v)}" for k, v in leaves(extra)) or "no changes"
+    return name, Method(parent.algorithm, merge(parent.overrides, extra), f"{base} with {changes}")
 
 
 def run_config(settings: CompareConfig, name: str, method: Method, problem: Problem, seed: int,
@@ -474,7 +452,7 @@ def run_config(settings: CompareConfig, name: str, method: Method, problem: Prob
     fixed = {"env": {"name": problem.env_name, "coupling": problem.coupling}, "seed": seed,
              "max_frames": settings.frames, "out_dir": str(Path(settings.out_dir) / settings.name / "runs" / name),
              "name": problem.label, "resume": "auto"}
-    return _deep_merge(method.overrides, defaults, common, fixed)
+    return merge(method.overrides, defaults, common, fixed)
 
 
 def _validate(algorithm: str, data: Mapping[str, Any], where: str):
@@ -839,7 +817,7 @@ def write_table(path: Path, plan: Plan, curves: Mapping[tuple[str, int], Mapping
         "| method | algorithm | overrides |", "|---|---|---|",
     ]
     for name, method in plan.methods.items():
-        overrides = " ".join(f"{k}={_show(v)}" for k, v in _leaves(method.overrides)) or "(the defaults)"
+        overrides = " ".join(f"{k}={_show(v)}" for k, v in leaves(method.overrides)) or "(the defaults)"
         lines.append(f"| {name} | {method.algorithm} | `{overrides}` |")
     lines += [
         "",

@@ -10,6 +10,7 @@ line: ``env.coupling: must be an integer >= 1, got 0``. Presets are override dic
 from __future__ import annotations
 
 import ast
+import copy
 import dataclasses
 import inspect
 import itertools
@@ -103,7 +104,7 @@ def apply_overrides(cfg: T, overrides: Mapping[str, Any]) -> T:
     island's other ES settings); a dataclass value replaces that whole sub-config. Validated by
     :func:`from_dict`, so an unknown or bad key raises :class:`ConfigError`.
     """
-    return from_dict(type(cfg), _merge(to_dict(cfg), to_dict(overrides)))
+    return from_dict(type(cfg), merge(to_dict(cfg), to_dict(overrides)))
 
 
 def check_device(value: Any, field: str = "device") -> str:
@@ -194,13 +195,38 @@ def _own_field_docs(cls: type) -> dict[str, str]:
     return docs
 
 
-def _merge(base: dict, overrides: Mapping) -> dict:
-    out = dict(base)
-    for key, value in overrides.items():
-        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
-            out[key] = _merge(out[key], value)
+def merge(*trees: Mapping[str, Any]) -> dict[str, Any]:
+    """Nested dicts merged left to right: a later tree's leaves replace earlier ones, sub-dicts merge key by key.
+
+    The result shares no mutable value with the inputs (leaves are deep-copied).
+
+    Examples:
+        >>> merge({"island": {"es_steps": 5, "num_updates": 100}}, {"island": {"es_steps": 2}})
+        {'island': {'es_steps': 2, 'num_updates': 100}}
+    """
+    out: dict[str, Any] = {}
+    for tree in trees:
+        for key, value in tree.items():
+            if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+                out[key] = merge(out[key], value)
+            else:
+                out[key] = copy.deepcopy(value)
+    return out
+
+
+def leaves(tree: Mapping[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
+    """``(dotted name, value)`` of every leaf of a nested dict (an empty sub-dict is a leaf).
+
+    Examples:
+        >>> leaves({"mainland": {"num_elites": 5}, "generations": 10})
+        [('mainland.num_elites', 5), ('generations', 10)]
+    """
+    out = []
+    for key, value in tree.items():
+        if isinstance(value, Mapping) and value:
+            out += leaves(value, f"{prefix}{key}.")
         else:
-            out[key] = value
+            out.append((f"{prefix}{key}", value))
     return out
 
 

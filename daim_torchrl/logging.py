@@ -104,6 +104,8 @@ class RunLogger:
         self._tb_step = int(state.get("tb_step", 0)) if kind == "tensorboard" else 0
         self._wandb_step = int(state.get("wandb_step", 0)) if kind == "wandb" else 0
         self._wandb_id: str | None = state.get("wandb_id") if kind == "wandb" else None
+        #: The W&B step of each metrics.csv row (media rows take steps of their own); empty for other kinds.
+        self._row_steps: list[int] = list(state.get("wandb_row_steps", []))[: self._metrics.rows_written]
         self._closed = False
         self.logger: Logger | None = None
         """The TorchRL logger (None for "none"); its ``experiment`` is the SummaryWriter / wandb run."""
@@ -115,8 +117,6 @@ class RunLogger:
         elif kind == "tensorboard":
             self.logger = _TensorboardLogger(exp_name, str(run_dir), purge_step=self._tb_step if resuming else None)
         elif kind == "wandb":
-            #: The W&B step of each metrics.csv row (media rows take steps of their own).
-            self._row_steps: list[int] = list(state.get("wandb_row_steps", []))[: self._metrics.rows_written]
             kept = self._offline_steps_kept() if resuming else -1
             self.logger = self._make_wandb(config, dict(wandb or {}))
             if resuming:
@@ -301,7 +301,7 @@ class RunLogger:
             "tb_step": self._tb_step,
             "wandb_id": self._wandb_id,
             "wandb_step": self._wandb_step,
-            "wandb_row_steps": list(self._row_steps) if self.kind == "wandb" else [],
+            "wandb_row_steps": list(self._row_steps),
         }
 
     def close(self) -> None:
@@ -384,6 +384,20 @@ class _MetricsCSV:
         if self._file is not None:
             self._file.close()
             self._file = None
+
+
+def read_metrics(path: Path) -> list[dict[str, Any]]:
+    """The rows of a run's ``metrics.csv`` (as :class:`RunLogger` writes it): dicts of floats, empty cells left
+    out, ``kind`` kept as a string. A missing file gives no rows."""
+    if not path.is_file():
+        return []
+    with path.open(newline="") as fh:
+        rows = []
+        for raw in csv.DictReader(fh):
+            row: dict[str, Any] = {"kind": raw.pop("kind", "")}
+            row.update({k: float(v) for k, v in raw.items() if v not in ("", None)})
+            rows.append(row)
+        return rows
 
 
 def _fmt(value: float) -> str:

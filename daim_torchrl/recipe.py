@@ -7,7 +7,6 @@ writes goes to ``<run.out_dir>/<name>/``: ``config.yaml``, ``checkpoint.pt``, th
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import logging
 import sys
@@ -21,9 +20,17 @@ from tqdm.auto import tqdm
 
 from daim_torchrl.algorithms import ALGORITHMS, load_checkpoint, run, save_checkpoint
 from daim_torchrl.algorithms.base import CHECKPOINT_NAME
-from daim_torchrl.config import ConfigError, field_docs, from_dict, to_dict
+from daim_torchrl.config import ConfigError, field_docs, from_dict, leaves, to_dict
 from daim_torchrl.envs import MiningEnv
-from daim_torchrl.logging import LOGGERS, METRICS_CSV, RunLogger, plot_behavior_spaces, plot_series, save_gif
+from daim_torchrl.logging import (
+    LOGGERS,
+    METRICS_CSV,
+    RunLogger,
+    plot_behavior_spaces,
+    plot_series,
+    read_metrics,
+    save_gif,
+)
 from daim_torchrl.rollout import render_team
 from daim_torchrl.rundir import (
     check_same_run,
@@ -181,7 +188,7 @@ def help_text(algorithm: str) -> str:
     if hasattr(config_cls, "preset"):
         lines.append("== presets (preset=<name>): the fields each one changes ==")
         for preset, overrides in PRESETS.items():
-            changes = " ".join(f"{k}={_help_value(v)}" for k, v in _flatten(overrides))
+            changes = " ".join(f"{k}={_help_value(v)}" for k, v in leaves(overrides))
             lines.append(_wrap(f"{preset}:", changes or "(the defaults)"))
     return "\n".join(lines).rstrip()
 
@@ -221,16 +228,6 @@ def _wrap(head: str, doc: str = "") -> str:
     text = f"{head}  {doc}" if head and doc else head or doc
     return textwrap.fill(text, width=116, initial_indent="  ", subsequent_indent="      ", break_long_words=False,
                          break_on_hyphens=False)
-
-
-def _flatten(tree: dict, prefix: str = "") -> list[tuple[str, Any]]:
-    out = []
-    for key, value in tree.items():
-        if isinstance(value, dict):
-            out += _flatten(value, f"{prefix}{key}.")
-        else:
-            out.append((f"{prefix}{key}", value))
-    return out
 
 
 def parse(algorithm: str, data: dict[str, Any]):
@@ -293,7 +290,6 @@ def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
     if resume_dir is not None:
         check_same_run(resume_dir, saved)
     else:
-        check_writable(run_dir.parent)
         claim_new(run_dir)
     check_writable(run_dir)
 
@@ -414,19 +410,5 @@ def write_plots(algo, name: str, run_dir: Path, logger: RunLogger | None = None,
     return paths
 
 
-def read_metrics(path: Path) -> list[dict[str, float]]:
-    """The rows of a run's ``metrics.csv`` as dicts of floats (empty cells and the ``kind`` column left out,
-    ``kind`` kept as a string)."""
-    if not path.is_file():
-        return []
-    with path.open(newline="") as fh:
-        rows = []
-        for raw in csv.DictReader(fh):
-            row: dict[str, Any] = {"kind": raw.pop("kind", "")}
-            row.update({k: float(v) for k, v in raw.items() if v not in ("", None)})
-            rows.append(row)
-        return rows
-
-
-__all__ = ["RECIPES", "RunConfig", "RunInterrupted", "WandbConfig", "help_text", "parse", "read_metrics", "recipe_schema",
+__all__ = ["RECIPES", "RunConfig", "RunInterrupted", "WandbConfig", "help_text", "parse", "recipe_schema",
            "register_hydra_configs", "run_recipe", "write_plots"]

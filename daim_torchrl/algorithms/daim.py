@@ -29,7 +29,7 @@ from daim_torchrl.buffers import ClassReplayBuffers, EpisodeStore, ReplayConfig
 from daim_torchrl.config import ConfigError, apply_overrides, check_device
 from daim_torchrl.diagnostics import daim_diagnostics
 from daim_torchrl.island import EliteContext, Island, IslandConfig
-from daim_torchrl.mainland import Mainland, MainlandConfig, rank_teams
+from daim_torchrl.mainland import Mainland, MainlandConfig
 from daim_torchrl.metrics import eav_per_class, states_from_trajectories
 from daim_torchrl.policies import ActorConfig, PolicyPool
 from daim_torchrl.rollout import evaluate_teams
@@ -392,12 +392,6 @@ class DAIM(Algorithm):
                 pool.load_state_dict(saved)
                 pools.append(pool)
             self._generations_done = cut["generations_done"]
-            last = cut["last"].to(self.env.device)
-            self._last = (last, pools)
-            if "elite_rows" in cut:
-                self._last_elite_rows = cut["elite_rows"].to(self.env.device)
-                self._class_fitness_sum = cut["class_fitness_sum"].to(self.env.device)
-            else:  # a checkpoint from before issue 11: the same ranking again; f_i of the last generation only
-                order = rank_teams(last[keys.PHI], tie_break_keys(last, self.config.tie_break))
-                self._last_elite_rows = order[: self.config.mainland.num_elites]
-                self._class_fitness_sum = last[keys.CLASS_FITNESS].to(torch.float64).sum(0)
+            self._last = (cut["last"].to(self.env.device), pools)
+            self._last_elite_rows = cut["elite_rows"].to(self.env.device)
+            self._class_fitness_sum = cut["class_fitness_sum"].to(self.env.device)
