@@ -549,7 +549,7 @@ class TeamComposition:
         classes = repair_compositions(classes, self.minimum, self.generator)
         return classes.sort(dim=1).values
 
-    def sample_teams(self, n: int, elite_archives: Sequence[EliteArchive]) -> SampledTeams:
+    def sample_teams(self, n: int, elite_archives: Sequence[EliteArchive], per_team: bool = False) -> SampledTeams:
         """Draw ``n`` new teams from the elite archives (Algorithm 2 line 14, ``T' ~ Categorical^S_{A^E_I}(mu)``).
 
         The compositions come from :meth:`sample_compositions`; then, for each class ``c`` with ``m_c`` slots
@@ -561,6 +561,8 @@ class TeamComposition:
             n: number of teams, ``|T| - e`` in line 14.
             elite_archives: the elite archive ``A^E_c`` of each class, in class order (on the generator's
                 device).
+            per_team: one draw per team and class, given to all of that team's slots of the class (teams that
+                share one policy per class, ``MainlandConfig.mutation_unit="team_policy"``); else one per slot.
 
         Returns:
             :class:`SampledTeams`. A class without slots gets an empty draw (``(0, P)`` flats).
@@ -587,7 +589,14 @@ class TeamComposition:
                     f"elite archive of class {c} is empty, but the sampled teams have {m} slots of class {c}; "
                     "add the elite teams' policies first (Algorithm 2 line 12)"
                 )
-            indices, flat = archive.sample(m, generator=self.generator)
+            if per_team:
+                has = mask.any(1)  # (n,)
+                indices, _ = archive.sample(int(has.sum()), generator=self.generator)
+                team_draw = torch.cumsum(has.long(), 0) - 1  # (n,) row of each team's draw
+                indices = indices[team_draw.unsqueeze(1).expand_as(mask)[mask]]  # (m,), row-major slots
+                flat = archive.flat[indices].clone()
+            else:
+                indices, flat = archive.sample(m, generator=self.generator)
             draws.append(ClassDraw(mask, indices, flat, archive.uids[indices]))
         return SampledTeams(classes, tuple(draws))
 

@@ -18,6 +18,7 @@ row's observation (episode ends, the write cursor); :func:`unpack_rows` rebuilds
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import torch
@@ -163,12 +164,48 @@ def load_buffer_state_dict(buffer: TensorDictReplayBuffer, state: dict) -> None:
     buffer.load_state_dict(state)
 
 
-def _make_buffer(capacity: int, batch_size: int, device, seed: int) -> TensorDictReplayBuffer:
+def make_buffer(capacity: int, batch_size: int, device, seed: int) -> TensorDictReplayBuffer:
+    """A cyclic TorchRL ``TensorDictReplayBuffer`` of ``capacity`` rows, uniform sampling seeded by ``seed``."""
     buffer = TensorDictReplayBuffer(
         storage=LazyTensorStorage(capacity, device=device), sampler=RandomSampler(), batch_size=batch_size
     )
     buffer.set_rng(torch.Generator(device=device).manual_seed(seed))
     return buffer
+
+
+class MixedReplay:
+    """Minibatches drawn in equal parts from several replay buffers (symmetric sampling, RLPD, Ball et al. 2023).
+
+    Each member samples ``batch_size // len(members)`` rows with its own sampler and seeded generator, and the
+    parts are concatenated (members that are still empty are skipped). TorchRL's ``ReplayBufferEnsemble`` does the
+    drawing too, but it sets its members' samplers' generators to its own (measured on torchrl 0.15: ``None``, the
+    global RNG, by default), so a seeded buffer no longer resumes exactly; this keeps them.
+
+    Args:
+        buffers: TorchRL replay buffers holding rows with the same keys.
+        batch_size: rows per :meth:`sample`.
+    """
+
+    def __init__(self, *buffers, batch_size: int) -> None:
+        if not buffers:
+            raise ValueError("MixedReplay needs at least one buffer")
+        if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < len(buffers):
+            raise ValueError(f"batch_size must be an integer >= {len(buffers)} (one row per buffer), got {batch_size!r}")
+        self.buffers = buffers
+        self.batch_size = batch_size
+
+    def __len__(self) -> int:
+        return sum(len(b) for b in self.buffers)
+
+    def sample(self) -> TensorDictBase:
+        ready = [b for b in self.buffers if len(b)]
+        if not ready:
+            raise ValueError("MixedReplay.sample: every buffer is empty")
+        n = self.batch_size // len(ready)
+        sizes = [n + (1 if k < self.batch_size - n * len(ready) else 0) for k in range(len(ready))]
+        with warnings.catch_warnings():  # sample(m) overrides the members' own batch_size on purpose
+            warnings.filterwarnings("ignore", message="Got conflicting batch_sizes")
+            return torch.cat([b.sample(m) for b, m in zip(ready, sizes, strict=True)])
 
 
 def _class_mask(trajectories: TensorDictBase, cls: int) -> torch.Tensor:
@@ -194,7 +231,7 @@ class ClassReplayBuffers:
         self.config = config or ReplayConfig()
         self.device = torch.device(device)
         self.buffers = [
-            _make_buffer(self.config.capacity, self.config.batch_size, self.device, seed + i)
+            make_buffer(self.config.capacity, self.config.batch_size, self.device, seed + i)
             for i in range(num_classes)
         ]
 
@@ -257,7 +294,7 @@ class EpisodeStore:
         self.config = config or ReplayConfig()
         self.device = torch.device(device)
         self.stores = [
-            _make_buffer(self.config.episode_capacity, self.config.batch_size, self.device, seed + 1000 + i)
+            make_buffer(self.config.episode_capacity, self.config.batch_size, self.device, seed + 1000 + i)
             for i in range(num_classes)
         ]
 

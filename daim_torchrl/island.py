@@ -31,7 +31,14 @@ from tensordict import TensorDict
 from daim_torchrl import keys
 from daim_torchrl.archives import EliteArchive, NoveltyArchive
 from daim_torchrl.behavior import BehaviorConfig, BehaviorSpace
-from daim_torchrl.buffers import EpisodeStore
+from daim_torchrl.buffers import (
+    TRANSITION_KEYS,
+    EpisodeStore,
+    MixedReplay,
+    buffer_state_dict,
+    load_buffer_state_dict,
+    make_buffer,
+)
 from daim_torchrl.diagnostics import actable_kinds, ore_in_reach
 from daim_torchrl.envs import MiningConfig, MiningEnv
 from daim_torchrl.es import ESConfig, OpenAIES
@@ -64,6 +71,25 @@ class IslandConfig:
     """Policies kept in the novelty archive (least recently seen evicted)."""
     product_episodes: int = 2
     """Elite teams each island product (theta^pg, theta^n) is evaluated in to get its Phi and episode."""
+    pg_rollouts: int = 0
+    """Elite teams in which theta^pg plays (on its candidate slots), with N(0, ``pg_noise``^2) noise on its
+    actions, before each island step's DDPG minibatches; its class's transitions go to R_i and their frames
+    count. 0: the paper (R_i holds mainland experience only). Not in the paper (issue 11): trained on the
+    mainland's small actions alone, the critic extrapolates and the actor saturates at a constant action."""
+    pg_noise: float = 0.3
+    """Std of the Gaussian action noise of ``pg_rollouts`` (the exploration noise of the DDPG benchmark in
+    docs/results.md; MERL's learners use 0.4 on a separate set of rollouts)."""
+    pg_buffer_capacity: int = 20_000
+    """Rows of theta^pg's own replay buffer (its ``pg_rollouts`` transitions). Each DDPG minibatch is half from
+    R_i, half from it (:class:`~daim_torchrl.buffers.MixedReplay`, symmetric sampling as in RLPD, Ball et al.
+    2023): the mainland adds about 30x more rows per iteration to R_i than the rollouts do."""
+    pg_random_frames: int = 0
+    """The ``pg_rollouts`` take uniform random actions on theta^pg's slots until they have used this many
+    frames (SpinningUp TD3's ``start_steps``): action coverage for the critic before the actor acts."""
+    candidate_slots: Literal["one", "team_policy"] = "one"
+    """Where a candidate (ES perturbation, product) plays in its elite team. "one": in place of one uniformly
+    chosen class-i slot. "team_policy": in every class-i slot that holds the same policy as that slot (all of
+    them in teams that share one policy per class, ``MainlandConfig.mutation_unit="team_policy"``)."""
     fire: Literal["learned", "parent", "shaped"] = "learned"
     """How theta^pg's class action (the fire output, third action) is obtained; not in the paper (issue 11).
 
@@ -84,12 +110,18 @@ class IslandConfig:
     100% with 2.0; the rovers' on 100% with each). r_d lies in [0, 1]."""
 
     def __post_init__(self) -> None:
-        for name in ("num_updates", "novelty_k", "elite_capacity", "novelty_capacity", "product_episodes"):
+        for name in ("num_updates", "novelty_k", "elite_capacity", "novelty_capacity", "product_episodes", "pg_rollouts",
+                     "pg_random_frames", "pg_buffer_capacity"):
             value = getattr(self, name)
-            if not isinstance(value, int) or value < (0 if name == "num_updates" else 1):
+            if not isinstance(value, int) or value < (0 if name in ("num_updates", "pg_rollouts", "pg_random_frames") else 1):
                 raise ValueError(f"IslandConfig.{name} must be a positive integer, got {value!r}")
         if self.es_steps is not None and (not isinstance(self.es_steps, int) or self.es_steps < 0):
             raise ValueError(f"IslandConfig.es_steps must be a non-negative integer or None, got {self.es_steps!r}")
+        noise = self.pg_noise
+        if isinstance(noise, bool) or not isinstance(noise, int | float) or not 0.0 <= noise < float("inf"):
+            raise ValueError(f"IslandConfig.pg_noise must be a finite number >= 0, got {noise!r}")
+        if self.candidate_slots not in ("one", "team_policy"):
+            raise ValueError(f"IslandConfig.candidate_slots must be 'one' or 'team_policy', got {self.candidate_slots!r}")
         if self.fire not in ("learned", "parent", "shaped"):
             raise ValueError(f"IslandConfig.fire must be 'learned', 'parent' or 'shaped', got {self.fire!r}")
         bonus = self.fire_bonus
@@ -150,8 +182,13 @@ class Island:
         self.replay = replay
         self.episode_store = episodes
         self.new_uids = new_uids
-        seeds = split_seeds(seed, ("ddpg", "behavior", "es", "env", "sample"))
+        seeds = split_seeds(seed, ("ddpg", "behavior", "es", "env", "sample", "own_replay"))
         self.learner = DDPGLearner(actor, config.ddpg, device=device, seed=seeds["ddpg"])
+        #: theta^pg's own transitions (``pg_rollouts``), or None.
+        self.own_replay = None
+        if config.pg_rollouts:
+            batch = getattr(replay, "batch_size", None) or 256
+            self.own_replay = make_buffer(config.pg_buffer_capacity, batch, self.device, seeds["own_replay"])
         self.behavior = BehaviorSpace(
             actor.obs_dim, actor.action_dim, env_config.max_steps, config.behavior, device=device, seed=seeds["behavior"]
         )
@@ -163,6 +200,8 @@ class Island:
         self.generator = torch.Generator(device=self.device).manual_seed(seeds["sample"])
         self.es_generator = torch.Generator(device=self.device).manual_seed(seeds["es"])
         self.frames = 0
+        #: Frames of :meth:`explore` so far (for ``pg_random_frames``).
+        self.explore_frames = 0
         self.iterations = 0
         self.ddpg_uid = int(new_uids(1)[0])  # the DDPG actor is one lineage; each archived copy gets a new uid
         #: (uids (2,), parent uids (2,)) of the theta^pg and theta^n archived by the last step, or None.
@@ -226,8 +265,12 @@ class Island:
                 options["frozen_outputs"] = (2,)
             elif cfg.fire == "shaped":
                 options["reward_fn"] = self.shaped_reward
+            replay = self.replay
+            if cfg.pg_rollouts:
+                metrics["pg_rollout_frames"] = float(self.explore(EliteContext(teams, context.pools)))
+                replay = MixedReplay(self.replay, self.own_replay, batch_size=self.replay.batch_size)
             try:
-                stats = self.learner.update(self.replay, cfg.num_updates, **options)
+                stats = self.learner.update(replay, cfg.num_updates, **options)
             except (FloatingPointError, RuntimeError) as err:
                 raise IslandError(f"island {self.cls}, iteration {self.iterations}: DDPG failed: {err}") from err
             metrics.update({"ddpg_loss_actor": stats["loss_actor"], "ddpg_loss_value": stats["loss_value"]})
@@ -249,6 +292,7 @@ class Island:
             self.last_products = (uids, parents)
             self.product_uids = torch.cat([self.product_uids, uids])
             metrics["product_phi_pg"], metrics["product_phi_es"] = float(phi[0]), float(phi[1])
+            metrics["product_rd_pg"], metrics["product_rd_es"] = (float(x) for x in self.last_product_rd)
         metrics["time_archive"] = time.perf_counter() - clock
         metrics["elite_size"] = float(len(self.elite))
         metrics["novelty_size"] = float(len(self.novelty))
@@ -287,6 +331,11 @@ class Island:
         chosen = teams.to(self.device)[pick]
         is_cls = (chosen.classes == self.cls).float()
         slot = torch.multinomial(is_cls, 1, generator=g).squeeze(1)  # a uniform class slot of each team
+        rows = torch.arange(n, device=self.device)
+        played = torch.zeros_like(chosen.classes, dtype=torch.bool)  # (n, S): the candidate's slots
+        if self.config.candidate_slots == "team_policy":
+            played = (chosen.classes == self.cls) & (chosen.policy_ids == chosen.policy_ids[rows, slot].unsqueeze(1))
+        played[rows, slot] = True
         local_pools, ids = [], chosen.policy_ids.clone()
         for c, pool in enumerate(pools):
             mask = chosen.classes == c
@@ -299,8 +348,7 @@ class Island:
         candidates = local_pools[self.cls]
         first = len(candidates)
         candidates.add(torch.zeros(n, candidates.num_params, device=self.device))
-        rows = torch.arange(n, device=self.device)
-        ids[rows, slot] = first + rows
+        ids[played] = (first + rows).unsqueeze(1).expand_as(ids)[played]
         return TeamBatch(chosen.classes, ids), local_pools, slot, first
 
     def _slot_episodes(self, trajectories: TensorDict, slot: torch.Tensor) -> TensorDict:
@@ -342,6 +390,28 @@ class Island:
         theta = es.theta
         return theta, {"es_novelty": novelty_sum / max(1, cfg.num_es_steps)}
 
+    def explore(self, context: EliteContext) -> int:
+        """``pg_rollouts`` episodes of theta^pg with action noise in elite teams; its transitions to R_i.
+
+        Returns the frames used (added to :attr:`frames`)."""
+        n = self.config.pg_rollouts
+        es_teams, local_pools, _, first = self._candidate_teams(n, context.teams, context.pools)
+        ids = torch.arange(first, first + n, device=self.device)
+        local_pools[self.cls].set_flat(ids, self.learner.actor_flat().expand(n, -1))
+        played = (es_teams.classes == self.cls) & (es_teams.policy_ids >= first)  # (n, S)
+        result = evaluate_teams(
+            self.es_env, local_pools, es_teams, workspace=self._workspace,
+            action_noise=self.config.pg_noise, noise_slots=played, generator=self.generator,
+            random_actions=self.explore_frames < self.config.pg_random_frames,
+        )
+        frames = int(result[keys.FRAMES].sum())
+        self.frames += frames
+        self.explore_frames += frames
+        trajectories = result[keys.TRAJECTORIES][:, 0]  # (n, S, T)
+        rows = trajectories.get(keys.VALID) & played.unsqueeze(-1)
+        self.own_replay.extend(trajectories.select(*TRANSITION_KEYS)[rows])
+        return frames
+
     def evaluate_policies(self, products: torch.Tensor, teams: TeamBatch, pools: Sequence[PolicyPool]):
         """Phi (n,) and one episode (n, T) of policies ``products`` (n, P) of this class, each played in
         ``product_episodes`` teams drawn from ``teams`` (its Phi is the mean over them)."""
@@ -354,6 +424,12 @@ class Island:
         result = evaluate_teams(env, local_pools, es_teams, workspace=self._workspace)
         self.frames += int(result[keys.FRAMES].sum())
         phi = result[keys.PHI].view(-1, E).mean(1)
+        trajectories = result[keys.TRAJECTORIES][:, 0]  # (n, S, T)
+        played = ((es_teams.classes == self.cls) & (es_teams.policy_ids >= first)).unsqueeze(-1)
+        steps = (trajectories.get(keys.VALID) & played).float()  # (n, S, T)
+        rd = (trajectories.get(keys.NEXT_AGENT_REWARD).squeeze(-1) * steps).sum((1, 2)) / steps.sum((1, 2)).clamp_min(1)
+        #: (products,) mean dense reward r_d of each product's slots over its evaluation episodes (diagnostics).
+        self.last_product_rd = rd.view(-1, E).mean(1)
         episodes = self._slot_episodes(result[keys.TRAJECTORIES], slot)[::E]
         return phi, episodes
 
@@ -393,6 +469,8 @@ class Island:
             "generator": self.generator.get_state(),
             "es_generator": self.es_generator.get_state(),
             "frames": self.frames,
+            "explore_frames": self.explore_frames,
+            "own_replay": None if self.own_replay is None else buffer_state_dict(self.own_replay),
             "iterations": self.iterations,
             "ddpg_uid": self.ddpg_uid,
             "product_uids": self.product_uids.clone(),
@@ -407,6 +485,9 @@ class Island:
         self.generator.set_state(state["generator"])
         self.es_generator.set_state(state["es_generator"])
         self.frames = state["frames"]
+        self.explore_frames = state.get("explore_frames", 0)
+        if self.own_replay is not None and state.get("own_replay") is not None:
+            load_buffer_state_dict(self.own_replay, state["own_replay"])
         self.iterations = state["iterations"]
         self.ddpg_uid = state["ddpg_uid"]
         # Checkpoints from before issue 11 lack it: the migration diagnostic then counts only later products.

@@ -47,8 +47,15 @@ class MainlandConfig:
     policies from t_y instead (t_y's slots of the class in slot order, cycled when t_y has fewer; t_x's own when
     t_y has none), :func:`class_block_crossover`. Default "single_point" until measured (issue 11,
     docs/mainland.md)."""
+    init_scale: float = 1.0
+    """The initial population's weights and biases are PyTorch's default ``nn.Linear`` draw times this (paper:
+    not given). 1 is the default init, whose random policies move at about 7% of the top speed."""
     mutation_prob: float = 0.6
     """m_p: probability that a policy of a new team is mutated (paper 4.4.2)."""
+    mutation_unit: Literal["slot", "team_policy"] = "slot"
+    """What one m_p draw mutates. "slot": each slot of a new team on its own (the paper's "each policy in the
+    team"). "team_policy": the slots of one team holding the same policy are mutated together into one child,
+    so a team whose class-i slots share a policy (``shared_init``, class-block crossover) keeps sharing it."""
     mutation_frac: float = 0.15
     """m_f: each parameter of a mutated policy is perturbed with this probability (paper 4.4.2)."""
     mutation_std: float = 0.02
@@ -91,10 +98,12 @@ class MainlandConfig:
             self.super_mutation_prob + self.reset_prob <= 1.0,
             "such that super_mutation_prob + reset_prob <= 1",
         )
+        check("init_scale", self.init_scale > 0.0 and math.isfinite(self.init_scale), "a finite number > 0")
         for name in ("mutation_std", "super_mutation_std", "weight_limit"):
             check(name, getattr(self, name) >= 0.0, ">= 0")
         check("noise", self.noise in ("additive", "proportional"), "'additive' or 'proportional'")
         check("crossover", self.crossover in ("single_point", "class_blocks"), "'single_point' or 'class_blocks'")
+        check("mutation_unit", self.mutation_unit in ("slot", "team_policy"), "'slot' or 'team_policy'")
         check("max_redraws", isinstance(self.max_redraws, int) and self.max_redraws >= 0, "an integer >= 0")
 
 
@@ -240,6 +249,33 @@ def _perturb_once(flat: torch.Tensor, config: MainlandConfig, generator: torch.G
     if reset is not None:
         new = torch.where(reset, torch.randn(m, generator=generator, device=device), new)
     return idx, new.clamp_(-config.weight_limit, config.weight_limit)
+
+
+def _team_policy_units(
+    slots: torch.Tensor, ids: torch.Tensor, team_size: int, prob: float, generator: torch.Generator | None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Group flat ``slots`` (ascending) by (team, policy id); one Bernoulli(prob) draw per group.
+
+    Returns:
+        mutating: (n,) the first slot of each chosen group (ascending); followers: (f,) the chosen groups'
+        other slots; leader: (f,) index into ``mutating`` of each follower's group.
+    """
+    flat_ids = ids.view(-1)[slots]
+    key = (slots // team_size) * (int(flat_ids.max()) + 1 if slots.numel() else 1) + flat_ids
+    groups, group_of = torch.unique(key, return_inverse=True)  # group_of: (n_slots,)
+    chosen = torch.rand(groups.numel(), generator=generator, device=slots.device) < prob
+    first = torch.full((groups.numel(),), slots.numel(), dtype=torch.long, device=slots.device)
+    position = torch.arange(slots.numel(), device=slots.device)
+    first = first.scatter_reduce(0, group_of, position, reduce="amin")
+    is_first = torch.zeros(slots.numel(), dtype=torch.bool, device=slots.device)
+    is_first[first] = True
+    in_chosen = chosen[group_of]
+    lead_pos = first[group_of]  # position of each slot's group leader
+    mutating = slots[is_first & in_chosen]
+    follow = in_chosen & ~is_first
+    # leader index into `mutating`: the rank of the leader's position among the chosen leaders
+    rank_of_pos = torch.cumsum((is_first & in_chosen).long(), 0) - 1
+    return mutating, slots[follow], rank_of_pos[lead_pos[follow]]
 
 
 def rank_teams(phi: torch.Tensor, tie_break: torch.Tensor | None = None) -> torch.Tensor:
@@ -422,6 +458,9 @@ class Mainland:
                     ids.view(-1)[slots] = per_team[slots // classes.shape[1]]
             elif slots.numel():
                 ids.view(-1)[slots] = pool.init_random(slots.numel()).to(ids.device)
+            if config.init_scale != 1.0 and len(pool):
+                every = torch.arange(len(pool), device=pool.device)
+                pool.set_flat(every, pool.get_flat(every) * config.init_scale)
             pools.append(pool)
         return cls(config, pools, TeamBatch(classes, ids), generator=generator)
 
@@ -502,8 +541,12 @@ class Mainland:
         for c, pool in enumerate(self.pools):
             in_class = next_cls == c
             slots = (in_class & is_child).view(-1).nonzero().squeeze(1)  # children's class-c slots, row-major
-            chosen = torch.rand(slots.numel(), generator=g, device=self.device) < self.config.mutation_prob
-            fresh, class_uids, n_mut = self._breed(c, pool, next_ids, in_class, slots[chosen])
+            if self.config.mutation_unit == "slot":
+                chosen = torch.rand(slots.numel(), generator=g, device=self.device) < self.config.mutation_prob
+                fresh, class_uids, n_mut = self._breed(c, pool, next_ids, in_class, slots[chosen])
+            else:
+                mutating, followers, leader = _team_policy_units(slots, next_ids, S, self.config.mutation_prob, g)
+                fresh, class_uids, n_mut = self._breed(c, pool, next_ids, in_class, mutating, followers, leader)
             pools.append(fresh)
             uids.append(class_uids)
             created += n_mut
@@ -514,7 +557,14 @@ class Mainland:
         return self._summary(phi, created)
 
     def _breed(
-        self, c: int, pool: PolicyPool, ids: torch.Tensor, in_class: torch.Tensor, mutating: torch.Tensor
+        self,
+        c: int,
+        pool: PolicyPool,
+        ids: torch.Tensor,
+        in_class: torch.Tensor,
+        mutating: torch.Tensor,
+        followers: torch.Tensor | None = None,
+        leader: torch.Tensor | None = None,
     ) -> tuple[PolicyPool, torch.Tensor, int]:
         """Class ``c``'s next pool: the policies its unmutated slots use, then one mutated copy per slot of
         ``mutating`` (Algorithm 3 line 9), perturbed in place in the new pool's storage.
@@ -524,6 +574,8 @@ class Mainland:
             ids: (P, S) next population's policy ids into the current pools, rewritten in place to ids into
                 the new pool for the slots of ``in_class`` (P, S) bool.
             mutating: (n,) flat slot indices (row-major, ascending) whose policies are mutated.
+            followers, leader: optional (f,) flat slot indices that take the child of ``mutating[leader]``
+                (``mutation_unit="team_policy"``), or keep its parent when that mutation is dropped.
 
         Returns:
             The new pool, its (len,) uids, and the number of policies created. A mutation that stays non-finite
@@ -532,12 +584,18 @@ class Mainland:
         flat_ids = ids.view(-1)
         keep_mask = in_class.clone().view(-1)
         keep_mask[mutating] = False
+        if followers is not None:
+            keep_mask[followers] = False
         parents = flat_ids[mutating]
         keep = torch.unique(flat_ids[keep_mask])  # sorted
         fresh = pool.derive(keep, parents)  # kept entries, then a copy of each mutated slot's parent
         _, ok = perturb(fresh.flat[keep.numel() :], self.config, self.generator, inplace=True)
         if not bool(ok.all()):  # rare: the failed slots keep their parents, the failed copies are dropped
             keep_mask[mutating[~ok]] = True
+            if followers is not None:
+                failed = ~ok[leader]
+                keep_mask[followers[failed]] = True
+                followers, leader = followers[~failed], torch.cumsum(ok, 0)[leader[~failed]] - 1
             children = fresh.flat[keep.numel() :][ok]
             mutating, parents = mutating[ok], parents[ok]
             keep = torch.unique(flat_ids[keep_mask])
@@ -549,6 +607,8 @@ class Mainland:
         kept = keep_mask.nonzero().squeeze(1)
         flat_ids[kept] = torch.searchsorted(keep, flat_ids[kept])
         flat_ids[mutating] = keep.numel() + torch.arange(n, device=self.device)
+        if followers is not None:
+            flat_ids[followers] = flat_ids[mutating[leader]]
         return fresh, torch.cat([self.uids[c][keep], child_uids]), n
 
     def _summary(self, phi: torch.Tensor, created: int) -> dict[str, float]:

@@ -6,6 +6,7 @@ env (paper: Algorithm 3 line 3 ``evaluate(t)``; Algorithm 1 line 3 ``F(theta + s
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
@@ -27,6 +28,10 @@ def evaluate_teams(
     record_trajectories: bool = True,
     workspace: dict | None = None,
     compile_policies: bool = False,
+    action_noise: float = 0.0,
+    noise_slots: torch.Tensor | None = None,
+    generator: torch.Generator | None = None,
+    random_actions: bool = False,
 ) -> TensorDict:
     """Run every team of ``teams`` for one episode (or ``episodes_per_team``) in the batched ``env``.
 
@@ -73,6 +78,15 @@ def evaluate_teams(
     if not isinstance(episodes_per_team, int) or episodes_per_team < 1:
         raise ValueError(f"episodes_per_team must be an integer >= 1, got {episodes_per_team!r}")
     teams.validate([len(p) for p in pools])
+    if not (action_noise >= 0.0 and math.isfinite(action_noise)):
+        raise ValueError(f"action_noise must be a finite number >= 0, got {action_noise!r}")
+    if (action_noise > 0 or random_actions) and compile_policies and env.compile_rules:
+        raise ValueError("action_noise needs the unfused step: pass compile_policies=False or an env without compile_rules")
+    if noise_slots is None:
+        noise_slots = torch.ones(teams.num_teams, teams.team_size, dtype=torch.bool, device=env.device)
+    if noise_slots.shape != (teams.num_teams, teams.team_size):
+        raise ValueError(f"noise_slots must have shape {(teams.num_teams, teams.team_size)}, got {tuple(noise_slots.shape)}")
+    noise_rows = noise_slots.to(env.device).repeat_interleave(episodes_per_team, 0)
     E = episodes_per_team
     rows = teams.to(env.device).repeat_interleave(E)
     B = env.num_envs
@@ -83,7 +97,13 @@ def evaluate_teams(
         if n < B:
             pad = torch.full((B - n,), n - 1, dtype=torch.long, device=env.device)
             part = TeamBatch.cat([part, part[pad]])
-        chunks.append(_run_episode(env, pools, part, record_trajectories, workspace, compile_policies)[:n])
+        noise = None
+        if action_noise > 0 or random_actions:
+            mask = noise_rows[start : start + B]
+            if n < B:
+                mask = torch.cat([mask, mask[pad]])
+            noise = (float("inf") if random_actions else action_noise, mask, generator)
+        chunks.append(_run_episode(env, pools, part, record_trajectories, workspace, compile_policies, noise)[:n])
     out = torch.cat(chunks) if len(chunks) > 1 else chunks[0]
 
     num_teams = teams.num_teams
@@ -120,8 +140,12 @@ def _run_episode(
     record: bool,
     workspace: dict | None,
     compile_policies: bool = False,
+    noise: tuple[float, torch.Tensor, torch.Generator | None] | None = None,
 ) -> TensorDict:
-    """One episode of exactly ``env.num_envs`` teams. Returns a TensorDict of batch ``[num_envs]``."""
+    """One episode of exactly ``env.num_envs`` teams. Returns a TensorDict of batch ``[num_envs]``.
+
+    ``noise``: (std, (num_envs, team_size) bool slots, generator) of Gaussian action noise (std inf: uniform
+    random actions on those slots), or None."""
     B, S, T = env.num_envs, env.team_size, env.config.max_steps
     td = env.reset(_class_override(env, teams.classes))
     out = None if workspace is None else workspace.get("gathered")
@@ -143,6 +167,14 @@ def _run_episode(
             action, nxt = env.act_and_step(fused[0], *fused[1])
         else:
             action = policies(obs)
+            if noise is not None:
+                std, mask, gen = noise
+                if std == float("inf"):
+                    uniform = torch.rand(action.shape, generator=gen, device=action.device, dtype=action.dtype) * 2 - 1
+                    action = torch.where(mask.unsqueeze(-1), uniform, action)
+                else:
+                    eps = torch.randn(action.shape, generator=gen, device=action.device, dtype=action.dtype)
+                    action = (action + std * eps * mask.unsqueeze(-1)).clamp(-1.0, 1.0)
             nxt = env.step_tensors(action)  # the rules of env.step, without building TensorDicts
         terminated = nxt.terminated.squeeze(-1)
         done = terminated | nxt.truncated.squeeze(-1)

@@ -464,3 +464,27 @@ def test_cumulative_f_step_is_the_closed_form_and_moves_mu_where_the_elite_mean_
         assert gain > 0  # the class with the largest f_i gains weight
         assert float(comp.mu[0] - mu0[0]) < 0  # the smallest loses it
         assert (gain > 1e-3) if moves else (gain < 1e-4), gain
+
+
+def test_sample_teams_per_team_gives_every_slot_of_a_class_its_team_s_one_draw():
+    """per_team=True: one draw per (team, class), repeated over the team's slots of that class, and the draws
+    still follow Phi / sum Phi (z-tolerance over 400 teams' draws, as above)."""
+    phi = [[0.1, 0.3, 0.6], [1.0, 0.5], [0.2, 0.8]]
+    archives = [make_archive(p, num_params=3, uid_offset=100 * c) for c, p in enumerate(phi)]
+    comp = TeamComposition(3, 12, AlignmentConfig(init="uniform"), coupling=3, generator=torch.Generator().manual_seed(4))
+    sampled = comp.sample_teams(400, archives, per_team=True)
+    z = z_for(sum(len(p) for p in phi))
+    for c, draw in enumerate(sampled.draws):
+        assert torch.equal(draw.mask, sampled.classes == c)
+        per_slot = torch.full(draw.mask.shape, -1, dtype=torch.long)
+        per_slot[draw.mask] = draw.uids
+        team_draws = []
+        for t in range(400):
+            mine = per_slot[t][draw.mask[t]]
+            assert mine.unique().numel() == 1  # the class's slots of a team share one policy
+            team_draws.append(int(mine[0]) - 100 * c)
+            torch.testing.assert_close(draw.flat[draw.mask[: t + 1].sum() - 1], archives[c].flat[team_draws[-1]])
+        p = torch.tensor(phi[c], dtype=torch.float64)
+        p = p / p.sum()
+        observed = torch.bincount(torch.tensor(team_draws), minlength=len(phi[c])).double()
+        assert bool(((observed - 400 * p).abs() <= z * torch.sqrt(400 * p * (1 - p))).all()), (c, observed, p)

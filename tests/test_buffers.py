@@ -281,3 +281,27 @@ def test_archive_compact_state_round_trips_exactly_and_stores_shared_vectors_onc
     assert saved_bytes(state_n["flat_packed"]) < plain / 2
     with pytest.raises(ValueError, match="shared"):
         EliteArchive(P, 2, capacity=10).load_state_dict(state_e)
+
+
+def test_mixed_replay_draws_equal_parts_and_keeps_each_member_s_generator():
+    """Two seeded buffers (rows tagged 0 and 1): every batch holds 5 rows of each, or 10 of the only non-empty
+    one; the draws equal each member's own sample(5) from a copy with the same seed (its generator is used)."""
+    from daim_torchrl.buffers import MixedReplay, make_buffer
+
+    def filled(tag: int, seed: int, n: int = 40):
+        b = make_buffer(100, 32, "cpu", seed)
+        if n:
+            b.extend(TensorDict({"tag": torch.full((n,), tag), "x": torch.arange(n)}, [n]))
+        return b
+
+    mixed = MixedReplay(filled(0, 1), filled(1, 2), batch_size=10)
+    ref_a, ref_b = filled(0, 1), filled(1, 2)
+    for _ in range(3):
+        batch = mixed.sample()
+        assert batch.batch_size == torch.Size([10])
+        assert torch.equal(batch["tag"], torch.tensor([0] * 5 + [1] * 5))
+        assert torch.equal(batch["x"][:5], ref_a.sample(5)["x"]) and torch.equal(batch["x"][5:], ref_b.sample(5)["x"])
+    one = MixedReplay(filled(0, 1), filled(1, 2, n=0), batch_size=10).sample()
+    assert torch.equal(one["tag"], torch.zeros(10, dtype=torch.long))
+    with pytest.raises(ValueError, match="batch_size"):
+        MixedReplay(filled(0, 1), filled(1, 2), batch_size=1)

@@ -9,7 +9,13 @@ from tensordict import TensorDict
 from daim_torchrl import keys
 from daim_torchrl.algorithms import CCEA, CCEAConfig
 from daim_torchrl.behavior import BehaviorConfig
-from daim_torchrl.buffers import ClassReplayBuffers, EpisodeStore, ReplayConfig
+from daim_torchrl.buffers import (
+    ClassReplayBuffers,
+    EpisodeStore,
+    ReplayConfig,
+    buffer_state_dict,
+    load_buffer_state_dict,
+)
 from daim_torchrl.diagnostics import actable_kinds, ore_in_reach
 from daim_torchrl.envs import MiningConfig, MiningEnv
 from daim_torchrl.es import ESConfig
@@ -26,7 +32,7 @@ SHAPED_UPDATES = 300
 pytestmark = pytest.mark.usefixtures("one_thread")
 
 
-def setup(seed=0, *, num_updates=5, es_steps=3, fill_replay=True, Z=4):
+def setup(seed=0, *, num_updates=5, es_steps=3, fill_replay=True, Z=4, **island):
     algo = CCEA(CCEAConfig(mainland=MainlandConfig(population_size=8, num_elites=2), seed=seed))
     m = algo.mainland
     buffers = ClassReplayBuffers(3, ReplayConfig(capacity=5000, batch_size=32))
@@ -43,6 +49,7 @@ def setup(seed=0, *, num_updates=5, es_steps=3, fill_replay=True, Z=4):
         es=ESConfig(num_perturbations=Z, rank_normalize=True, antithetic=True),
         behavior=BehaviorConfig(epochs=2),
         product_episodes=1,
+        **island,
     )
     island = Island(
         0, cfg, actor=m.pools[0].cfg, env_config=algo.env.config, replay=buffers[0], episodes=store,
@@ -248,3 +255,75 @@ def test_product_uids_are_recorded_and_checkpointed():
     _, other = setup(seed=7)
     other.load_state_dict(island.state_dict())
     assert torch.equal(other.product_uids, island.product_uids)
+
+
+@pytest.mark.parametrize("candidate_slots", ["one", "team_policy"])
+def test_candidate_plays_in_the_slots_that_hold_the_chosen_slot_s_policy(candidate_slots):
+    """Teams [a, a, b | class 1 | a] of class 0 (policies a, b): "one" puts candidate k in one class-0 slot;
+    "team_policy" in every class-0 slot holding the policy of that slot (a: slots 0, 1, 4; b: slot 2)."""
+    m, island = setup()
+    island.config = IslandConfig(**{**island.config.__dict__, "candidate_slots": candidate_slots})
+    assert len(m.pools[0]) >= 2 and len(m.pools[1]) >= 1
+    classes = torch.tensor([[0, 0, 0, 1, 0]] * 3)
+    ids = torch.tensor([[0, 0, 1, 0, 0]] * 3)
+    teams, _, slot, first = island._candidate_teams(64, TeamBatch(classes, ids), m.pools)
+    is_candidate = teams.policy_ids >= first  # class 0 candidates sit after the team-mates in the local pool
+    is_candidate &= teams.classes == 0
+    rows = torch.arange(64)
+    assert bool(is_candidate[rows, slot].all())
+    assert torch.equal(teams.policy_ids[rows, slot], first + rows)
+    if candidate_slots == "one":
+        assert torch.equal(is_candidate.sum(1), torch.ones(64, dtype=torch.long))
+    else:
+        expected = torch.where(slot == 2, 1, 3)
+        assert torch.equal(is_candidate.sum(1), expected)
+        assert set(slot.tolist()) == {0, 1, 2, 4}  # both cases drawn (uniform over 4 slots, 64 draws)
+
+
+def test_config_rejects_unknown_candidate_slots():
+    with pytest.raises(ValueError, match="candidate_slots"):
+        IslandConfig(candidate_slots="all")
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.3])
+def test_explore_adds_theta_pg_s_own_transitions_to_r_i_and_counts_their_frames(noise):
+    """pg_rollouts=3: theta^pg's own buffer holds the valid steps of its slots in 3 elite teams (R_i is not
+    touched), the island's frames grow by their team steps; with no noise the stored actions are theta^pg's own,
+    with noise they are not."""
+    m, island = setup(pg_rollouts=3, pg_noise=noise)
+    before, frames = len(island.replay), island.frames
+    used = island.explore(EliteContext(m.elites, m.pools))
+    assert used == island.frames - frames and 0 < used <= 3 * 50
+    assert len(island.replay) == before
+    added = len(island.own_replay)
+    assert used <= added <= used * m.population.team_size  # 1 to S class slots per team step
+    rows = island.own_replay.storage[:added]
+    with torch.no_grad():
+        own = island.learner.actor(rows.clone())[keys.ACTION]
+    same = torch.allclose(own, rows[keys.ACTION], atol=1e-6)
+    assert same == (noise == 0.0)
+
+
+def test_config_rejects_bad_pg_rollouts():
+    with pytest.raises(ValueError, match="pg_rollouts"):
+        IslandConfig(pg_rollouts=-1)
+    with pytest.raises(ValueError, match="pg_noise"):
+        IslandConfig(pg_noise=float("nan"))
+
+
+def test_pg_rollouts_step_trains_on_both_buffers_and_resumes_exactly():
+    """An island step with pg_rollouts (random actions first) runs DDPG on R_i + its own buffer; a copy restored
+    from state_dict after one step makes the same second step (products, own buffer, frames)."""
+    m, island = setup(pg_rollouts=2, pg_random_frames=60)
+    context = EliteContext(m.elites, m.pools)
+    out = island.step(context)
+    assert out["pg_rollout_frames"] > 0 and "ddpg_loss_actor" in out
+    assert island.explore_frames == out["pg_rollout_frames"]
+    state, replay = island.state_dict(), buffer_state_dict(island.replay)  # R_i is the caller's (DA-IM saves it)
+    _, other = setup(pg_rollouts=2, pg_random_frames=60)
+    other.load_state_dict(state)
+    load_buffer_state_dict(other.replay, replay)
+    for isl in (island, other):
+        isl.step(context)
+    assert torch.equal(island.last_product_params, other.last_product_params)
+    assert len(island.own_replay) == len(other.own_replay) and other.explore_frames == island.explore_frames

@@ -529,3 +529,95 @@ def test_single_point_can_drop_a_class_that_class_blocks_keeps():
     assert any(not bool((c == 1).any()) for c in single)  # a child without class 1
     assert all(torch.equal(children("class_blocks", s), classes[0]) for s in range(30))
 
+
+
+# ---------------------------------------------------------------------- mutation_unit="team_policy"
+def team_policy_units_reference(slots: list[int], ids: list[int], team_size: int, chosen_groups: list[bool]):
+    """Groups in first-seen order of (team, id) over ascending slots; the first slot of a chosen group mutates,
+    the others follow it."""
+    groups: dict[tuple[int, int], list[int]] = {}
+    for s in slots:
+        groups.setdefault((s // team_size, ids[s]), []).append(s)
+    keys = sorted(groups)  # torch.unique sorts the keys team-major, then by id
+    followers, leader = [], []
+    mutating = sorted(groups[key][0] for key, chosen in zip(keys, chosen_groups, strict=True) if chosen)
+    for key, chosen in zip(keys, chosen_groups, strict=True):
+        if chosen:
+            for s in groups[key][1:]:
+                followers.append(s)
+                leader.append(mutating.index(groups[key][0]))
+    order = sorted(range(len(followers)), key=lambda i: followers[i])
+    return mutating, [followers[i] for i in order], [leader[i] for i in order]
+
+
+@settings(max_examples=60, deadline=None)
+@given(P=st.integers(1, 6), S=st.integers(1, 8), seed=st.integers(0, 2**31 - 1), prob=st.sampled_from([0.0, 0.5, 1.0]))
+def test_team_policy_units_match_a_per_group_reference(P, S, seed, prob):
+    g = torch.Generator().manual_seed(seed)
+    ids = torch.randint(0, 4, (P, S), generator=g)
+    slots = torch.nonzero(torch.rand(P * S, generator=g) < 0.7).squeeze(1)
+    draw = torch.Generator().manual_seed(seed + 1)
+    mutating, followers, leader = mainland_mod._team_policy_units(slots, ids, S, prob, draw)
+    keys = sorted({(int(s) // S, int(ids.view(-1)[s])) for s in slots})
+    chosen = (torch.rand(len(keys), generator=torch.Generator().manual_seed(seed + 1)) < prob).tolist()
+    ref = team_policy_units_reference(slots.tolist(), ids.view(-1).tolist(), S, chosen)
+    assert (mutating.tolist(), followers.tolist(), leader.tolist()) == ref
+
+
+@pytest.mark.parametrize("crossover", ["class_blocks", "single_point"])
+def test_team_policy_mutation_keeps_one_policy_per_class_and_team(crossover):
+    """With shared_init and class-block crossover every team keeps one policy per class for 20 generations; the
+    same run mutating slot by slot does not (4 slots of a class, m_p = 0.6: a child class keeps one policy with
+    probability 0.4^4 + 0.6 * ... < 0.2, over 8 children x 3 classes x 20 generations). Single-point crossover
+    can mix two parents' policies of a class, so there only the mutation count is checked: one new policy per
+    mutated (team, policy) group."""
+    comp = [0, 1, 2] * 4
+
+    def run(unit: str) -> tuple[int, list[int]]:
+        config = MainlandConfig(population_size=10, num_elites=2, mutation_unit=unit, crossover=crossover)
+        m = Mainland.random(config, TINY, comp, shared_init=True, generator=torch.Generator().manual_seed(0))
+        split, created = 0, []
+        for gen in range(20):
+            pop = m.population
+            before = {(t, c): set(pop.policy_ids[t][pop.classes[t] == c].tolist()) for t in range(10) for c in range(3)}
+            m.ask()
+            info = m.tell(torch.rand(10, generator=torch.Generator().manual_seed(gen)))
+            pop = m.population
+            split += sum(
+                len(set(pop.policy_ids[t][pop.classes[t] == c].tolist())) > 1 for t in range(10) for c in range(3)
+            )
+            created.append(int(info["mutated"]))
+            assert before  # the population was read before tell
+        return split, created
+
+    split_team, created_team = run("team_policy")
+    split_slot, created_slot = run("slot")
+    if crossover == "class_blocks":
+        assert split_team == 0
+        assert split_slot > 0
+    # team_policy creates at most one child per (child team, class) group: 8 children x 3 classes
+    assert max(created_team) <= 8 * 3 * (1 if crossover == "class_blocks" else 4)
+    assert sum(created_slot) > sum(created_team)
+
+
+def test_mutation_unit_is_validated():
+    with pytest.raises(ValueError, match="mutation_unit"):
+        MainlandConfig(mutation_unit="team")
+
+
+def test_team_policy_mutation_that_fails_keeps_the_whole_group_on_its_parent():
+    """Half of the mutations are non-finite (std inf on a random share of draws, max_redraws 0): every group
+    either holds one finite new child or its old parent, never a mix, and the pools stay finite and compact."""
+    config = MainlandConfig(population_size=8, num_elites=2, mutation_unit="team_policy", crossover="class_blocks",
+                            mutation_std=float("inf"), weight_limit=float("inf"), mutation_frac=0.02, max_redraws=0)
+    m = Mainland.random(config, TINY, [0, 1, 2] * 3, shared_init=True, generator=torch.Generator().manual_seed(3))
+    for gen in range(6):
+        m.ask()
+        m.tell(torch.rand(8, generator=torch.Generator().manual_seed(gen)))
+        pop = m.population
+        for t in range(8):
+            for c in range(3):
+                assert pop.policy_ids[t][pop.classes[t] == c].unique().numel() == 1
+        for c, pool in enumerate(m.pools):
+            assert torch.isfinite(pool.get_flat(torch.arange(len(pool)))).all()
+            assert torch.equal(pop.policy_ids[pop.classes == c].unique(), torch.arange(len(pool)))

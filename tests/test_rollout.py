@@ -8,7 +8,7 @@ import torch
 from daim_torchrl import keys
 from daim_torchrl.buffers import ClassReplayBuffers, EpisodeStore, ReplayConfig
 from daim_torchrl.envs import make_env
-from daim_torchrl.policies import ActorConfig, PolicyPool, TeamActor
+from daim_torchrl.policies import ActorConfig, PolicyPool, TeamActor, gather_slots
 from daim_torchrl.rollout import evaluate_teams
 from daim_torchrl.teams import TeamBatch
 
@@ -172,3 +172,40 @@ def test_episode_store_keeps_whole_episodes_per_policy():
     assert torch.equal(mine[keys.OBSERVATION], expected)
     with pytest.raises(ValueError, match="no episodes"):
         EpisodeStore(3).episodes(0)
+
+
+def test_action_noise_only_on_the_noise_slots_with_its_std():
+    """Recorded actions minus the policies' actions on the recorded observations: 0 on the other slots; on the
+    noise slots, where no clipping happened, N(0, sigma^2). sigma = 0.05 against |a| of about 0.1, so clipping
+    is rare; the sample std of n draws is within z = 4.5 of sigma / sqrt(2 n) (normal approximation)."""
+    env = make_env("common_interest_mining", num_envs=8, seed=0)
+    pools = pools_for(env)
+    teams = default_teams(env, 12)
+    mask = torch.zeros(12, env.team_size, dtype=torch.bool)
+    mask[:, ::2] = True
+    sigma = 0.05
+    out = evaluate_teams(env, pools, teams, action_noise=sigma, noise_slots=mask, generator=torch.Generator().manual_seed(0))
+    traj = out[keys.TRAJECTORIES][:, 0]  # (12, S, T)
+    clean = gather_slots(pools, teams.classes, teams.policy_ids)(traj[keys.OBSERVATION].permute(2, 0, 1, 3))  # (T, 12, S, 3)
+    diff = traj[keys.ACTION] - clean.permute(1, 2, 0, 3)
+    valid = traj[keys.VALID]
+    assert torch.allclose(diff[valid & ~mask.unsqueeze(-1)], torch.zeros(()), atol=1e-6)
+    noisy = diff[valid & mask.unsqueeze(-1)]  # (n, 3)
+    recorded = traj[keys.ACTION][valid & mask.unsqueeze(-1)]
+    free = noisy[recorded.abs() < 1.0]
+    n = free.numel()
+    assert n > 5000
+    assert abs(float(free.std()) - sigma) <= 4.5 * sigma / (2 * n) ** 0.5
+    assert bool((traj[keys.ACTION].abs() <= 1.0).all())
+
+
+def test_no_action_noise_is_the_plain_rollout_and_bad_noise_is_refused():
+    a, b = (make_env("cooperative_mining", num_envs=4, seed=1) for _ in range(2))
+    pools, teams = pools_for(a), default_teams(a, 4)
+    plain = evaluate_teams(a, pools, teams)
+    zero = evaluate_teams(b, pools, teams, action_noise=0.0, noise_slots=torch.ones(4, a.team_size, dtype=torch.bool))
+    assert torch.equal(plain[keys.TRAJECTORIES][keys.ACTION], zero[keys.TRAJECTORIES][keys.ACTION])
+    with pytest.raises(ValueError, match="action_noise"):
+        evaluate_teams(a, pools, teams, action_noise=-0.1)
+    with pytest.raises(ValueError, match="noise_slots"):
+        evaluate_teams(a, pools, teams, action_noise=0.1, noise_slots=torch.ones(3, a.team_size, dtype=torch.bool))

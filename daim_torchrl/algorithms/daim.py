@@ -326,7 +326,8 @@ class DAIM(Algorithm):
         archives = [island.elite for island in self.islands]
         if n == 0 or any(len(a) == 0 for a in archives):
             return  # an empty elite archive (first iterations): keep the mainland's own children
-        sampled = self.composition.sample_teams(n, archives)
+        per_team = self.config.mainland.mutation_unit == "team_policy"  # keep one policy per class and team
+        sampled = self.composition.sample_teams(n, archives, per_team=per_team)
         policies = [None if d is None or d.flat.shape[0] == 0 else (d.flat, d.uids) for d in sampled.draws]
         self.mainland.replace_non_elites(sampled.classes, policies)
 
