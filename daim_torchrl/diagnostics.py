@@ -70,6 +70,36 @@ def actable_kinds(rules: MiningRules) -> torch.Tensor:
     return (acts & (stage < stages)).T.contiguous()
 
 
+def ore_within(
+    observation: torch.Tensor, cls: torch.Tensor | int, actable: torch.Tensor, values: torch.Tensor, radius: float
+) -> torch.Tensor:
+    """Whether an ore the observer's class can act on lies within ``radius`` (>= 1) of it, read off the state.
+
+    One ore of kind k at distance d contributes ``v_k / max(d, 1)`` to its quadrant's density (equation 3), which
+    is ``>= v_k / radius`` exactly when ``d <= radius``. Two ores of one kind in one quadrant add up, so the test
+    can also hold for two ores both a little farther (a false positive; ores of one kind are far apart on the
+    default maps).
+
+    Args:
+        observation, cls, actable: as :func:`ore_in_reach`.
+        values: ``(num_kinds,)`` ore values v_k (``MiningConfig.ore_values``).
+        radius: the distance, e.g. ``MiningConfig.interaction_radius``.
+
+    Returns:
+        ``(...)`` bool.
+    """
+    num_kinds = actable.shape[1]
+    if observation.shape[-1] != 4 * (NUM_CLASSES + num_kinds):
+        raise ValueError(f"observation must have obs_dim = 4 * (3 + {num_kinds}), got shape {tuple(observation.shape)}")
+    if not radius >= 1.0:
+        raise ValueError(f"radius must be >= 1 (the density floor), got {radius!r}")
+    ores = observation[..., 4 * NUM_CLASSES :].unflatten(-1, (num_kinds, 4))  # (..., kinds, quadrants)
+    threshold = torch.as_tensor(values, dtype=ores.dtype, device=ores.device).unsqueeze(-1) / radius  # (kinds, 1)
+    near = (ores >= threshold * (1 - 1e-6)).any(-1)  # (..., kinds)
+    cls = torch.as_tensor(cls, dtype=torch.long, device=observation.device)
+    return (near & actable.to(observation.device)[cls]).any(-1)
+
+
 def ore_in_reach(observation: torch.Tensor, cls: torch.Tensor | int, actable: torch.Tensor) -> torch.Tensor:
     """Whether an ore the observer's class can act on lies within its observation range, read off the state.
 

@@ -39,7 +39,7 @@ from daim_torchrl.buffers import (
     load_buffer_state_dict,
     make_buffer,
 )
-from daim_torchrl.diagnostics import actable_kinds, ore_in_reach
+from daim_torchrl.diagnostics import actable_kinds, ore_in_reach, ore_within
 from daim_torchrl.envs import MiningConfig, MiningEnv
 from daim_torchrl.es import ESConfig, OpenAIES
 from daim_torchrl.learners import DDPGConfig, DDPGLearner
@@ -104,6 +104,11 @@ class IslandConfig:
       reach(s_t) is 1 when an ore the class can act on is in view in the stored state
       (:func:`~daim_torchrl.diagnostics.ore_in_reach`): an algorithm-side shaping of r_d (docs/deviations.md).
     """
+    fire_reach: Literal["view", "interaction"] = "view"
+    """Where ``fire="shaped"`` pays its firing term: an actable ore in view ("view", :func:`ore_in_reach`) or
+    within ``interaction_radius`` ("interaction", :func:`~daim_torchrl.diagnostics.ore_within`), where firing
+    acts. Measured (docs/islands.md): "view" pays firing almost everywhere, and a fresh learner's r_d stayed 0.19
+    where unshaped it reached 0.95."""
     fire_bonus: float = 2.0
     """Weight of the firing term of ``fire="shaped"`` (ours, measured: cooperative mining, laptop preset, seed 0,
     8 iterations: the excavators' theta^pg fired on 0% of the within-reach elite states with 0.5 and 1.0 and on
@@ -120,6 +125,8 @@ class IslandConfig:
         noise = self.pg_noise
         if isinstance(noise, bool) or not isinstance(noise, int | float) or not 0.0 <= noise < float("inf"):
             raise ValueError(f"IslandConfig.pg_noise must be a finite number >= 0, got {noise!r}")
+        if self.fire_reach not in ("view", "interaction"):
+            raise ValueError(f"IslandConfig.fire_reach must be 'view' or 'interaction', got {self.fire_reach!r}")
         if self.candidate_slots not in ("one", "team_policy"):
             raise ValueError(f"IslandConfig.candidate_slots must be 'one' or 'team_policy', got {self.candidate_slots!r}")
         if self.fire not in ("learned", "parent", "shaped"):
@@ -213,6 +220,8 @@ class Island:
         self.product_uids = torch.zeros(0, dtype=torch.long, device=self.device)
         #: (3, num_kinds) bool: the ore kinds each class acts on (the reach test of ``fire="shaped"``).
         self.actable = actable_kinds(self.es_env.rules)
+        self.ore_values = torch.tensor(env_config.ore_values, dtype=torch.float32, device=self.device)
+        self.interaction_radius = float(env_config.interaction_radius)
         self._workspace: dict = {}
 
     # ------------------------------------------------------------------ Algorithm 4
@@ -309,7 +318,10 @@ class Island:
         Returns:
             (N, 1) rewards, the shape of ``("next", "agents", "reward")``.
         """
-        reach = ore_in_reach(batch.get(keys.OBSERVATION), self.cls, self.actable)  # (N,)
+        if self.config.fire_reach == "view":
+            reach = ore_in_reach(batch.get(keys.OBSERVATION), self.cls, self.actable)  # (N,)
+        else:
+            reach = ore_within(batch.get(keys.OBSERVATION), self.cls, self.actable, self.ore_values, self.interaction_radius)
         fire = batch.get(keys.ACTION)[..., 2].clamp(-1.0, 1.0)
         bonus = self.config.fire_bonus * reach.to(fire.dtype) * fire
         return batch.get(keys.NEXT_AGENT_REWARD) + bonus.unsqueeze(-1)

@@ -217,3 +217,50 @@ def test_migration_counts_archive_drawn_island_products():
     got = descends_from(uids, lineage["uid"], lineage["parent_uid"], products)
     assert got.tolist() == reference_descends(uids, lineage["uid"], lineage["parent_uid"], products)
     assert bool(got[torch.isin(uids, products)].all())
+
+
+def reference_within(env: MiningEnv, radius: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, S) from positions: an actable ore (as reference_reach) within ``radius`` and within view; and
+    whether that agent's view holds two ores of one kind in one quadrant (where the density test can err)."""
+    st = env.state
+    rules = env.rules
+    B, S = st["class"].shape
+    out = torch.zeros(B, S, dtype=torch.bool)
+    crowded = torch.zeros(B, S, dtype=torch.bool)
+    for b in range(B):
+        for s in range(S):
+            c = int(st["class"][b, s])
+            stage_c = int(rules.act_stage[c])
+            seen = {}
+            for k in range(env.num_ores):
+                off = st["ore_position"][b, k] - st["position"][b, s]
+                d = off.pow(2).sum().sqrt()
+                kind, stage = int(st["ore_kind"][b, k]), int(st["ore_stage"][b, k])
+                if stage != stage_c or stage >= env.config.num_stages or d > st["observation_radius"][b, s]:
+                    continue
+                q = (0 if off[1] >= 0 else 3) if off[0] >= 0 else (1 if off[1] >= 0 else 2)
+                crowded[b, s] |= (kind, q) in seen
+                seen[(kind, q)] = True
+                if bool(rules.required[kind, stage, c]):
+                    out[b, s] |= bool(d <= radius)
+    return out, crowded
+
+
+@pytest.mark.parametrize("problem", PROBLEMS)
+def test_ore_within_the_interaction_radius_from_the_state_matches_positions(problem, override_td):
+    """Read off the observation, "an actable ore within 3 units" equals the position-based truth for every agent
+    whose view holds at most one ore per kind and quadrant (the documented exception), on random scenes."""
+    from daim_torchrl.diagnostics import ore_within
+
+    cfg = MiningConfig.from_name(problem, spawn_radius=6.0, ore_distance_range=(2.0, 8.0), randomize_layout=True)
+    env = MiningEnv(cfg, num_envs=64, seed=3)
+    gen = torch.Generator().manual_seed(4)
+    stages = torch.randint(0, cfg.num_stages + 1, (64, env.num_ores), generator=gen)
+    classes = torch.randint(0, 3, (64, env.team_size), generator=gen)
+    td = env.reset(override_td(env, {keys.ORE_STAGE: stages, keys.AGENT_CLASS: classes}))
+    values = torch.tensor(cfg.ore_values)
+    got = ore_within(td[keys.OBSERVATION], td[keys.AGENT_CLASS], actable_kinds(env.rules), values, cfg.interaction_radius)
+    expected, crowded = reference_within(env, cfg.interaction_radius)
+    assert torch.equal(got[~crowded], expected[~crowded])
+    assert 0.02 < expected[~crowded].float().mean() < 0.98  # both outcomes occur
+    assert bool((got | ~expected).all())  # never a false negative

@@ -327,3 +327,25 @@ def test_pg_rollouts_step_trains_on_both_buffers_and_resumes_exactly():
         isl.step(context)
     assert torch.equal(island.last_product_params, other.last_product_params)
     assert len(island.own_replay) == len(other.own_replay) and other.explore_frames == island.explore_frames
+
+
+def test_shaped_reward_with_fire_reach_interaction_pays_only_within_the_interaction_radius():
+    """fire_reach="interaction": the firing term where an iron density (v = 5) or a gold density (v = 20) of some
+    quadrant is >= v / interaction_radius, i.e. an actable ore within 3 units (CIM excavators, class 0)."""
+    _, island = setup(fire="shaped", fire_bonus=0.25, fire_reach="interaction")
+    batch = island.replay.sample()
+    got = island.shaped_reward(batch)
+    obs, act, r = batch[keys.OBSERVATION], batch[keys.ACTION], batch[keys.NEXT_AGENT_REWARD]
+    radius = island.interaction_radius
+    near_any = 0
+    for i in range(batch.shape[0]):
+        near = bool((obs[i, 12:16] >= 5.0 / radius * (1 - 1e-6)).any() or (obs[i, 20:24] >= 20.0 / radius * (1 - 1e-6)).any())
+        near_any += near
+        expected = float(r[i, 0]) + (0.25 * float(act[i, 2].clamp(-1, 1)) if near else 0.0)
+        assert abs(float(got[i, 0]) - expected) < 1e-6
+    assert 0 < near_any < batch.shape[0]  # both cases occur
+
+
+def test_config_rejects_unknown_fire_reach():
+    with pytest.raises(ValueError, match="fire_reach"):
+        IslandConfig(fire_reach="near")

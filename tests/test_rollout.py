@@ -209,3 +209,23 @@ def test_no_action_noise_is_the_plain_rollout_and_bad_noise_is_refused():
         evaluate_teams(a, pools, teams, action_noise=-0.1)
     with pytest.raises(ValueError, match="noise_slots"):
         evaluate_teams(a, pools, teams, action_noise=0.1, noise_slots=torch.ones(3, a.team_size, dtype=torch.bool))
+
+
+def test_random_actions_are_uniform_on_the_noise_slots_only():
+    """random_actions=True: the noise slots' actions are U(-1, 1) per component (mean 0, variance 1/3: each
+    within z = 4.5 standard errors over n draws, sd of the mean sqrt(1/3 / n), of the variance sqrt(4/45 / n)),
+    the other slots act as their policies."""
+    env = make_env("cooperative_mining", num_envs=8, seed=0)
+    pools = pools_for(env)
+    teams = default_teams(env, 8)
+    mask = torch.zeros(8, env.team_size, dtype=torch.bool)
+    mask[:, :3] = True
+    out = evaluate_teams(env, pools, teams, noise_slots=mask, random_actions=True, generator=torch.Generator().manual_seed(1))
+    traj = out[keys.TRAJECTORIES][:, 0]
+    clean = gather_slots(pools, teams.classes, teams.policy_ids)(traj[keys.OBSERVATION].permute(2, 0, 1, 3)).permute(1, 2, 0, 3)
+    valid = traj[keys.VALID]
+    assert torch.allclose(traj[keys.ACTION][valid & ~mask.unsqueeze(-1)], clean[valid & ~mask.unsqueeze(-1)], atol=1e-6)
+    drawn = traj[keys.ACTION][valid & mask.unsqueeze(-1)].reshape(-1)
+    n = drawn.numel()
+    assert abs(float(drawn.mean())) <= 4.5 * (1 / 3 / n) ** 0.5
+    assert abs(float(drawn.var()) - 1 / 3) <= 4.5 * (4 / 45 / n) ** 0.5
