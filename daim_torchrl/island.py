@@ -336,7 +336,8 @@ class Island:
         """``n`` teams drawn from ``teams``, each with one class slot replaced by candidate k (k = 0..n-1).
 
         Returns the teams (indices into compact per-call pools), the pools (class ``cls`` holds the team-mates
-        of that class first, then ``n`` candidate entries) and the (n,) candidate slot of each team.
+        of that class first, then ``n`` candidate entries), the (n,) chosen slot of each team, the first candidate
+        entry, and the (n, S) bool slots where the candidate plays (``config.candidate_slots``).
         """
         g = self.generator
         pick = torch.randint(teams.num_teams, (n,), generator=g, device=self.device)
@@ -361,7 +362,7 @@ class Island:
         first = len(candidates)
         candidates.add(torch.zeros(n, candidates.num_params, device=self.device))
         ids[played] = (first + rows).unsqueeze(1).expand_as(ids)[played]
-        return TeamBatch(chosen.classes, ids), local_pools, slot, first
+        return TeamBatch(chosen.classes, ids), local_pools, slot, first, played
 
     def _slot_episodes(self, trajectories: TensorDict, slot: torch.Tensor) -> TensorDict:
         """Episode (n, T) of the candidate slot of each team from trajectories (n, E=1, S, T)."""
@@ -384,7 +385,7 @@ class Island:
         Z = cfg.es.num_perturbations
         es = OpenAIES(theta.to(self.device), cfg.es, generator=self.es_generator)
         # One set of elite teams per island step: candidates replace one class slot of each.
-        es_teams, local_pools, slot, first = self._candidate_teams(Z, teams, pools)
+        es_teams, local_pools, slot, first, _ = self._candidate_teams(Z, teams, pools)
         ids = torch.arange(first, first + Z, device=self.device)
         novelty_sum = 0.0
         k = cfg.novelty_k
@@ -407,10 +408,9 @@ class Island:
 
         Returns the frames used (added to :attr:`frames`)."""
         n = self.config.pg_rollouts
-        es_teams, local_pools, _, first = self._candidate_teams(n, context.teams, context.pools)
+        es_teams, local_pools, _, first, played = self._candidate_teams(n, context.teams, context.pools)
         ids = torch.arange(first, first + n, device=self.device)
         local_pools[self.cls].set_flat(ids, self.learner.actor_flat().expand(n, -1))
-        played = (es_teams.classes == self.cls) & (es_teams.policy_ids >= first)  # (n, S)
         result = evaluate_teams(
             self.es_env, local_pools, es_teams, workspace=self._workspace,
             action_noise=self.config.pg_noise, noise_slots=played, generator=self.generator,
@@ -429,7 +429,7 @@ class Island:
         ``product_episodes`` teams drawn from ``teams`` (its Phi is the mean over them)."""
         E = self.config.product_episodes
         n = products.shape[0] * E
-        es_teams, local_pools, slot, first = self._candidate_teams(n, teams, pools)
+        es_teams, local_pools, slot, first, played = self._candidate_teams(n, teams, pools)
         ids = torch.arange(first, first + n, device=self.device)
         local_pools[self.cls].set_flat(ids, products.repeat_interleave(E, 0))
         env = self.es_env
@@ -437,8 +437,7 @@ class Island:
         self.frames += int(result[keys.FRAMES].sum())
         phi = result[keys.PHI].view(-1, E).mean(1)
         trajectories = result[keys.TRAJECTORIES][:, 0]  # (n, S, T)
-        played = ((es_teams.classes == self.cls) & (es_teams.policy_ids >= first)).unsqueeze(-1)
-        steps = (trajectories.get(keys.VALID) & played).float()  # (n, S, T)
+        steps = (trajectories.get(keys.VALID) & played.unsqueeze(-1)).float()  # (n, S, T)
         rd = (trajectories.get(keys.NEXT_AGENT_REWARD).squeeze(-1) * steps).sum((1, 2)) / steps.sum((1, 2)).clamp_min(1)
         #: (products,) mean dense reward r_d of each product's slots over its evaluation episodes (diagnostics).
         self.last_product_rd = rd.view(-1, E).mean(1)

@@ -266,9 +266,10 @@ def test_candidate_plays_in_the_slots_that_hold_the_chosen_slot_s_policy(candida
     assert len(m.pools[0]) >= 2 and len(m.pools[1]) >= 1
     classes = torch.tensor([[0, 0, 0, 1, 0]] * 3)
     ids = torch.tensor([[0, 0, 1, 0, 0]] * 3)
-    teams, _, slot, first = island._candidate_teams(64, TeamBatch(classes, ids), m.pools)
+    teams, _, slot, first, played = island._candidate_teams(64, TeamBatch(classes, ids), m.pools)
     is_candidate = teams.policy_ids >= first  # class 0 candidates sit after the team-mates in the local pool
     is_candidate &= teams.classes == 0
+    assert torch.equal(played, is_candidate)
     rows = torch.arange(64)
     assert bool(is_candidate[rows, slot].all())
     assert torch.equal(teams.policy_ids[rows, slot], first + rows)
