@@ -129,6 +129,11 @@ register_method("daim", "daim", PRESETS["laptop"],
 # that the pair is the "DA-IM without islands" ablation: same population, elites, mutation, ranking and actor.
 register_method("ccea", "ccea", {"mainland": copy.deepcopy(PRESETS["laptop"]["mainland"])},
                 doc="the mainland alone (CCEA) at the daim method's mainland settings: population 50, 5 elites")
+register_method("daim_fixes", "daim", PRESETS["laptop_fixes"],
+                doc="DA-IM, laptop preset with issue 11's fixes (PRESETS['laptop_fixes'])")
+register_method("ccea_fixes", "ccea", {"mainland": copy.deepcopy(PRESETS["laptop_fixes"]["mainland"]),
+                                       "tie_break": PRESETS["laptop_fixes"]["tie_break"]},
+                doc="the mainland alone at the daim_fixes method's mainland settings and ranking")
 
 
 # ---------------------------------------------------------------------------------------------------- settings

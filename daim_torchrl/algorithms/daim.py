@@ -26,7 +26,7 @@ from daim_torchrl.algorithms.base import Algorithm, StopRequested, split_seeds
 from daim_torchrl.algorithms.ccea import EnvConfig, tie_break_keys
 from daim_torchrl.alignment import AlignmentConfig, TeamComposition
 from daim_torchrl.buffers import ClassReplayBuffers, EpisodeStore, ReplayConfig
-from daim_torchrl.config import ConfigError, apply_overrides, check_device
+from daim_torchrl.config import ConfigError, apply_overrides, check_device, merge
 from daim_torchrl.diagnostics import daim_diagnostics
 from daim_torchrl.island import EliteContext, Island, IslandConfig
 from daim_torchrl.mainland import Mainland, MainlandConfig
@@ -117,6 +117,11 @@ class DAIMConfig:
         """
         return cls.preset("laptop", **overrides)
 
+    @classmethod
+    def laptop_fixes(cls, **overrides) -> DAIMConfig:
+        """The laptop preset with issue 11's fixes (``PRESETS["laptop_fixes"]``, :data:`FIXES`)."""
+        return cls.preset("laptop_fixes", **overrides)
+
 
 #: Presets of the daim recipes (``preset=<name>``): nested dicts of the fields each one changes from the
 #: defaults, applied by ``config.apply_overrides`` (and registered with hydra as these dicts only).
@@ -136,6 +141,16 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
     "paper": {},
 }
+
+#: Issue 11's fixes, each an option off by default (docs/deviations.md; measured in docs/results.md): one policy
+#: per class and team, class-block crossover, equal-phi teams ranked by ore transitions, the fire-shaped DDPG
+#: reward, theta^pg's own noisy episodes. Cumulative f_i and the mainland's elite ranking are already defaults.
+FIXES: dict[str, Any] = {
+    "mainland": {"crossover": "class_blocks", "mutation_unit": "team_policy"},
+    "island": {"candidate_slots": "team_policy", "fire": "shaped", "pg_rollouts": 16, "pg_random_frames": 4000},
+    "tie_break": "transitions",
+}
+PRESETS["laptop_fixes"] = merge(PRESETS["laptop"], FIXES)
 
 
 class DAIM(Algorithm):
