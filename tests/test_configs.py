@@ -196,5 +196,5 @@ def test_recipe_help_prints_the_field_docs(tmp_path):
     out = _recipe("--help", cwd=tmp_path).stdout
     assert "env.coupling=3  c, agents of a class needed at an ore (paper: 3 and 6)." in out
     assert "max_frames=1000000  Frame budget (team-environment steps)." in out
-    assert "preset: laptop, paper" in out
+    assert "preset: " + ", ".join(sorted(PRESETS)) in out  # every preset, as hydra lists the group
     assert not (tmp_path / "runs").exists()
