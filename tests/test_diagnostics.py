@@ -36,6 +36,15 @@ def test_actable_kinds_reads_the_rules(problem):
     assert got.tolist() == expected
 
 
+def random_scene(problem: str, override_td, *, seed: int, **config):
+    """64 rows of a random-layout env with random ore stages and slot classes: (env, reset output)."""
+    env = MiningEnv(MiningConfig.from_name(problem, randomize_layout=True, **config), num_envs=64, seed=seed)
+    gen = torch.Generator().manual_seed(seed + 1)
+    stages = torch.randint(0, env.config.num_stages + 1, (64, env.num_ores), generator=gen)
+    classes = torch.randint(0, 3, (64, env.team_size), generator=gen)
+    return env, env.reset(override_td(env, {keys.ORE_STAGE: stages, keys.AGENT_CLASS: classes}))
+
+
 def reference_reach(env: MiningEnv) -> torch.Tensor:
     """(B, S) from positions: some ore at the stage the agent's class acts on, that the class takes part in
     advancing, lies within the agent's observation radius."""
@@ -59,12 +68,7 @@ def reference_reach(env: MiningEnv) -> torch.Tensor:
 def test_ore_in_reach_from_the_state_matches_positions(problem, override_td):
     """Read off the observation alone, "an actable ore in view" equals the position-based truth, on random
     scenes (random spawns over the whole map, random ore stages)."""
-    cfg = MiningConfig.from_name(problem, spawn_radius=15.0, ore_distance_range=(2.0, 20.0), randomize_layout=True)
-    env = MiningEnv(cfg, num_envs=64, seed=1)
-    gen = torch.Generator().manual_seed(2)
-    stages = torch.randint(0, cfg.num_stages + 1, (64, env.num_ores), generator=gen)
-    classes = torch.randint(0, 3, (64, env.team_size), generator=gen)
-    td = env.reset(override_td(env, {keys.ORE_STAGE: stages, keys.AGENT_CLASS: classes}))
+    env, td = random_scene(problem, override_td, seed=1, spawn_radius=15.0, ore_distance_range=(2.0, 20.0))
     got = ore_in_reach(td[keys.OBSERVATION], td[keys.AGENT_CLASS], actable_kinds(env.rules))
     expected = reference_reach(env)
     assert torch.equal(got, expected)
@@ -252,12 +256,8 @@ def test_ore_within_the_interaction_radius_from_the_state_matches_positions(prob
     whose view holds at most one ore per kind and quadrant (the documented exception), on random scenes."""
     from daim_torchrl.diagnostics import ore_within
 
-    cfg = MiningConfig.from_name(problem, spawn_radius=6.0, ore_distance_range=(2.0, 8.0), randomize_layout=True)
-    env = MiningEnv(cfg, num_envs=64, seed=3)
-    gen = torch.Generator().manual_seed(4)
-    stages = torch.randint(0, cfg.num_stages + 1, (64, env.num_ores), generator=gen)
-    classes = torch.randint(0, 3, (64, env.team_size), generator=gen)
-    td = env.reset(override_td(env, {keys.ORE_STAGE: stages, keys.AGENT_CLASS: classes}))
+    env, td = random_scene(problem, override_td, seed=3, spawn_radius=6.0, ore_distance_range=(2.0, 8.0))
+    cfg = env.config
     values = torch.tensor(cfg.ore_values)
     got = ore_within(td[keys.OBSERVATION], td[keys.AGENT_CLASS], actable_kinds(env.rules), values, cfg.interaction_radius)
     expected, crowded = reference_within(env, cfg.interaction_radius)
