@@ -22,13 +22,19 @@ from pathlib import Path
 
 import numpy as np
 
-from daim_torchrl.compare import milestone_label, step_value, t_interval
+from daim_torchrl.compare import frame_count, milestone_label, step_value, t_interval
+from daim_torchrl.config import ConfigError
 
 
 def frames_arg(text: str) -> int:
-    text = text.strip().lower().replace("_", "")
-    scale = {"k": 1_000, "m": 1_000_000}.get(text[-1], 1)
-    return int(float(text.rstrip("km")) * scale)
+    """``--at``: a frame count as compare.py reads one (``1M``, ``500k``, ``3000000``)."""
+    try:
+        value = frame_count("--at", text)
+    except ConfigError as err:
+        raise argparse.ArgumentTypeError(str(err)) from err
+    if not isinstance(value, int):
+        raise argparse.ArgumentTypeError(f"expected a frame count such as 1M or 500k, got {text!r}")
+    return value
 
 
 def main(argv: list[str] | None = None) -> None:

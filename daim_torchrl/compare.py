@@ -214,7 +214,7 @@ def parse_args(argv: Sequence[str]) -> CompareConfig:
         if key in _LISTS:
             data[key] = _list_value(key, value)
         elif key == "frames":
-            data[key] = _count(key, value)
+            data[key] = frame_count(key, value)
         else:
             data[key] = _scalar(value)
     if variants:
@@ -263,11 +263,11 @@ def _list_value(key: str, text: str) -> list[Any]:
                 out.append(_scalar(item))
         return out
     if key == "milestones":
-        return [_count(key, item) for item in items]
+        return [frame_count(key, item) for item in items]
     return items
 
 
-def _count(key: str, text: str) -> Any:
+def frame_count(key: str, text: str) -> Any:
     """A frame count: ``3000000``, ``3M``, ``2.5M``, ``500k``."""
     match = re.fullmatch(r"\s*(\d+(?:\.\d+)?)\s*([kKmM]?)\s*", text)
     if not match:

@@ -88,16 +88,11 @@ def ore_within(
     Returns:
         ``(...)`` bool.
     """
-    num_kinds = actable.shape[1]
-    if observation.shape[-1] != 4 * (NUM_CLASSES + num_kinds):
-        raise ValueError(f"observation must have obs_dim = 4 * (3 + {num_kinds}), got shape {tuple(observation.shape)}")
     if not radius >= 1.0:
         raise ValueError(f"radius must be >= 1 (the density floor), got {radius!r}")
-    ores = observation[..., 4 * NUM_CLASSES :].unflatten(-1, (num_kinds, 4))  # (..., kinds, quadrants)
+    ores = _ore_densities(observation, actable)
     threshold = torch.as_tensor(values, dtype=ores.dtype, device=ores.device).unsqueeze(-1) / radius  # (kinds, 1)
-    near = (ores >= threshold * (1 - 1e-6)).any(-1)  # (..., kinds)
-    cls = torch.as_tensor(cls, dtype=torch.long, device=observation.device)
-    return (near & actable.to(observation.device)[cls]).any(-1)
+    return _any_actable((ores >= threshold * (1 - 1e-6)).any(-1), cls, actable)
 
 
 def ore_in_reach(observation: torch.Tensor, cls: torch.Tensor | int, actable: torch.Tensor) -> torch.Tensor:
@@ -118,17 +113,24 @@ def ore_in_reach(observation: torch.Tensor, cls: torch.Tensor | int, actable: to
     Returns:
         ``(...)`` bool.
     """
+    return _any_actable((_ore_densities(observation, actable) > 0).any(-1), cls, actable)
+
+
+def _ore_densities(observation: torch.Tensor, actable: torch.Tensor) -> torch.Tensor:
+    """The ore part of ``observation`` (..., obs_dim) as (..., num_kinds, 4 quadrants), its size checked."""
     num_kinds = actable.shape[1]
     if observation.shape[-1] != 4 * (NUM_CLASSES + num_kinds):
         raise ValueError(
             f"observation must have obs_dim = 4 * (3 + {num_kinds}) = {4 * (NUM_CLASSES + num_kinds)}, "
             f"got shape {tuple(observation.shape)}"
         )
-    ores = observation[..., 4 * NUM_CLASSES :].unflatten(-1, (num_kinds, 4))  # (..., kinds, quadrants)
-    seen = (ores > 0).any(-1)  # (..., kinds)
-    cls = torch.as_tensor(cls, dtype=torch.long, device=observation.device)
-    mask = actable.to(observation.device)[cls]  # (..., kinds) or (kinds,)
-    return (seen & mask).any(-1)
+    return observation[..., 4 * NUM_CLASSES :].unflatten(-1, (num_kinds, 4))
+
+
+def _any_actable(per_kind: torch.Tensor, cls: torch.Tensor | int, actable: torch.Tensor) -> torch.Tensor:
+    """(...) bool: ``per_kind`` (..., num_kinds) holds for some kind the observer's class ``cls`` acts on."""
+    cls = torch.as_tensor(cls, dtype=torch.long, device=per_kind.device)
+    return (per_kind & actable.to(per_kind.device)[cls]).any(-1)
 
 
 def reach_states(

@@ -194,8 +194,7 @@ class Island:
         #: theta^pg's own transitions (``pg_rollouts``), or None.
         self.own_replay = None
         if config.pg_rollouts:
-            batch = getattr(replay, "batch_size", None) or 256
-            self.own_replay = make_buffer(config.pg_buffer_capacity, batch, self.device, seeds["own_replay"])
+            self.own_replay = make_buffer(config.pg_buffer_capacity, replay.batch_size, self.device, seeds["own_replay"])
         self.behavior = BehaviorSpace(
             actor.obs_dim, actor.action_dim, env_config.max_steps, config.behavior, device=device, seed=seeds["behavior"]
         )
@@ -404,7 +403,8 @@ class Island:
         return theta, {"es_novelty": novelty_sum / max(1, cfg.num_es_steps)}
 
     def explore(self, context: EliteContext) -> int:
-        """``pg_rollouts`` episodes of theta^pg with action noise in elite teams; its transitions to R_i.
+        """``pg_rollouts`` episodes of theta^pg with action noise in elite teams; its transitions to
+        :attr:`own_replay`.
 
         Returns the frames used (added to :attr:`frames`)."""
         n = self.config.pg_rollouts

@@ -7,7 +7,7 @@ env (paper: Algorithm 3 line 3 ``evaluate(t)``; Algorithm 1 line 3 ``F(theta + s
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 from tensordict import TensorDict
@@ -81,7 +81,10 @@ def evaluate_teams(
     if not (action_noise >= 0.0 and math.isfinite(action_noise)):
         raise ValueError(f"action_noise must be a finite number >= 0, got {action_noise!r}")
     if (action_noise > 0 or random_actions) and compile_policies and env.compile_rules:
-        raise ValueError("action_noise needs the unfused step: pass compile_policies=False or an env without compile_rules")
+        raise ValueError(
+            "action_noise and random_actions need the unfused step: pass compile_policies=False or an env without "
+            "compile_rules"
+        )
     if noise_slots is None:
         noise_slots = torch.ones(teams.num_teams, teams.team_size, dtype=torch.bool, device=env.device)
     if noise_slots.shape != (teams.num_teams, teams.team_size):
@@ -97,13 +100,13 @@ def evaluate_teams(
         if n < B:
             pad = torch.full((B - n,), n - 1, dtype=torch.long, device=env.device)
             part = TeamBatch.cat([part, part[pad]])
-        noise = None
+        explore = None
         if action_noise > 0 or random_actions:
             mask = noise_rows[start : start + B]
             if n < B:
                 mask = torch.cat([mask, mask[pad]])
-            noise = (float("inf") if random_actions else action_noise, mask, generator)
-        chunks.append(_run_episode(env, pools, part, record_trajectories, workspace, compile_policies, noise)[:n])
+            explore = _exploration(mask, action_noise, random_actions, generator)
+        chunks.append(_run_episode(env, pools, part, record_trajectories, workspace, compile_policies, explore)[:n])
     out = torch.cat(chunks) if len(chunks) > 1 else chunks[0]
 
     num_teams = teams.num_teams
@@ -133,6 +136,23 @@ def _class_override(env: MiningEnv, classes: torch.Tensor) -> TensorDict:
     return TensorDict({keys.AGENTS: agents}, batch_size=[B]).to(env.device)
 
 
+def _exploration(
+    mask: torch.Tensor, std: float, uniform: bool, generator: torch.Generator | None
+) -> Callable[[torch.Tensor], torch.Tensor]:
+    """The actions taken by the (num_envs, team_size) bool ``mask`` slots: uniform in [-1, 1]^3 (``uniform``),
+    else the policies' plus N(0, std^2), clipped to [-1, 1]; the other slots' actions unchanged."""
+    slots = mask.unsqueeze(-1)
+
+    def explore(action: torch.Tensor) -> torch.Tensor:
+        if uniform:
+            drawn = torch.rand(action.shape, generator=generator, device=action.device, dtype=action.dtype) * 2 - 1
+            return torch.where(slots, drawn, action)
+        eps = torch.randn(action.shape, generator=generator, device=action.device, dtype=action.dtype)
+        return (action + std * eps * slots).clamp(-1.0, 1.0)
+
+    return explore
+
+
 def _run_episode(
     env: MiningEnv,
     pools: Sequence[PolicyPool],
@@ -140,12 +160,11 @@ def _run_episode(
     record: bool,
     workspace: dict | None,
     compile_policies: bool = False,
-    noise: tuple[float, torch.Tensor, torch.Generator | None] | None = None,
+    explore: Callable[[torch.Tensor], torch.Tensor] | None = None,
 ) -> TensorDict:
     """One episode of exactly ``env.num_envs`` teams. Returns a TensorDict of batch ``[num_envs]``.
 
-    ``noise``: (std, (num_envs, team_size) bool slots, generator) of Gaussian action noise (std inf: uniform
-    random actions on those slots), or None."""
+    ``explore``: maps the policies' actions (num_envs, team_size, 3) to the actions taken (:func:`_exploration`)."""
     B, S, T = env.num_envs, env.team_size, env.config.max_steps
     td = env.reset(_class_override(env, teams.classes))
     out = None if workspace is None else workspace.get("gathered")
@@ -167,14 +186,8 @@ def _run_episode(
             action, nxt = env.act_and_step(fused[0], *fused[1])
         else:
             action = policies(obs)
-            if noise is not None:
-                std, mask, gen = noise
-                if std == float("inf"):
-                    uniform = torch.rand(action.shape, generator=gen, device=action.device, dtype=action.dtype) * 2 - 1
-                    action = torch.where(mask.unsqueeze(-1), uniform, action)
-                else:
-                    eps = torch.randn(action.shape, generator=gen, device=action.device, dtype=action.dtype)
-                    action = (action + std * eps * mask.unsqueeze(-1)).clamp(-1.0, 1.0)
+            if explore is not None:
+                action = explore(action)
             nxt = env.step_tensors(action)  # the rules of env.step, without building TensorDicts
         terminated = nxt.terminated.squeeze(-1)
         done = terminated | nxt.truncated.squeeze(-1)
