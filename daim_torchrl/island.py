@@ -45,6 +45,7 @@ from daim_torchrl.es import ESConfig, OpenAIES
 from daim_torchrl.learners import DDPGConfig, DDPGLearner
 from daim_torchrl.policies import ActorConfig, PolicyPool
 from daim_torchrl.rollout import evaluate_teams
+from daim_torchrl.seeding import split_seeds
 from daim_torchrl.teams import TeamBatch
 
 
@@ -180,8 +181,6 @@ class Island:
         device: torch.device | str = "cpu",
         seed: int = 0,
     ) -> None:
-        from daim_torchrl.algorithms.base import split_seeds
-
         self.cls = cls
         self.config = config
         self.actor = actor

@@ -5,7 +5,7 @@ The mainland speaks ask/tell and never touches the environment (evaluation is
 
     teams = mainland.ask()                      # the current population, a TeamBatch
     result = evaluate_teams(env, mainland.pools, teams)
-    info = mainland.tell(result["phi"])          # rank, elites, crossover, mutation (lines 4-11)
+    told = mainland.tell(result["phi"])          # rank, elites, crossover, mutation (lines 4-11)
 
 Policies live in one :class:`~daim_torchrl.policies.PolicyPool` per class, owned by the mainland. Mutated
 policies are new pool entries; after every ``tell`` the pools are compacted to the policies the new population
@@ -22,7 +22,9 @@ from dataclasses import asdict, dataclass
 from typing import Literal
 
 import torch
+from tensordict import TensorDictBase
 
+from daim_torchrl import keys
 from daim_torchrl.policies import ActorConfig, PolicyPool
 from daim_torchrl.policies.pool import _all_finite
 from daim_torchrl.teams import TeamBatch
@@ -105,32 +107,6 @@ class MainlandConfig:
         check("crossover", self.crossover in ("single_point", "class_blocks"), "'single_point' or 'class_blocks'")
         check("mutation_unit", self.mutation_unit in ("slot", "team_policy"), "'slot' or 'team_policy'")
         check("max_redraws", isinstance(self.max_redraws, int) and self.max_redraws >= 0, "an integer >= 0")
-
-
-def mutate(
-    flat: torch.Tensor, config: MainlandConfig, generator: torch.Generator | None = None
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Mutate policies given as flat vectors (Algorithm 3 line 9), all at once.
-
-    Each policy is mutated with probability ``m_p``; in a mutated policy each parameter is perturbed with
-    probability ``m_f`` (so the number perturbed is Binomial(P, m_f)). Non-finite results are redrawn
-    (``max_redraws``), then reverted to the parent.
-
-    Args:
-        flat: (n, P) parent parameters.
-        config: mutation settings.
-        generator: randomness.
-
-    Returns:
-        children (n, P), and mutated (n,) bool: which rows were mutated (the others equal their parent).
-    """
-    chosen = torch.rand(flat.shape[0], generator=generator, device=flat.device) < config.mutation_prob
-    out = flat.clone()
-    rows = chosen.nonzero().squeeze(1)
-    children, ok = perturb(flat[rows], config, generator, inplace=True)
-    out[rows[ok]] = children[ok]
-    chosen[rows[~ok]] = False
-    return out, chosen
 
 
 def perturb(
@@ -282,7 +258,7 @@ def rank_teams(phi: torch.Tensor, tie_break: torch.Tensor | None = None) -> torc
     """The ranking of Algorithm 3 line 4: team indices, best first, by phi and then by the tie-break keys.
 
     The one ranking of the mainland: :meth:`Mainland.tell` keeps its first ``num_elites`` teams, and DA-IM reads
-    the elites it archives and feeds to mu from the same order (:attr:`Mainland.last_order`). Stable sorts, least
+    the elites it archives and feeds to mu from the same order (:attr:`Generation.order`, returned by ``tell``). Stable sorts, least
     important key first, so the result is lexicographic in ``(phi, key_0, key_1, ...)``, all descending, and
     teams equal on every key keep their population order. Keys are compared in float32, as ``tell`` sees them.
 
@@ -305,6 +281,108 @@ def rank_teams(phi: torch.Tensor, tie_break: torch.Tensor | None = None) -> torc
     for key in [*keys_last_first, phi]:
         order = order[torch.argsort(key[order], descending=True, stable=True)]
     return order
+
+
+def tie_break_keys(result: TensorDictBase, rule: Literal["none", "transitions", "transitions_dense"]) -> torch.Tensor | None:
+    """Secondary ranking keys for :func:`rank_teams` from an ``evaluate_teams`` result (``tie_break=`` rule).
+
+    Returns:
+        None ("none"), (num_teams, 1) the ore transitions ("transitions") or (num_teams, 2) transitions and the
+        dense-reward return ("transitions_dense").
+    """
+    if rule == "none":
+        return None
+    transitions = result[keys.CLASS_FITNESS].sum(-1)
+    if rule == "transitions":
+        return transitions.unsqueeze(-1)
+    return torch.stack([transitions, result[keys.DENSE_RETURN]], -1)
+
+
+def select_parents(
+    order: torch.Tensor, num_elites: int, n: int, tournament_size: int, generator: torch.Generator | None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Algorithm 3 lines 6-7: ``n`` parent pairs, t_x ~ U(E) and t_y by a tournament over T - E.
+
+    Args:
+        order: (P,) the ranking of :func:`rank_teams`, best first; its first ``num_elites`` rows are E.
+        num_elites: e; with e = 0 both parents come from the whole population.
+        n: children to make (P - e).
+        tournament_size: teams drawn per tournament (with replacement); the best-ranked one wins.
+
+    Returns:
+        t_x (n,) and t_y (n,): rows of the ranked population.
+    """
+    P = order.numel()
+    device = order.device
+    rank = torch.empty_like(order)
+    rank[order] = torch.arange(P, device=device)  # 0 = best
+    elite_idx, rest_idx = order[:num_elites], order[num_elites:]
+    parents_pool = elite_idx if num_elites > 0 else order
+    t_x = parents_pool[torch.randint(parents_pool.numel(), (n,), generator=generator, device=device)]
+    draws = rest_idx[torch.randint(rest_idx.numel(), (n, tournament_size), generator=generator, device=device)]
+    t_y = draws.gather(1, rank[draws].argmin(1, keepdim=True)).squeeze(1)
+    return t_x, t_y
+
+
+def crossover(
+    teams: TeamBatch,
+    t_x: torch.Tensor,
+    t_y: torch.Tensor,
+    how: Literal["single_point", "class_blocks"],
+    num_classes: int,
+    generator: torch.Generator | None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Algorithm 3 line 8: one child of each pair (t_x, t_y) of rows of ``teams`` (``MainlandConfig.crossover``).
+
+    Returns:
+        classes (n, S) and policy ids (n, S) of the children (ids into the pools ``teams`` index).
+    """
+    cx, ix, cy, iy = teams.classes[t_x], teams.policy_ids[t_x], teams.classes[t_y], teams.policy_ids[t_y]
+    n, S = cx.shape
+    if how == "class_blocks":
+        from_y = torch.rand((n, num_classes), generator=generator, device=cx.device) < 0.5
+        return class_block_crossover(cx, ix, cy, iy, from_y)
+    if S > 1:
+        cut = torch.randint(1, S, (n, 1), generator=generator, device=cx.device)
+    else:
+        cut = torch.ones(n, 1, dtype=torch.long, device=cx.device)
+    return single_point_crossover(cx, ix, cy, iy, cut)
+
+
+def single_point_crossover(
+    classes_x: torch.Tensor, ids_x: torch.Tensor, classes_y: torch.Tensor, ids_y: torch.Tensor, cut: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Single-point crossover on the slot order: slots ``< cut`` from t_x, the rest (class and policy) from t_y.
+
+    Args:
+        classes_x, ids_x, classes_y, ids_y: (n, S) the parents' classes and policy ids.
+        cut: (n, 1) cut points in [1, S].
+
+    Examples:
+        >>> cls, ids = single_point_crossover(torch.tensor([[0, 0, 1]]), torch.tensor([[5, 6, 7]]),
+        ...                                   torch.tensor([[1, 2, 2]]), torch.tensor([[1, 2, 3]]), torch.tensor([[1]]))
+        >>> cls.tolist(), ids.tolist()
+        ([[0, 2, 2]], [[5, 2, 3]])
+    """
+    from_x = torch.arange(classes_x.shape[1], device=classes_x.device).unsqueeze(0) < cut  # (n, S)
+    return torch.where(from_x, classes_x, classes_y), torch.where(from_x, ids_x, ids_y)
+
+
+def mutation_units(
+    slots: torch.Tensor, ids: torch.Tensor, team_size: int, config: MainlandConfig, generator: torch.Generator | None
+) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+    """Algorithm 3 line 9's choice: which of one class's child ``slots`` (flat, ascending) get a mutated policy.
+
+    ``mutation_unit="slot"``: each slot with probability m_p (followers and leader None). ``"team_policy"``: one
+    draw per (team, policy) (:func:`_team_policy_units`); a chosen policy's other slots follow its first slot.
+
+    Returns:
+        mutating (n,) flat slots whose policies are mutated; followers (f,) and leader (f,) (see ``_breed``).
+    """
+    if config.mutation_unit == "slot":
+        chosen = torch.rand(slots.numel(), generator=generator, device=slots.device) < config.mutation_prob
+        return slots[chosen], None, None
+    return _team_policy_units(slots, ids, team_size, config.mutation_prob, generator)
 
 
 def class_block_crossover(
@@ -352,6 +430,48 @@ def class_block_crossover(
     return classes_x.clone(), torch.where(take, ids_y.gather(1, slot_y), ids_x)
 
 
+@dataclass
+class Generation:
+    """One generation as :meth:`Mainland.tell` acted on it (Algorithm 3 lines 3-5): what callers read instead of
+    re-ranking or keeping the pools of before ``tell``.
+
+    Attributes:
+        teams: the (P, S) told (asked) population; its policy ids index :attr:`pools`.
+        pools: the per-class pools of the told population (``tell`` builds new ones for the next).
+        phi: (P,) team fitness as told.
+        order: (P,) the ranking (:func:`rank_teams`), best first.
+        num_elites: e: ``order[:e]`` are the teams kept as elites.
+        mutated: policies created for the next population.
+        generation: the mainland's generation count after this ``tell``.
+    """
+
+    teams: TeamBatch
+    pools: list[PolicyPool]
+    phi: torch.Tensor
+    order: torch.Tensor
+    num_elites: int
+    mutated: int
+    generation: int
+
+    @property
+    def elite_rows(self) -> torch.Tensor:
+        """(e,) rows of :attr:`teams` kept as elites, best first."""
+        return self.order[: self.num_elites]
+
+    @property
+    def best_phi(self) -> float:
+        return float(self.phi.max())
+
+    @property
+    def mean_phi(self) -> float:
+        return float(self.phi.mean())
+
+    def summary(self) -> dict[str, float]:
+        """``best_phi``, ``mean_phi``, ``mutated``, ``generation`` as floats (metrics)."""
+        return {"best_phi": self.best_phi, "mean_phi": self.mean_phi, "mutated": float(self.mutated),
+                "generation": float(self.generation)}
+
+
 class Mainland:
     """CCEA over teams with an ask/tell interface (Algorithm 3).
 
@@ -368,7 +488,7 @@ class Mainland:
         >>> m = Mainland.random(MainlandConfig(population_size=8, num_elites=2), ActorConfig(obs_dim=24),
         ...                     composition=[0, 1, 2, 0, 1, 2], generator=g)
         >>> teams = m.ask()
-        >>> info = m.tell(torch.rand(8, generator=g))
+        >>> told = m.tell(torch.rand(8, generator=g))
         >>> m.generation, len(m.ask())
         (1, 8)
     """
@@ -401,11 +521,9 @@ class Mainland:
             "generation": torch.zeros(sum(len(p) for p in self.pools), dtype=torch.long, device=self.device),
         }
         self._asked = False
-        self.last_phi: torch.Tensor | None = None
-        #: (population_size,) the ranking the last ``tell`` acted on (:func:`rank_teams`): indices into the told
-        #: (asked) population, best first, so ``last_order[:num_elites]`` are the rows of the teams kept as
-        #: elites. ``None`` before the first ``tell`` and after ``load_state_dict`` (not checkpointed).
-        self.last_order: torch.Tensor | None = None
+        #: The :class:`Generation` the last ``tell`` acted on (as it returned it); ``None`` before the first
+        #: ``tell`` and after ``load_state_dict`` (not checkpointed).
+        self.last: Generation | None = None
         #: The elite teams of the last ``tell`` (the first ``num_elites`` teams of the population), with ids into
         #: the current :attr:`pools`; ``None`` before the first ``tell``.
         self.elites: TeamBatch | None = None
@@ -472,8 +590,10 @@ class Mainland:
         self._asked = True
         return self.population
 
-    def tell(self, phi: torch.Tensor, tie_break: torch.Tensor | None = None) -> dict[str, float]:
-        """Take the fitness of the asked teams and make the next generation (Algorithm 3 lines 4-11).
+    def tell(self, phi: torch.Tensor, tie_break: torch.Tensor | None = None) -> Generation:
+        """Take the fitness of the asked teams and make the next generation (Algorithm 3 lines 4-11):
+        :func:`rank_teams`, :func:`select_parents`, :func:`crossover`, :func:`mutation_units` and
+        :func:`perturb`, then the pools rebuilt from the policies the next population uses.
 
         Args:
             phi: (population_size,) team fitness of the teams returned by :meth:`ask`, in that order.
@@ -481,11 +601,8 @@ class Mainland:
                 first: teams with equal phi are ranked by them lexicographically (e.g. the number of ore
                 transitions, then the dense-reward return). ``None`` ranks by phi alone, as Algorithm 3 line 4.
 
-        The ranking (:func:`rank_teams`) is kept as :attr:`last_order`; its first ``num_elites`` rows are the
-        teams kept as elites. Children are made by ``config.crossover``.
-
         Returns:
-            summary: ``best_phi``, ``mean_phi``, ``mutated`` (policies created), ``generation``.
+            The told :class:`Generation` (teams, their pools, phi, ranking, elites).
         """
         if not self._asked:
             raise RuntimeError("Mainland.tell() called without ask(): call ask() and evaluate those teams first")
@@ -501,60 +618,42 @@ class Mainland:
             if tie_break.dim() != 2 or tie_break.shape[0] != P or not bool(torch.isfinite(tie_break).all()):
                 raise ValueError(f"tell: tie_break must be finite, of shape (population_size={P},) or ({P}, k)")
         self._asked = False
-        self.last_phi = phi
         g = self.generator
-        # Line 4: rank by phi (then by tie_break), the one ranking DA-IM also reads (last_order).
-        order = rank_teams(phi, tie_break)
-        self.last_order = order
-        rank = torch.empty_like(order)
-        rank[order] = torch.arange(P, device=self.device)  # 0 = best
-        elite_idx, rest_idx = order[:e], order[e:]
-        pop = self.population
-        self.elites = pop[elite_idx]
+        pop, told_pools = self.population, self.pools
+        order = rank_teams(phi, tie_break)  # line 4
+        self.elites = pop[order[:e]]
         n_new = P - e
-        if n_new == 0:
-            self.generation += 1
-            return self._summary(phi, 0)
-        # Lines 6-8: t_x ~ U(E), t_y by tournament over T - E, then crossover (config.crossover).
-        S = pop.team_size
-        parents_pool = elite_idx if e > 0 else order  # with no elites, crossover within the population
-        t_x = parents_pool[torch.randint(parents_pool.numel(), (n_new,), generator=g, device=self.device)]
-        draws = rest_idx[torch.randint(rest_idx.numel(), (n_new, self.config.tournament_size), generator=g, device=self.device)]
-        t_y = draws.gather(1, rank[draws].argmin(1, keepdim=True)).squeeze(1)
-        if self.config.crossover == "class_blocks":
-            from_y = torch.rand((n_new, len(self.pools)), generator=g, device=self.device) < 0.5
-            child_cls, child_ids = class_block_crossover(
-                pop.classes[t_x], pop.policy_ids[t_x], pop.classes[t_y], pop.policy_ids[t_y], from_y
-            )
-        else:  # single point on the slot order
-            cut = torch.randint(1, S, (n_new, 1), generator=g, device=self.device) if S > 1 else torch.ones(n_new, 1, dtype=torch.long, device=self.device)
-            from_x = torch.arange(S, device=self.device).unsqueeze(0) < cut  # (n_new, S)
-            child_cls = torch.where(from_x, pop.classes[t_x], pop.classes[t_y])
-            child_ids = torch.where(from_x, pop.policy_ids[t_x], pop.policy_ids[t_y])
-        # Line 9: mutate every policy of the new teams; mutated policies become new pool entries. Line 11:
-        # T <- S u E, each class's pool rebuilt from the policies the next population uses.
-        next_cls = torch.cat([self.elites.classes, child_cls])
-        next_ids = torch.cat([self.elites.policy_ids, child_ids])
+        created = 0
+        if n_new > 0:
+            t_x, t_y = select_parents(order, e, n_new, self.config.tournament_size, g)  # lines 6-7
+            child_cls, child_ids = crossover(pop, t_x, t_y, self.config.crossover, len(self.pools), g)  # line 8
+            created = self._mutate(torch.cat([self.elites.classes, child_cls]),
+                                   torch.cat([self.elites.policy_ids, child_ids]))  # lines 9-11
+        self.generation += 1
+        self.last = Generation(pop, told_pools, phi, order, e, created, self.generation)
+        return self.last
+
+    def _mutate(self, next_cls: torch.Tensor, next_ids: torch.Tensor) -> int:
+        """Lines 9 and 11: mutate the children's policies (rows e.. of the (P, S) next population), each mutated
+        policy a new pool entry; each class's pool rebuilt from the policies the next population uses.
+
+        Returns the number of policies created."""
+        e, S = self.config.num_elites, next_cls.shape[1]
         is_child = torch.zeros_like(next_cls, dtype=torch.bool)
         is_child[e:] = True
         pools, uids, created = [], [], 0
-        for c, pool in enumerate(self.pools):
+        for c, pool in enumerate(self.pools):  # one pass per class (3), every slot of the class at once
             in_class = next_cls == c
             slots = (in_class & is_child).view(-1).nonzero().squeeze(1)  # children's class-c slots, row-major
-            if self.config.mutation_unit == "slot":
-                chosen = torch.rand(slots.numel(), generator=g, device=self.device) < self.config.mutation_prob
-                fresh, class_uids, n_mut = self._breed(c, pool, next_ids, in_class, slots[chosen])
-            else:
-                mutating, followers, leader = _team_policy_units(slots, next_ids, S, self.config.mutation_prob, g)
-                fresh, class_uids, n_mut = self._breed(c, pool, next_ids, in_class, mutating, followers, leader)
+            mutating, followers, leader = mutation_units(slots, next_ids, S, self.config, self.generator)
+            fresh, class_uids, n_mut = self._breed(c, pool, next_ids, in_class, mutating, followers, leader)
             pools.append(fresh)
             uids.append(class_uids)
             created += n_mut
         self.pools, self.uids = pools, uids
         self.population = TeamBatch(next_cls, next_ids)
         self.elites = self.population[:e]  # ids into the new pools (the elites lead the next population)
-        self.generation += 1
-        return self._summary(phi, created)
+        return created
 
     def _breed(
         self,
@@ -610,14 +709,6 @@ class Mainland:
         if followers is not None:
             flat_ids[followers] = flat_ids[mutating[leader]]
         return fresh, torch.cat([self.uids[c][keep], child_uids]), n
-
-    def _summary(self, phi: torch.Tensor, created: int) -> dict[str, float]:
-        return {
-            "best_phi": float(phi.max()),
-            "mean_phi": float(phi.mean()),
-            "mutated": float(created),
-            "generation": float(self.generation),
-        }
 
     def _compact(self, classes: torch.Tensor, ids: torch.Tensor, new: list) -> None:
         """Rebuild each class's pool from the policies the next population uses, plus new entries.

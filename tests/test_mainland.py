@@ -16,7 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from daim_torchrl import mainland as mainland_mod
-from daim_torchrl.mainland import Mainland, MainlandConfig, mutate, perturb
+from daim_torchrl.mainland import Mainland, MainlandConfig, perturb
 from daim_torchrl.policies import ActorConfig, PolicyPool
 from daim_torchrl.teams import TeamBatch
 
@@ -190,17 +190,16 @@ def test_cut_points_uniform_and_tournament_distribution():
 
 
 # ---------------------------------------------------------------------- mutation
-def test_mutation_obeys_mp_and_mf():
-    n, P = 2000, 200
-    cfg = MainlandConfig(mutation_prob=0.6, mutation_frac=0.15, mutation_std=0.1)
-    parents = torch.randn(n, P, generator=torch.Generator().manual_seed(0))
-    children, mutated = mutate(parents, cfg, torch.Generator().manual_seed(1))
-    assert binomial_ok(float(mutated.sum()), n, 0.6)
-    assert torch.equal(children[~mutated], parents[~mutated])
-    changed = children[mutated] != parents[mutated]
-    k = int(mutated.sum())
+def test_perturbation_obeys_mf_and_std():
+    """m_f and the noise std of Algorithm 3 line 9 (m_p, the choice of mutated slots, is checked through tell)."""
+    k, P = 1200, 200
+    cfg = MainlandConfig(mutation_frac=0.15, mutation_std=0.1)
+    parents = torch.randn(k, P, generator=torch.Generator().manual_seed(0))
+    children, ok = perturb(parents, cfg, torch.Generator().manual_seed(1))
+    assert ok.all()
+    changed = children != parents
     assert binomial_ok(float(changed.sum()), k * P, 0.15)
-    delta = (children - parents)[mutated][changed]
+    delta = (children - parents)[changed]
     # sample std of N normal draws has relative standard error 1 / sqrt(2 N)
     assert abs(delta.std().item() / 0.1 - 1) <= Z / math.sqrt(2 * delta.numel())
     assert abs(delta.mean().item()) <= Z * 0.1 / math.sqrt(delta.numel())
@@ -280,7 +279,7 @@ def test_failed_mutation_in_tell_keeps_the_parent(monkeypatch):
     info = m.tell(torch.linspace(1.0, 0.0, 10))  # team t keeps rank t
     uids = m.team_uids(m.population)
     born = m.lineage["generation"] == 1
-    assert info["mutated"] == int(born.sum())
+    assert info.mutated == int(born.sum())
     new_uid = torch.isin(uids, m.lineage["uid"][born])
     assert int((~new_uid[2:]).sum()) == 3  # one failed slot per class among the children
     for c, pool in enumerate(m.pools):
@@ -296,16 +295,16 @@ def test_mainland_mutates_every_new_team_slot_with_mp():
     m = make(pop=P, elites=e, mutation_prob=0.6)
     m.ask()
     info = m.tell(torch.rand(P, generator=torch.Generator().manual_seed(3)))
-    assert binomial_ok(info["mutated"], (P - e) * S, 0.6)
+    assert binomial_ok(info.mutated, (P - e) * S, 0.6)
     born = m.lineage["generation"] == 1
-    assert int(born.sum()) == info["mutated"]
+    assert int(born.sum()) == info.mutated
     assert torch.all(m.lineage["parent_uid"][born] >= 0)
 
 
 def test_proportional_noise_scales_with_weight():
     cfg = MainlandConfig(mutation_prob=1.0, mutation_frac=1.0, mutation_std=0.1, noise="proportional")
     parents = torch.full((1, 20000), 5.0)
-    children, _ = mutate(parents, cfg, torch.Generator().manual_seed(0))
+    children, _ = perturb(parents, cfg, torch.Generator().manual_seed(0))
     rel = (children - parents).std().item() / 0.5
     assert abs(rel - 1) <= Z / math.sqrt(2 * 20000)
 
@@ -349,8 +348,8 @@ def test_non_finite_mutation_is_redrawn(monkeypatch, inplace, bad):
 def test_always_non_finite_mutation_keeps_the_parent():
     cfg = MainlandConfig(mutation_prob=1.0, mutation_frac=1.0, mutation_std=float("inf"), weight_limit=float("inf"), max_redraws=3)
     parents = torch.randn(5, 8, generator=torch.Generator().manual_seed(0))
-    children, mutated = mutate(parents, cfg, torch.Generator().manual_seed(1))
-    assert not mutated.any()
+    children, ok = perturb(parents, cfg, torch.Generator().manual_seed(1))
+    assert not ok.any()
     assert torch.equal(children, parents)
 
 
@@ -416,16 +415,16 @@ def test_a_class_can_vanish_from_the_population_without_breaking_compaction():
 
 
 # ---------------------------------------------------------------------- ranking and class-block crossover (issue 11)
-def test_tell_keeps_the_ranking_of_rank_teams_as_last_order():
+def test_tell_returns_the_ranking_of_rank_teams():
     m = make(pop=6, elites=3)
     uids = m.team_uids(m.population)
     m.ask()
     phi = torch.tensor([0.0, 0.5, 0.0, 0.0, 0.0, 0.0])
     keys = torch.tensor([[1.0, 0.0], [0.0, 0.0], [2.0, 0.1], [2.0, 0.3], [0.0, 9.0], [1.0, 0.0]])
-    m.tell(phi, tie_break=keys)
+    told = m.tell(phi, tie_break=keys)
     order = mainland_mod.rank_teams(phi, keys)
     assert order.tolist() == [1, 3, 2, 0, 5, 4]  # phi, then transitions, then dense; 0 before 5 (stable)
-    assert torch.equal(m.last_order, order)
+    assert torch.equal(told.order, order) and torch.equal(told.elite_rows, order[:3]) and m.last is told
     assert torch.equal(m.team_uids(m.elites), uids[order[:3]])
 
 
@@ -498,8 +497,8 @@ def test_class_block_children_keep_their_elite_parents_composition(pop, S, seed,
     m = Mainland(config, pools, TeamBatch(classes, ids), generator=g)
     uids = m.team_uids(m.population)
     m.ask()
-    m.tell(torch.randint(0, 3, (pop,), generator=g).float())  # ties included
-    elites, rest = m.last_order[:e].tolist(), m.last_order[e:].tolist()
+    told = m.tell(torch.randint(0, 3, (pop,), generator=g).float())  # ties included
+    elites, rest = told.order[:e].tolist(), told.order[e:].tolist()
     child_classes, child_uids = m.population.classes[e:], m.team_uids(m.population)[e:]
     elite_counts = {tuple(classes[x].bincount(minlength=3).tolist()) for x in elites}
     for cc, cu in zip(child_classes, child_uids, strict=True):
@@ -586,7 +585,7 @@ def test_team_policy_mutation_keeps_one_policy_per_class_and_team(crossover):
             split += sum(
                 len(set(pop.policy_ids[t][pop.classes[t] == c].tolist())) > 1 for t in range(10) for c in range(3)
             )
-            created.append(int(info["mutated"]))
+            created.append(info.mutated)
             assert before  # the population was read before tell
         return split, created
 

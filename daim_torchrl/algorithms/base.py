@@ -10,18 +10,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-import numpy as np
 import torch
 from tqdm.auto import tqdm
 
 CHECKPOINT_NAME = "checkpoint.pt"
 CHECKPOINT_VERSION = 1
-
-
-def split_seeds(seed: int, names: tuple[str, ...]) -> dict[str, int]:
-    """Independent 63-bit seeds per component from one run seed (``numpy.random.SeedSequence.spawn``)."""
-    children = np.random.SeedSequence(seed).spawn(len(names))
-    return {name: int(child.generate_state(1, dtype=np.uint64)[0] >> np.uint64(1)) for name, child in zip(names, children, strict=True)}
 
 
 class StopRequested(Exception):

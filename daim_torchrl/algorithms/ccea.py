@@ -11,12 +11,13 @@ from typing import Literal
 import torch
 
 from daim_torchrl import keys
-from daim_torchrl.algorithms.base import Algorithm, split_seeds
+from daim_torchrl.algorithms.base import Algorithm
 from daim_torchrl.config import ConfigError, check_device
 from daim_torchrl.envs import ENVS, MiningConfig, MiningEnv
-from daim_torchrl.mainland import Mainland, MainlandConfig
+from daim_torchrl.mainland import Mainland, MainlandConfig, tie_break_keys
 from daim_torchrl.policies import ActorConfig
 from daim_torchrl.rollout import evaluate_teams
+from daim_torchrl.seeding import split_seeds
 
 
 @dataclass
@@ -76,16 +77,6 @@ class CCEAConfig:
         check_device(self.device)
 
 
-def tie_break_keys(result, rule: str) -> torch.Tensor | None:
-    """Secondary ranking keys (num_teams, k) of an ``evaluate_teams`` result for tie-break ``rule``."""
-    if rule == "none":
-        return None
-    transitions = result[keys.CLASS_FITNESS].sum(-1)
-    if rule == "transitions":
-        return transitions.unsqueeze(-1)
-    return torch.stack([transitions, result[keys.DENSE_RETURN]], -1)
-
-
 class CCEA(Algorithm):
     """Mainland only: each ``step()`` is one generation (Algorithm 3 lines 3-11).
 
@@ -132,15 +123,15 @@ class CCEA(Algorithm):
             workspace=self._workspace,
             compile_policies=self.config.compile,
         )
-        info = self.mainland.tell(result[keys.PHI], tie_break=tie_break_keys(result, self.config.tie_break))
+        told = self.mainland.tell(result[keys.PHI], tie_break=tie_break_keys(result, self.config.tie_break))
         self.frames += int(result["frames"].sum())
-        self.best_phi = max(self.best_phi, info["best_phi"])
+        self.best_phi = max(self.best_phi, told.best_phi)
         return {
             "mainland/best_transitions": float(result[keys.CLASS_FITNESS].sum(-1).max()),
-            "mainland/best_phi": info["best_phi"],
+            "mainland/best_phi": told.best_phi,
             "mainland/best_phi_so_far": self.best_phi,
-            "mainland/mean_phi": info["mean_phi"],
-            "mainland/mutated": info["mutated"],
+            "mainland/mean_phi": told.mean_phi,
+            "mainland/mutated": float(told.mutated),
             "mainland/generation": float(self.mainland.generation),
         }
 

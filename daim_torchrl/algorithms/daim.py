@@ -22,17 +22,19 @@ import torch
 from tensordict import TensorDict
 
 from daim_torchrl import keys
-from daim_torchrl.algorithms.base import Algorithm, StopRequested, split_seeds
-from daim_torchrl.algorithms.ccea import EnvConfig, tie_break_keys
+from daim_torchrl.algorithms.base import Algorithm, StopRequested
+from daim_torchrl.algorithms.ccea import EnvConfig
 from daim_torchrl.alignment import AlignmentConfig, TeamComposition
 from daim_torchrl.buffers import ClassReplayBuffers, EpisodeStore, ReplayConfig
 from daim_torchrl.config import ConfigError, apply_overrides, check_device, merge
 from daim_torchrl.diagnostics import daim_diagnostics
 from daim_torchrl.island import EliteContext, Island, IslandConfig
-from daim_torchrl.mainland import Mainland, MainlandConfig
+from daim_torchrl.mainland import Generation, Mainland, MainlandConfig, rank_teams, tie_break_keys
 from daim_torchrl.metrics import eav_per_class, states_from_trajectories
 from daim_torchrl.policies import ActorConfig, PolicyPool
 from daim_torchrl.rollout import evaluate_teams
+from daim_torchrl.seeding import split_seeds
+from daim_torchrl.teams import TeamBatch
 
 
 @dataclass
@@ -54,7 +56,7 @@ class DAIMConfig:
     elite_ranking: Literal["mainland", "phi"] = "mainland"
     """Which teams of the last generation count as elite for the archives (line 12), mu (line 13) and the EAV.
     "mainland": the teams ``Mainland.tell`` kept as elites (its ranking by phi then ``tie_break``,
-    ``Mainland.last_order``). "phi": a re-ranking by phi alone (stable), the code before issue 11, which with a
+    ``Generation.order``). "phi": a re-ranking by phi alone (stable), the code before issue 11, which with a
     ``tie_break`` other than "none" archives and scores teams the mainland did not keep. Identical when
     ``tie_break="none"``."""
     class_fitness: Literal["cumulative", "last_elites"] = "cumulative"
@@ -199,12 +201,12 @@ class DAIM(Algorithm):
         ]
         self.metrics_generator = torch.Generator(device=device).manual_seed(seeds["metrics"])
         self._workspace: dict = {}
-        #: Generations of the current iteration already run, and the last one's result and pools (a cut iteration).
+        #: Generations of the current iteration already run, and the last one's ``evaluate_teams`` result with the
+        #: :class:`Generation` ``Mainland.tell`` made of it (its pools and ranking; kept for a cut iteration).
         self._generations_done = 0
-        self._last: tuple[TensorDict, list[PolicyPool]] | None = None
-        #: Rows of ``_last``'s result that ``Mainland.tell`` kept as elites (its ranking), and the (3,) float64 sum
-        #: of ("team", "class_fitness") over every team of the iteration's generations so far (line 13's f_i).
-        self._last_elite_rows: torch.Tensor | None = None
+        self._last: tuple[TensorDict, Generation] | None = None
+        #: The (3,) float64 sum of ("team", "class_fitness") over every team of the iteration's generations so
+        #: far (line 13's f_i).
         self._class_fitness_sum = torch.zeros(3, dtype=torch.float64, device=device)
         #: Include R_i and the episode store in ``state_dict`` (needed for an exact resume; the largest part).
         self.checkpoint_buffers = True
@@ -218,10 +220,11 @@ class DAIM(Algorithm):
         timings["time/mainland"] = time.perf_counter() - t0
         if self.should_stop():  # the N generations are kept; the next step starts at the islands
             raise StopRequested
-        last, last_pools = self._last
+        last, told = self._last
+        last_pools = told.pools
         self._generations_done, self._last = 0, None
-        kept_rows, class_fitness_sum = self._last_elite_rows, self._class_fitness_sum
-        self._last_elite_rows, self._class_fitness_sum = None, torch.zeros_like(class_fitness_sum)
+        class_fitness_sum = self._class_fitness_sum
+        self._class_fitness_sum = torch.zeros_like(class_fitness_sum)
         elites = self.mainland.elites
         context = EliteContext(elites, self.mainland.pools)
         metrics: dict[str, float] = {}
@@ -244,9 +247,9 @@ class DAIM(Algorithm):
         # The last generation's elite teams: those Mainland.tell kept ("mainland"), or a re-ranking by phi alone
         # ("phi", before issue 11: other teams than the mainland's elites once tie_break is not "none").
         if cfg.elite_ranking == "mainland":
-            elite_rows = kept_rows
+            elite_rows = told.elite_rows
         else:
-            elite_rows = torch.argsort(last[keys.PHI], descending=True, stable=True)[: cfg.mainland.num_elites]
+            elite_rows = rank_teams(last[keys.PHI])[: cfg.mainland.num_elites]
         self._archive_mainland(last, last_pools, elite_rows)  # line 12
         if cfg.class_fitness == "cumulative":  # section 4.4.1: every team of the iteration's N generations
             class_f = class_fitness_sum
@@ -289,18 +292,16 @@ class DAIM(Algorithm):
             uids = self.mainland.team_uids(teams)
             self.episodes.extend(trajectories, policy_uid=uids.unsqueeze(1))
             result.set(keys.POLICY_UID, uids)
-            pools = self.mainland.pools  # the pools the result's policy ids index
-            info = self.mainland.tell(result[keys.PHI], tie_break=tie_break_keys(result, self.config.tie_break))
-            self._last = (result, pools)
-            self._last_elite_rows = self.mainland.last_order[: self.config.mainland.num_elites]
+            told = self.mainland.tell(result[keys.PHI], tie_break=tie_break_keys(result, self.config.tie_break))
+            self._last = (result, told)
             self._class_fitness_sum += result[keys.CLASS_FITNESS].to(torch.float64).sum(0)
             self._generations_done += 1
             self.frames += int(result[keys.FRAMES].sum())
-            self.best_phi = max(self.best_phi, info["best_phi"])
+            self.best_phi = max(self.best_phi, told.best_phi)
             gen_metrics = {
-                "mainland/best_phi": info["best_phi"],
+                "mainland/best_phi": told.best_phi,
                 "mainland/best_phi_so_far": self.best_phi,
-                "mainland/mean_phi": info["mean_phi"],
+                "mainland/mean_phi": told.mean_phi,
                 "mainland/generation": float(self.mainland.generation),
                 "frames": float(self.frames),
             }
@@ -377,12 +378,13 @@ class DAIM(Algorithm):
     def _cut_iteration_state(self) -> dict | None:
         if self._last is None:
             return None
-        result, pools = self._last
+        result, told = self._last
         return {
             "generations_done": self._generations_done,
             "last": result,
-            "pools": [p.state_dict() for p in pools],
-            "elite_rows": self._last_elite_rows.clone(),
+            "pools": [p.state_dict() for p in told.pools],
+            "order": told.order.clone(),
+            "mutated": told.mutated,
             "class_fitness_sum": self._class_fitness_sum.clone(),
         }
 
@@ -400,7 +402,7 @@ class DAIM(Algorithm):
         self.best_phi = state["best_phi"]
         cut = state.get("cut_iteration")
         self._generations_done, self._last = 0, None
-        self._last_elite_rows, self._class_fitness_sum = None, torch.zeros_like(self._class_fitness_sum)
+        self._class_fitness_sum = torch.zeros_like(self._class_fitness_sum)
         if cut is not None:
             pools = []
             for current, saved in zip(self.mainland.pools, cut["pools"], strict=True):
@@ -408,6 +410,14 @@ class DAIM(Algorithm):
                 pool.load_state_dict(saved)
                 pools.append(pool)
             self._generations_done = cut["generations_done"]
-            self._last = (cut["last"].to(self.env.device), pools)
-            self._last_elite_rows = cut["elite_rows"].to(self.env.device)
+            result = cut["last"].to(self.env.device)
+            teams = TeamBatch(result[keys.AGENT_CLASS], result[keys.POLICY_ID])
+            if "order" in cut:
+                order, mutated = cut["order"].to(self.env.device), cut["mutated"]
+            else:  # checkpoints before Generation: the same stable ranking, recomputed from the saved result
+                order = rank_teams(result[keys.PHI], tie_break_keys(result, self.config.tie_break))
+                mutated = 0
+            told = Generation(teams, pools, result[keys.PHI], order, self.config.mainland.num_elites, mutated,
+                              self.mainland.generation)
+            self._last = (result, told)
             self._class_fitness_sum = cut["class_fitness_sum"].to(self.env.device)

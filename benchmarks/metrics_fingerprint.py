@@ -1,0 +1,85 @@
+"""Fingerprints of seeded smoke runs' metrics: the check that a refactor changes no behaviour.
+
+    python benchmarks/metrics_fingerprint.py --write before.json      # on the old code
+    python benchmarks/metrics_fingerprint.py --check before.json      # on the new code: exit 1 if any run differs
+
+Runs CCEA (6 generations), DA-IM (3 iterations) and DA-IM with issue 11's fixes (3 iterations) at the recipes'
+smoke sizes on CPU, ``threads=1``, and hashes each run's ``metrics.csv`` without its wall-time columns
+(``time/...``): every other column (phi, frames, losses, archive sizes, mu, lineage counts) must be bit-identical.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import hashlib
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+from daim_torchrl.algorithms.daim import FIXES
+from daim_torchrl.config import merge
+from daim_torchrl.recipe import run_recipe
+
+_ISLAND = {"num_updates": 2, "es_steps": 1, "es": {"num_perturbations": 2}, "behavior": {"epochs": 1},
+           "product_episodes": 1}
+_DAIM = {"mainland": {"population_size": 6, "num_elites": 2}, "generations": 2, "island": _ISLAND,
+         "eav_states": 16, "replay": {"capacity": 2000, "episode_capacity": 64}, "max_iterations": 3}
+_FIXES = merge(_DAIM, FIXES, {"island": {"pg_rollouts": 2, "pg_random_frames": 100}})
+
+#: name -> (algorithm, recipe fields) of each fingerprinted run.
+RUNS: dict[str, tuple[str, dict]] = {
+    "ccea_cim": ("ccea", {"mainland": {"population_size": 6, "num_elites": 2}, "max_iterations": 6}),
+    "ccea_cm": ("ccea", {"mainland": {"population_size": 6, "num_elites": 2}, "max_iterations": 6,
+                         "env": {"name": "cooperative_mining"}}),
+    "daim_cim": ("daim", _DAIM),
+    "daim_cm_fixes": ("daim", merge(_FIXES, {"env": {"name": "cooperative_mining"}})),
+}
+
+
+def fingerprint(metrics_csv: Path) -> tuple[str, int]:
+    """SHA-256 of the csv's rows without its ``time/`` columns, and the number of rows."""
+    with metrics_csv.open(newline="") as fh:
+        rows = list(csv.reader(fh))
+    keep = [i for i, name in enumerate(rows[0]) if not name.startswith("time/")]
+    digest = hashlib.sha256()
+    for row in rows:
+        digest.update(("\x1f".join(row[i] if i < len(row) else "" for i in keep) + "\n").encode())
+    return digest.hexdigest(), len(rows) - 1
+
+
+def run_all(out: Path) -> dict[str, dict]:
+    prints = {}
+    for name, (algorithm, fields) in RUNS.items():
+        data = merge(fields, {"name": name, "out_dir": str(out), "progress": False, "plots": False, "threads": 1,
+                              "seed": 0})
+        run_dir = run_recipe(algorithm, data)
+        digest, rows = fingerprint(run_dir / "metrics.csv")
+        prints[name] = {"sha256": digest, "rows": rows}
+        print(f"{name:14s} {rows:3d} rows  {digest[:16]}")
+    return prints
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    group = parser.add_mutually_exclusive_group(required=True)
+    group.add_argument("--write", type=Path, help="write the fingerprints to this JSON file")
+    group.add_argument("--check", type=Path, help="compare with the fingerprints in this JSON file")
+    args = parser.parse_args(argv)
+    with tempfile.TemporaryDirectory() as tmp:
+        prints = run_all(Path(tmp))
+    if args.write:
+        args.write.write_text(json.dumps(prints, indent=2) + "\n")
+        print(f"wrote {args.write}")
+        return 0
+    before = json.loads(args.check.read_text())
+    differ = [name for name in RUNS if before.get(name) != prints[name]]
+    for name in differ:
+        print(f"DIFFERS: {name}: before {before.get(name)}, now {prints[name]}")
+    print("bit-identical" if not differ else f"{len(differ)} of {len(RUNS)} runs differ")
+    return 1 if differ else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
