@@ -1,9 +1,11 @@
 # DA-IM on common interest mining. Defaults come from the Python dataclasses: daim_schema is DAIMConfig(),
-# the preset group (laptop | paper) is DAIMConfig.laptop() / DAIMConfig.paper(); this file only names the
-# problem and the run.
+# the preset group (laptop | laptop_fixes | paper) is DAIMConfig.laptop() / .laptop_fixes() / .paper(). The
+# default, laptop_fixes, is the laptop preset with issue 11's fixes (docs/results.md: it learns where laptop,
+# the paper's algorithm as written, does not); preset=laptop runs the paper's algorithm. This file only names
+# the problem and the run.
 defaults:
   - daim_schema
-  - preset: laptop
+  - preset: laptop_fixes
   - override hydra/job_logging: stdout
   - _self_
 

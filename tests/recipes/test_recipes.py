@@ -234,6 +234,23 @@ def test_presets_compose(tmp_path):
     assert "generations: 1000" in out["paper"] and "generations: 10\n" in out["laptop"]
 
 
+@pytest.mark.parametrize("recipe", ["daim_cim", "daim_cm"])
+def test_daim_recipes_default_to_laptop_fixes(tmp_path, recipe):
+    """With no preset= the daim recipes compose ``laptop_fixes`` (issue 11's fixes), not ``laptop``."""
+    import yaml
+
+    from daim_torchrl.algorithms.daim import PRESETS
+    from daim_torchrl.config import leaves
+
+    cfg = yaml.safe_load(run_script(recipe, tmp_path, "--cfg", "job").stdout)
+    for key, value in leaves(PRESETS["laptop_fixes"]):
+        node = cfg
+        for part in key.split("."):
+            node = node[part]
+        assert node == value, key
+    assert cfg["island"]["pg_rollouts"] > 0 and cfg["mainland"]["crossover"] == "class_blocks"  # not laptop's
+
+
 def test_compile_is_a_recipe_key():
     """`compile=true` reaches both algorithms' configs (it torch.compiles the mainland's env rules and policies)."""
     from daim_torchrl.recipe import parse
