@@ -174,7 +174,7 @@ def _run_episode(
         workspace["gathered"] = policies
     alive = torch.ones(B, dtype=torch.bool, device=env.device)
     phi = torch.zeros(B, device=env.device)
-    class_fitness = torch.zeros(B, 3, device=env.device)
+    class_fitness = torch.zeros(B, env.config.num_classes, device=env.device)
     frames = torch.zeros(B, dtype=torch.long, device=env.device)
     dense_return = torch.zeros(B, device=env.device)
     obs_seq, act_seq, next_obs_seq, reward_seq, done_seq, term_seq, valid_seq = [], [], [], [], [], [], []

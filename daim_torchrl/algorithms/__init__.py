@@ -1,8 +1,9 @@
 """Algorithms as compositions of the shared parts: CCEA (mainland only); DA-IM and the baselines follow."""
 
 from daim_torchrl.algorithms.base import Algorithm, load_checkpoint, run, save_checkpoint
-from daim_torchrl.algorithms.ccea import CCEA, CCEAConfig, EnvConfig
+from daim_torchrl.algorithms.ccea import CCEA, CCEAConfig
 from daim_torchrl.algorithms.daim import DAIM, PRESETS, DAIMConfig
+from daim_torchrl.envs import EnvConfig
 from daim_torchrl.seeding import split_seeds
 
 #: Algorithm registry: name -> (class, config class).

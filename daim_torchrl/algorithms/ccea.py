@@ -13,34 +13,11 @@ import torch
 from daim_torchrl import keys
 from daim_torchrl.algorithms.base import Algorithm
 from daim_torchrl.config import ConfigError, check_device
-from daim_torchrl.envs import ENVS, MiningConfig, MiningEnv
+from daim_torchrl.envs import EnvConfig
 from daim_torchrl.mainland import Mainland, MainlandConfig, tie_break_keys
 from daim_torchrl.policies import ActorConfig
 from daim_torchrl.rollout import evaluate_teams
 from daim_torchrl.seeding import split_seeds
-
-
-@dataclass
-class EnvConfig:
-    """Which mining problem a recipe runs on."""
-
-    name: Literal["common_interest_mining", "cooperative_mining"] = "common_interest_mining"
-    """Which mining problem (``daim_torchrl.envs.ENVS``)."""
-    coupling: int = 3
-    """c, agents of a class needed at an ore (paper: 3 and 6)."""
-    randomize_layout: bool = False
-    """New ore map at every reset instead of one shared map."""
-
-    def __post_init__(self) -> None:
-        if self.name not in ENVS:
-            raise ConfigError("name", f"expected one of {', '.join(map(repr, ENVS))}, got {self.name!r}")
-        self.mining_config()  # validates coupling with the env's own message
-
-    def mining_config(self) -> MiningConfig:
-        return MiningConfig.from_name(self.name, coupling=self.coupling, randomize_layout=self.randomize_layout)
-
-    def make(self, num_envs: int, *, device: torch.device | str, seed: int, compile_rules: bool = False) -> MiningEnv:
-        return MiningEnv(self.mining_config(), num_envs=num_envs, device=device, seed=seed, compile_rules=compile_rules)
 
 
 @dataclass

@@ -23,11 +23,11 @@ from tensordict import TensorDict
 
 from daim_torchrl import keys
 from daim_torchrl.algorithms.base import Algorithm, StopRequested
-from daim_torchrl.algorithms.ccea import EnvConfig
 from daim_torchrl.alignment import AlignmentConfig, TeamComposition
 from daim_torchrl.buffers import ClassReplayBuffers, EpisodeStore, ReplayConfig
 from daim_torchrl.config import ConfigError, apply_overrides, check_device, merge
 from daim_torchrl.diagnostics import daim_diagnostics
+from daim_torchrl.envs import EnvConfig
 from daim_torchrl.island import EliteContext, Island, IslandConfig
 from daim_torchrl.mainland import Generation, Mainland, MainlandConfig, rank_teams, tie_break_keys
 from daim_torchrl.metrics import eav_per_class, states_from_trajectories
@@ -188,7 +188,7 @@ class DAIM(Algorithm):
             config.mainland, actor, classes, shared_init=config.shared_init, device=device, generator=self.mainland_generator
         )
         # Line 4: cyclic replay buffers R_i; the episode store feeds the autoencoders.
-        num_classes = 3
+        num_classes = mining.num_classes
         self.buffers = ClassReplayBuffers(num_classes, config.replay, device=device, seed=seeds["buffers"])
         self.episodes = EpisodeStore(num_classes, config.replay, device=device, seed=seeds["buffers"])
         # Lines 1, 3: islands with their archives.
@@ -205,9 +205,9 @@ class DAIM(Algorithm):
         #: :class:`Generation` ``Mainland.tell`` made of it (its pools and ranking; kept for a cut iteration).
         self._generations_done = 0
         self._last: tuple[TensorDict, Generation] | None = None
-        #: The (3,) float64 sum of ("team", "class_fitness") over every team of the iteration's generations so
+        #: The (num_classes,) float64 sum of ("team", "class_fitness") over every team of the iteration's generations so
         #: far (line 13's f_i).
-        self._class_fitness_sum = torch.zeros(3, dtype=torch.float64, device=device)
+        self._class_fitness_sum = torch.zeros(num_classes, dtype=torch.float64, device=device)
         #: Include R_i and the episode store in ``state_dict`` (needed for an exact resume; the largest part).
         self.checkpoint_buffers = True
 
@@ -256,8 +256,8 @@ class DAIM(Algorithm):
         else:
             class_f = last[keys.CLASS_FITNESS][elite_rows]
         update = self.composition.update(class_f)  # line 13
-        metrics.update({f"alignment/f/{names[c]}": float(update["f"][c]) for c in range(3)})
-        metrics.update({f"alignment/mu/{names[c]}": float(update["mu"][c]) for c in range(3)})
+        metrics.update({f"alignment/f/{name}": float(update["f"][c]) for c, name in enumerate(names)})
+        metrics.update({f"alignment/mu/{name}": float(update["mu"][c]) for c, name in enumerate(names)})
         metrics["alignment/entropy"] = update["entropy"]
         self._replace_non_elites()  # lines 14-15
         if cfg.eav_states:
@@ -353,13 +353,13 @@ class DAIM(Algorithm):
         trajectories = last[keys.TRAJECTORIES][elite_rows]
         names = self.env.config.class_names
         states = []
-        for c in range(3):
+        for c in range(len(names)):
             try:
                 states.append(states_from_trajectories(trajectories, c, self.config.eav_states, self.metrics_generator))
             except ValueError:
                 states.append(torch.zeros(0, self.env.config.obs_dim, device=phi.device))
         eav = eav_per_class([i.elite for i in self.islands], self.islands[0].actor, states, generator=self.metrics_generator)
-        return {f"eval/eav/{names[c]}": float(eav[c]) for c in range(3)}
+        return {f"eval/eav/{name}": float(eav[c]) for c, name in enumerate(names)}
 
     # ------------------------------------------------------------------ checkpointing
     def state_dict(self) -> dict:

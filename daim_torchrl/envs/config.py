@@ -208,11 +208,10 @@ class MiningConfig:
 
     @classmethod
     def from_name(cls, name: str, **overrides) -> MiningConfig:
-        """Preset by registry name ("cooperative_mining" or "common_interest_mining")."""
-        presets = {"cooperative_mining": cls.cooperative, "common_interest_mining": cls.common_interest}
-        if name not in presets:
-            raise ValueError(f"unknown mining preset {name!r}; choose one of {sorted(presets)}")
-        return presets[name](**overrides)
+        """Preset by registered problem name (:data:`PROBLEMS`: "cooperative_mining", "common_interest_mining")."""
+        if name not in PROBLEMS:
+            raise ValueError(f"unknown env {name!r}; registered: {sorted(PROBLEMS)}")
+        return PROBLEMS[name](**overrides)
 
     @classmethod
     def _preset(cls, problem: str, coupling: int, overrides: dict, **defaults) -> MiningConfig:
@@ -231,6 +230,11 @@ class MiningConfig:
         return cls(**kwargs)
 
     # ------------------------------------------------------------------ derived sizes
+    @property
+    def num_classes(self) -> int:
+        """Agent classes (3: rovers / scouts, excavators / drillers, refiners)."""
+        return len(self.class_names)
+
     @property
     def num_kinds(self) -> int:
         return len(self.ore_kind_names)
@@ -263,6 +267,13 @@ class MiningConfig:
         if "coupling" in overrides and "team_size" not in overrides and self.team_size == 4 * self.coupling:
             overrides = {**overrides, "team_size": None}
         return dataclasses.replace(self, **overrides)
+
+
+#: The one table of problems by name -> preset constructor (``envs.ENVS`` is this dict).
+PROBLEMS = {
+    "cooperative_mining": MiningConfig.cooperative,
+    "common_interest_mining": MiningConfig.common_interest,
+}
 
 
 def check_fields(overrides: dict) -> None:

@@ -1,17 +1,18 @@
-"""``make_env``: the registry of mining problems by name."""
+"""The registry of mining problems by name: ``make_env`` and ``EnvConfig`` (a recipe's choice of problem)."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Literal
+
 import torch
 
-from daim_torchrl.envs.config import MiningConfig
+from daim_torchrl.config import ConfigError
+from daim_torchrl.envs.config import PROBLEMS, MiningConfig
 from daim_torchrl.envs.mining import MiningEnv
 
-#: Registered problem names -> preset constructors.
-ENVS = {
-    "cooperative_mining": MiningConfig.cooperative,
-    "common_interest_mining": MiningConfig.common_interest,
-}
+#: Registered problem names -> preset constructors (the one table, ``envs.config.PROBLEMS``).
+ENVS = PROBLEMS
 
 
 def make_env(
@@ -41,6 +42,28 @@ def make_env(
         >>> env.batch_size, env.team_size
         (torch.Size([4]), 8)
     """
-    if name not in ENVS:
-        raise ValueError(f"unknown env {name!r}; registered: {sorted(ENVS)}")
-    return MiningEnv(ENVS[name](**overrides), num_envs=num_envs, device=device, seed=seed, compile_rules=compile_rules)
+    return MiningEnv(MiningConfig.from_name(name, **overrides), num_envs=num_envs, device=device, seed=seed,
+                     compile_rules=compile_rules)
+
+
+@dataclass
+class EnvConfig:
+    """Which mining problem a recipe runs on."""
+
+    name: Literal["common_interest_mining", "cooperative_mining"] = "common_interest_mining"
+    """Which mining problem (``daim_torchrl.envs.ENVS``)."""
+    coupling: int = 3
+    """c, agents of a class needed at an ore (paper: 3 and 6)."""
+    randomize_layout: bool = False
+    """New ore map at every reset instead of one shared map."""
+
+    def __post_init__(self) -> None:
+        if self.name not in ENVS:
+            raise ConfigError("name", f"expected one of {', '.join(map(repr, ENVS))}, got {self.name!r}")
+        self.mining_config()  # validates coupling with the env's own message
+
+    def mining_config(self) -> MiningConfig:
+        return MiningConfig.from_name(self.name, coupling=self.coupling, randomize_layout=self.randomize_layout)
+
+    def make(self, num_envs: int, *, device: torch.device | str, seed: int, compile_rules: bool = False) -> MiningEnv:
+        return MiningEnv(self.mining_config(), num_envs=num_envs, device=device, seed=seed, compile_rules=compile_rules)

@@ -133,6 +133,23 @@ def test_from_name():
         MiningConfig.from_name("cooperative_mining", bogus=3)
 
 
+def test_one_table_of_problems_by_name():
+    """make_env, MiningConfig.from_name and EnvConfig read one table: a problem added there reaches all three."""
+    from daim_torchrl.envs import ENVS, EnvConfig, make_env
+    from daim_torchrl.envs.config import PROBLEMS
+
+    PROBLEMS["tiny_mining"] = lambda **kw: MiningConfig.cooperative(**{"coupling": 1, **kw})
+    try:
+        assert "tiny_mining" in ENVS
+        assert make_env("tiny_mining", num_envs=2).config == MiningConfig.cooperative(coupling=1)
+        assert EnvConfig(name="tiny_mining", coupling=1).mining_config().coupling == 1
+    finally:
+        del PROBLEMS["tiny_mining"]
+    with pytest.raises(ValueError, match=r"unknown env 'tiny_mining'; registered: \['common_interest_mining'"):
+        make_env("tiny_mining")
+    assert MiningConfig.common_interest().num_classes == len(MiningConfig.common_interest().class_names) == 3
+
+
 def test_make_env_passes_overrides():
     env = make_env("common_interest_mining", num_envs=3, seed=0, coupling=2, max_speed=1.0)
     assert env.config == MiningConfig.common_interest(coupling=2, max_speed=1.0)
