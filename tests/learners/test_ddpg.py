@@ -169,25 +169,13 @@ def evaluate(learner: DDPGLearner, env_seed: int) -> float:
 
 
 # ---------------------------------------------------------------------------------------------- learning
-def test_ddpg_learns_rover_dense_reward():
-    """The trained rover actor's mean dense reward ends ``LEARNING_MARGIN`` above the initial actor's.
-
-    Measured with this loop (8 rounds of 150 minibatches, env seed = learner seed = s, s = 0..7): here seed 0
-    goes 0.188 -> 0.644; six of the eight seeds gain 0.38-0.57 and end at 0.64-0.90. Seed 3 fails (0.329 ->
-    0.227: the actor had not taken off yet; it reaches 0.66 after 12 rounds), and seed 5 gains only 0.20 from a
-    lucky initial 0.456. So the test fails when the actor takes off late. Early on its tanh saturates toward a
-    direction that leads the rovers off the ores, until the random half of the data pulls the critic back. With
-    the TorchRL recipe's learning rates (3e-4 for both nets) no seed passed. A nearly constant-direction actor
-    scored about 0.27 in a probe, so passing needs an actor that homes in on ores and stays there
-    (``docs/results_ddpg.md``).
-    """
-    seed = 0
+def train(seed: int) -> tuple[float, float]:
+    """The loop above on env seed = learner seed = ``seed``: the rovers' mean r_d (initial, trained)."""
     env = make_env("cooperative_mining", num_envs=NUM_ENVS, seed=seed, coupling=COUPLING)
     others = HeuristicTeam(env.config, classes=(1, 2))
     learner = DDPGLearner(ActorConfig(obs_dim=env.config.obs_dim), DDPGConfig(), seed=seed)
     buffer = make_buffer(batch_size=256, seed=seed)
     gen = torch.Generator().manual_seed(seed + 1)
-
     initial = evaluate(learner, env_seed=seed)
     for _ in range(ROUNDS):
         _, rows = run_episode(env, others, behaviour(learner, gen), record=True)
@@ -195,10 +183,24 @@ def test_ddpg_learns_rover_dense_reward():
         buffer.extend(rows)
         stats = learner.update(buffer, UPDATES_PER_ROUND)
         assert all(torch.isfinite(torch.tensor([stats["loss_actor"], stats["loss_value"]])))
-    trained = evaluate(learner, env_seed=seed)
-
     assert learner.num_updates == ROUNDS * UPDATES_PER_ROUND
-    assert trained > initial + LEARNING_MARGIN, f"initial {initial:.3f}, trained {trained:.3f}"
+    return initial, evaluate(learner, env_seed=seed)
+
+
+#: Seeds 0..7, all of them, and how many must gain LEARNING_MARGIN. Measured (docs/results.md, "The test at tiny
+#: scale"): 6 of 8 do, so each seed passes with p ~ 0.75; P(Binomial(8, 0.75) < 4) = 0.027, while a learner that
+#: does not learn (p <= 0.1) reaches 4 of 8 with probability 0.005.
+LEARNING_SEEDS = range(8)
+MIN_SEEDS_LEARNING = 4
+
+
+def test_ddpg_learns_rover_dense_reward():
+    """The trained rover actor's mean dense reward ends ``LEARNING_MARGIN`` above the initial actor's on at least
+    ``MIN_SEEDS_LEARNING`` of the seeds ``LEARNING_SEEDS`` (same spawns before and after)."""
+    results = {seed: train(seed) for seed in LEARNING_SEEDS}
+    learned = [s for s, (before, after) in results.items() if after > before + LEARNING_MARGIN]
+    shown = ", ".join(f"{s}: {a:.3f} -> {b:.3f}" for s, (a, b) in results.items())
+    assert len(learned) >= MIN_SEEDS_LEARNING, f"{len(learned)} of {len(results)} seeds learned ({shown})"
 
 
 # ---------------------------------------------------------------------------------------------- config
