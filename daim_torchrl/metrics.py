@@ -9,9 +9,6 @@
   state is then one-hot and the TV distance of two policies is 1 where their bins differ and 0 where they agree.
   Optional Gaussian action noise (:attr:`EAVConfig.noise_std`) turns each policy into a stochastic one whose
   bin distribution is estimated by Monte Carlo.
-* **Normalized team fitness** (:func:`normalized_fitness`): the env already reports ``phi`` normalized to
-  ``[0, 1]`` (1 = every ore deposit completed, equation 4 divided by the total ore value), so this is the
-  identity plus validation.
 * **Coverage** (:func:`coverage`): fraction of occupied cells of a uniform grid over the behavior space, the
   definition of :meth:`daim_torchrl.archives.Archive.coverage`, which it calls.
 
@@ -29,7 +26,7 @@ import torch
 from tensordict import TensorDictBase
 
 from daim_torchrl import keys
-from daim_torchrl.archives import PHI_SLACK, EliteArchive
+from daim_torchrl.archives import EliteArchive
 from daim_torchrl.policies import ActorConfig, PolicyPool
 
 __all__ = [
@@ -40,7 +37,6 @@ __all__ = [
     "eav_per_class",
     "expected_action_variance",
     "mean_pairwise_tv",
-    "normalized_fitness",
     "states_from_trajectories",
     "tv_distance",
 ]
@@ -540,42 +536,6 @@ def eav_per_class(
                 archive.flat, actor_cfg, states, cfg=cfg, num_pairs=num_pairs, generator=generator
             )
     return out
-
-
-def normalized_fitness(phi: torch.Tensor) -> torch.Tensor:
-    """Normalized team fitness ``phi`` (equation 4; section 4.4.3: "1.0 indicates the successful completion of
-    all ore deposits").
-
-    The env already divides the refined ore value by the total value (``("team", "fitness")``, ``evaluate_teams``'s
-    ``"phi"``), so this is the identity plus validation: values must lie in ``[0, 1 + PHI_SLACK]``, and those in
-    ``(1, 1 + PHI_SLACK]`` (float rounding) are clamped to 1. No second normalization (e.g. against a scripted
-    team's score) is applied: the paper's curves use this one.
-
-    Args:
-        phi: ``(...)`` team fitness values.
-
-    Returns:
-        ``(...)`` float copy in ``[0, 1]``.
-
-    Raises:
-        ValueError: NaN, inf, or a value outside ``[0, 1 + PHI_SLACK]``.
-
-    Examples:
-        >>> import torch
-        >>> normalized_fitness(torch.tensor([0.0, 0.25, 1.0]))
-        tensor([0.0000, 0.2500, 1.0000])
-    """
-    if not isinstance(phi, torch.Tensor):
-        phi = torch.as_tensor(phi, dtype=torch.float32)
-    phi = _finite(phi, "phi", (None,) * phi.dim())
-    if not phi.dtype.is_floating_point:
-        phi = phi.to(torch.float32)
-    if phi.numel() and (bool((phi < 0).any()) or bool((phi > 1 + PHI_SLACK).any())):
-        raise ValueError(
-            f"phi must be normalized to [0, 1] (refined value / total value), got values in "
-            f"[{float(phi.min())}, {float(phi.max())}]"
-        )
-    return phi.clamp(max=1.0)
 
 
 def coverage(descriptors: torch.Tensor, *, bounds: tuple[Any, Any] | None = None, cells: int = 10) -> float:

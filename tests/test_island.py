@@ -7,7 +7,6 @@ import torch
 from tensordict import TensorDict
 
 from daim_torchrl import keys
-from daim_torchrl.algorithms import CCEA, CCEAConfig
 from daim_torchrl.behavior import BehaviorConfig
 from daim_torchrl.buffers import (
     ClassReplayBuffers,
@@ -17,12 +16,13 @@ from daim_torchrl.buffers import (
     load_buffer_state_dict,
 )
 from daim_torchrl.diagnostics import actable_kinds, ore_in_reach
-from daim_torchrl.envs import MiningConfig, MiningEnv
+from daim_torchrl.envs import MiningConfig, MiningEnv, make_env
 from daim_torchrl.es import ESConfig
 from daim_torchrl.island import EliteContext, Island, IslandConfig, IslandError
-from daim_torchrl.mainland import MainlandConfig
-from daim_torchrl.policies import flat_to_module, make_actor
+from daim_torchrl.mainland import Mainland, MainlandConfig
+from daim_torchrl.policies import ActorConfig, flat_to_module, make_actor
 from daim_torchrl.rollout import evaluate_teams
+from daim_torchrl.seeding import split_seeds
 from daim_torchrl.teams import TeamBatch
 
 #: DDPG minibatches of the "shaped" test (see the test).
@@ -33,12 +33,18 @@ pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def setup(seed=0, *, num_updates=5, es_steps=3, fill_replay=True, Z=4, **island):
-    algo = CCEA(CCEAConfig(mainland=MainlandConfig(population_size=8, num_elites=2), seed=seed))
-    m = algo.mainland
+    """A mainland of 8 teams (2 elites) on common interest mining after one told generation, and island 0 on
+    its experience (built from the mainland layer's parts, with the seeds a CCEA of this seed would use)."""
+    seeds = split_seeds(seed, ("env", "mainland"))
+    env = make_env("common_interest_mining", num_envs=8, seed=seeds["env"])
+    m = Mainland.random(
+        MainlandConfig(population_size=8, num_elites=2), ActorConfig(obs_dim=env.config.obs_dim),
+        env.config.default_classes, shared_init=True, generator=torch.Generator().manual_seed(seeds["mainland"]),
+    )
     buffers = ClassReplayBuffers(3, ReplayConfig(capacity=5000, batch_size=32))
     store = EpisodeStore(3)
     teams = m.ask()
-    result = evaluate_teams(algo.env, m.pools, teams)
+    result = evaluate_teams(env, m.pools, teams)
     if fill_replay:
         buffers.extend(result[keys.TRAJECTORIES])
     store.extend(result[keys.TRAJECTORIES], policy_uid=m.team_uids(teams).unsqueeze(1))
@@ -52,7 +58,7 @@ def setup(seed=0, *, num_updates=5, es_steps=3, fill_replay=True, Z=4, **island)
         **island,
     )
     island = Island(
-        0, cfg, actor=m.pools[0].cfg, env_config=algo.env.config, replay=buffers[0], episodes=store,
+        0, cfg, actor=m.pools[0].cfg, env_config=env.config, replay=buffers[0], episodes=store,
         new_uids=m.new_uids, seed=seed,
     )
     return m, island

@@ -22,7 +22,6 @@ from daim_torchrl.metrics import (
     eav_per_class,
     expected_action_variance,
     mean_pairwise_tv,
-    normalized_fitness,
     states_from_trajectories,
     tv_distance,
 )
@@ -497,17 +496,6 @@ def test_eav_per_class():
 
 
 # ---------------------------------------------------------------- fitness and coverage
-def test_normalized_fitness():
-    phi = torch.tensor([0.0, 0.3, 1.0, 1.0 + 1e-6])
-    out = normalized_fitness(phi)
-    assert torch.equal(out, torch.tensor([0.0, 0.3, 1.0, 1.0])) and out is not phi
-    assert normalized_fitness([0.5]).tolist() == [0.5]
-    assert normalized_fitness(torch.tensor([0, 1])).dtype == torch.float32
-    for bad in ([1.1], [-0.01], [math.nan]):
-        with pytest.raises(ValueError, match="phi"):
-            normalized_fitness(torch.tensor(bad))
-
-
 def test_coverage_by_hand():
     points = torch.tensor([[0.1, 0.1], [0.2, 0.3], [0.9, 0.1], [0.9, 0.9], [2.0, 0.5]])  # the last is outside
     assert coverage(points, bounds=(0.0, 1.0), cells=2) == 0.75
@@ -520,12 +508,32 @@ def test_coverage_by_hand():
         coverage(points, cells=0)
 
 
+def coverage_reference(points: list[list[float]], low: list[float], high: list[float], cells: int) -> float:
+    """Slow, obviously correct: each point inside the box to its cell tuple, one interval per dimension at a
+    time (the upper edge in the last cell; a zero-width dimension in cell 0); distinct cells over cells ** d."""
+    d = len(low)
+    occupied = set()
+    for x in points:
+        if not all(low[k] <= x[k] <= high[k] for k in range(d)):
+            continue
+        cell = []
+        for k in range(d):
+            width = high[k] - low[k]
+            i = 0 if width == 0 else math.floor((x[k] - low[k]) / width * cells)
+            cell.append(min(max(i, 0), cells - 1))
+        occupied.add(tuple(cell))
+    return len(occupied) / cells**d
+
+
 @HYP
 @given(seed=st.integers(0, 2**31 - 1), d=st.integers(1, 3), cells=st.integers(1, 6), fixed=st.booleans())
-def test_coverage_is_the_archive_definition(seed, d, cells, fixed):
-    points = torch.randn(40, d, generator=torch.Generator().manual_seed(seed))
-    archive = EliteArchive(1, d, capacity=40)
-    archive.add(torch.zeros(40, 1), TensorDict({"x": torch.zeros(40, 2)}, batch_size=[40, 2]), points,
-                phi=torch.zeros(40), uids=torch.arange(40))  # fmt: skip
-    bounds = (-1.0, 1.0) if fixed else None
-    assert coverage(points, bounds=bounds, cells=cells) == archive.coverage(bounds=bounds, cells=cells)
+def test_coverage_matches_the_reference(seed, d, cells, fixed):
+    points = torch.randn(40, d, generator=torch.Generator().manual_seed(seed)).double()
+    if fixed:
+        low, high = [-1.0] * d, [1.0] * d
+        bounds = (-1.0, 1.0)
+    else:
+        low, high = points.min(0).values.tolist(), points.max(0).values.tolist()
+        bounds = None
+    expected = coverage_reference(points.tolist(), low, high, cells)
+    assert coverage(points, bounds=bounds, cells=cells) == pytest.approx(expected, abs=1e-12)
