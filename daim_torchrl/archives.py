@@ -803,16 +803,8 @@ class NoveltyArchive(Archive):
     policies that have participated on the mainland"). :meth:`novelty` is the ES objective ``psi``.
 
     Eviction: when an add would overflow ``capacity``, the least recently seen entries (oldest last add or
-    fitness update) are evicted, whatever their ``Phi``: the archive is a sliding window over the mainland's
-    history, and a policy that keeps playing keeps its place. Not least-novel eviction: novelty is measured in
-    a behavior space that is re-learned every iteration, so an entry's novelty at insertion goes stale, and
-    evicting the least novel would hollow out the dense regions where the mainland currently plays, making
-    their novelty look higher than it is; it would also cost an ``O(N^2)`` kNN per add. Not fitness-based:
-    the novelty archive measures where the population has been, not how well it did.
-
-    Default ``capacity`` 10000: the paper's archive is unbounded. The kNN costs ``O(queries x capacity)``; at
-    10000 entries the novelty of one ES population (tens of queries) takes about a millisecond on 2 CPU threads
-    and 1000 queries a few hundred ms (``benchmarks/archive_knn.py``).
+    fitness update) go, whatever their ``Phi`` (why not least-novel or fitness-based: docs/islands.md). Default
+    ``capacity`` 10000 (the paper's archive is unbounded; kNN cost in ``benchmarks/archive_knn.py``).
 
     Args:
         k: default number of neighbours ``K`` of :meth:`novelty`. The paper gives none; 10 is NS-ES's value

@@ -61,9 +61,8 @@ class IslandConfig:
     """K of equation 1 (paper: not given; 10 as in NS-ES, Conti et al. 2018)."""
     es: ESConfig = field(default_factory=lambda: ESConfig(rank_normalize=True, antithetic=True))
     """The island's ES. ``ESConfig``'s own defaults are Algorithm 1 as written; the island turns on centred
-    ranks and antithetic pairs because novelty is positive and its scale changes with every refit of the
-    behavior space: measured psi gain of theta^n over its start, 6 CIM seeds, 20 steps, Z = 8: positive for 6/6
-    seeds (0.40 to 1.64) against 5/6 with plain Algorithm 1 (-0.001 to 1.71)."""
+    ranks and antithetic pairs, since novelty is positive and its scale changes with every refit of the behavior
+    space (measured in docs/islands.md)."""
     ddpg: DDPGConfig = field(default_factory=DDPGConfig)
     behavior: BehaviorConfig = field(default_factory=BehaviorConfig)
     elite_capacity: int = 1000
@@ -108,12 +107,10 @@ class IslandConfig:
     fire_reach: Literal["view", "interaction"] = "view"
     """Where ``fire="shaped"`` pays its firing term: an actable ore in view ("view", :func:`ore_in_reach`) or
     within ``interaction_radius`` ("interaction", :func:`~daim_torchrl.diagnostics.ore_within`), where firing
-    acts. Measured (docs/islands.md): "view" pays firing almost everywhere, and a fresh learner's r_d stayed 0.19
-    where unshaped it reached 0.95."""
+    acts (docs/islands.md)."""
     fire_bonus: float = 2.0
-    """Weight of the firing term of ``fire="shaped"`` (ours, measured: cooperative mining, laptop preset, seed 0,
-    8 iterations: the excavators' theta^pg fired on 0% of the within-reach elite states with 0.5 and 1.0 and on
-    100% with 2.0; the rovers' on 100% with each). r_d lies in [0, 1]."""
+    """Weight of the firing term of ``fire="shaped"`` (ours, chosen by measurement, docs/islands.md); r_d lies in
+    [0, 1]."""
 
     def __post_init__(self) -> None:
         for name in ("num_updates", "novelty_k", "elite_capacity", "novelty_capacity", "product_episodes", "pg_rollouts",

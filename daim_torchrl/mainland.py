@@ -47,8 +47,7 @@ class MainlandConfig:
     parents with different compositions can have a third composition and can lose a class. "class_blocks": the
     child keeps t_x's class of every slot, and for each class independently (probability 1/2) takes that class's
     policies from t_y instead (t_y's slots of the class in slot order, cycled when t_y has fewer; t_x's own when
-    t_y has none), :func:`class_block_crossover`. Default "single_point" until measured (issue 11,
-    docs/mainland.md)."""
+    t_y has none), :func:`class_block_crossover` (docs/mainland.md)."""
     init_scale: float = 1.0
     """The initial population's weights and biases are PyTorch's default ``nn.Linear`` draw times this (paper:
     not given). 1 is the default init, whose random policies move at about 7% of the top speed."""
@@ -61,10 +60,8 @@ class MainlandConfig:
     mutation_frac: float = 0.15
     """m_f: each parameter of a mutated policy is perturbed with this probability (paper 4.4.2)."""
     mutation_std: float = 0.02
-    """Standard deviation of the additive Gaussian perturbation. Paper: "Gaussian noise", scale not given.
-    MERL's code uses 0.1 * |w| (``mut_strength`` 0.1, proportional), about 0.01 for our weights. Measured on CIM
-    c=3 (CCEA, 1M frames, seed 0): mean phi of the population over the last 40 generations 0.036 with 0.02, 0.0003
-    with 0.1 (which destroys working policies), 0.038 with MERL's proportional 0.1; see docs/mainland.md."""
+    """Standard deviation of the additive Gaussian perturbation. Paper: "Gaussian noise", scale not given; ours,
+    chosen by measurement against 0.1 and MERL's proportional 0.1 (docs/mainland.md)."""
     noise: Literal["additive", "proportional"] = "additive"
     """"additive": w + N(0, mutation_std^2) (the paper's "Gaussian noise"). "proportional": MERL's code,
     w + N(0, (mutation_std * |w|)^2)."""
@@ -166,23 +163,10 @@ def _hit_positions(
     """Positions (m,), ascending, of the hits among ``n`` independent Bernoulli(``p``) trials: which entries of a
     row-major (k, P) block of flat policies a mutation perturbs (m_f of Algorithm 3 line 9; ``n = k * P``).
 
-    Drawn by geometric skipping: the gaps between successive hits of a Bernoulli(p) process are i.i.d.
-    Geometric(p), ``gap = 1 + floor(log(1 - u) / log(1 - p))`` for ``u ~ U[0, 1)``, so about ``n * p`` uniforms are
-    drawn instead of n (6.7x fewer at m_f = 0.15; the draws are most of a generation's mutation cost,
-    docs/performance.md). The law is that of ``(torch.rand(n) < p).nonzero()`` up to the float32 rounding of u
-    (2^-24), and since the rows of a row-major block are consecutive, each row's hits are independent
-    Bernoulli(p) trials as Algorithm 3 asks.
-
-    Args:
-        n: number of trials.
-        p: hit probability in [0, 1].
-        generator: randomness.
-        device: device of the result.
-        draws: gaps drawn per round; default the mean hit count plus 6 standard deviations, so that a second round
-            (when the drawn hits all fall before the end) is rare. Any value gives the same law.
-
-    Returns:
-        (m,) int64 hit positions in ``[0, n)``, ascending.
+    Geometric skipping: the gaps between hits are i.i.d. Geometric(p), ``1 + floor(log(1 - u) / log(1 - p))``, so
+    about ``n * p`` uniforms are drawn instead of n (docs/performance.md); the law is that of
+    ``(torch.rand(n) < p).nonzero()`` up to float32 rounding. ``draws``: gaps per round (default: mean plus 6
+    standard deviations, so a second round is rare; any value gives the same law).
     """
     if n == 0 or p <= 0.0:
         return torch.zeros(0, dtype=torch.long, device=device)
