@@ -392,7 +392,7 @@ class MiningEnv(EnvBase):
         With ``compile_rules`` the policy is traced into the step's compiled graph, so that the forward of the
         policies and the rules of the env run as one fused program per step (one compilation per distinct
         ``policy`` function; ``args`` are its tensor inputs, e.g. the weights of
-        :meth:`GatheredPolicies.functional <daim_torchrl.policies.pool.GatheredPolicies.functional>`). Without it,
+        :meth:`GatheredPolicies.functional <daim_torchrl.policies.gathered.GatheredPolicies.functional>`). Without it,
         the two run one after the other. Actions are validated as in :meth:`step`.
 
         Args:

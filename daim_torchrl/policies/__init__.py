@@ -1,4 +1,5 @@
-"""Policies: the paper's actor, per-class populations (:class:`PolicyPool`) and the one flat-vector conversion."""
+"""Policies: the paper's actor (``actor``), the one flat-vector conversion (``flat``), per-class storage
+(``pool``: :class:`PolicyPool`), the batched forward (``gathered``) and the TorchRL adapter (``team_actor``)."""
 
 from daim_torchrl.policies.actor import ActorConfig, layer_dims, layer_keys, make_actor
 from daim_torchrl.policies.flat import (
@@ -9,13 +10,9 @@ from daim_torchrl.policies.flat import (
     params_template,
     params_to_flat,
 )
-from daim_torchrl.policies.pool import (
-    GatheredPolicies,
-    PolicyPool,
-    TeamActor,
-    forward_slots,
-    gather_slots,
-)
+from daim_torchrl.policies.gathered import GatheredPolicies
+from daim_torchrl.policies.pool import PolicyPool, forward_slots, gather_slots
+from daim_torchrl.policies.team_actor import TeamActor
 
 __all__ = [
     "ActorConfig",

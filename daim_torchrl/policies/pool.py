@@ -2,29 +2,23 @@
 
 A pool stores all its policies in one ``(capacity, P)`` flat buffer, seen as a stacked parameter TensorDict of
 leading size ``capacity`` with the keys of ``TensorDict.from_module(make_actor(cfg))`` whose leaves are views of
-that buffer (layout: :mod:`daim_torchrl.policies.flat`), so flat reads and writes are one copy each. Evaluating
-an assignment of policies to agent slots gathers every slot's weights once (:meth:`PolicyPool.gather`, :func:`gather_slots`) into per-layer stacks ``(M, out, in)``, M
-the number of slots, and runs each layer as one ``torch.baddbmm`` over all slots: no Python loop over policies,
-slots or teams. A rollout gathers once per episode and reuses the result for every step.
-
-The pool computes exactly what :func:`~daim_torchrl.policies.actor.make_actor` computes (tests hold the two
-against each other); all conversions to and from flat vectors go through :mod:`daim_torchrl.policies.flat`.
+that buffer (layout: :mod:`daim_torchrl.policies.flat`), so flat reads and writes are one copy each; all
+conversions to and from flat vectors go through :mod:`daim_torchrl.policies.flat`. Evaluation gathers the
+slots' weights once (:meth:`PolicyPool.gather`; the batched forward is :mod:`daim_torchrl.policies.gathered`).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 import operator
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule, TensorDictModuleBase
+from tensordict.nn import TensorDictModule
 
-from daim_torchrl import keys
 from daim_torchrl.policies.actor import ActorConfig, layer_dims, layer_keys, make_actor
 from daim_torchrl.policies.flat import (
     flat_to_module,
@@ -33,6 +27,7 @@ from daim_torchrl.policies.flat import (
     num_params,
     params_template,
 )
+from daim_torchrl.policies.gathered import GatheredPolicies, _buffers, _finish
 
 IdsLike = int | Sequence[int] | torch.Tensor
 
@@ -48,6 +43,12 @@ def _check_index_tensor(ids: Any, name: str) -> torch.Tensor:
     return ids
 
 
+def _check_obs_dim(obs: Any, obs_dim: int) -> None:
+    if not isinstance(obs, torch.Tensor) or obs.dim() < 1 or obs.shape[-1] != obs_dim:
+        shape = tuple(obs.shape) if isinstance(obs, torch.Tensor) else type(obs).__name__
+        raise ValueError(f"obs must have last dimension obs_dim={obs_dim} (the pools' actors), got {shape}")
+
+
 def _all_finite(tensors) -> bool:
     """True when every element of every tensor is finite.
 
@@ -58,183 +59,6 @@ def _all_finite(tensors) -> bool:
     if bool(torch.isfinite(torch.stack([t.sum() for t in tensors])).all()):
         return True
     return all(bool(torch.isfinite(t).all()) for t in tensors)
-
-
-def _mlp_mulsum(x: torch.Tensor, *params: torch.Tensor) -> torch.Tensor:
-    """The actor on gathered weights as broadcast products summed over the input axis (for ``torch.compile``).
-
-    Args:
-        x: (M, K, in) observations of the M slots.
-        params: per Linear layer the weights (M, out, in), then per layer the biases (M, out).
-
-    Returns:
-        (M, K, action_dim). The same function as the ``baddbmm`` path of :class:`GatheredPolicies`; compiled, the
-        product and the sum fuse into one pass over each layer's weights.
-    """
-    n = len(params) // 2
-    for i in range(n):
-        x = (params[i].unsqueeze(1) * x.unsqueeze(2)).sum(-1) + params[n + i].unsqueeze(1)
-        x = x.tanh() if i == n - 1 else x.relu()
-    return x
-
-
-def _slots_forward(obs: torch.Tensor, order: torch.Tensor | None, *params: torch.Tensor) -> torch.Tensor:
-    """:class:`GatheredPolicies` as a pure tensor function (:meth:`GatheredPolicies.functional`).
-
-    Args:
-        obs: ``(*slot_shape, obs_dim)`` one observation per slot.
-        order: ``(M,)`` row order of the gathered weights (:class:`GatheredPolicies` ``order``) or ``None``.
-        params: per layer the weights ``(M, out, in)``, then per layer the biases ``(M, out)``.
-
-    Returns:
-        ``(*slot_shape, action_dim)``, through :func:`_mlp_mulsum` (meant to run under ``torch.compile``).
-    """
-    x = obs.reshape(-1, obs.shape[-1])  # (M, obs_dim)
-    if order is not None:
-        x = x.index_select(0, order)
-    y = _mlp_mulsum(x.unsqueeze(1), *params).squeeze(1)  # (M, action_dim)
-    if order is not None:
-        y = torch.empty_like(y).index_copy_(0, order, y)
-    return y.reshape(*obs.shape[:-1], y.shape[-1])
-
-
-@functools.cache
-def _compiled_mlp():
-    """``torch.compile(_mlp_mulsum)``, built on first use (one compilation per distinct shape)."""
-    return torch.compile(_mlp_mulsum, dynamic=False)
-
-
-class GatheredPolicies:
-    """The weights of one policy per slot, gathered once and evaluated on many observations.
-
-    Built by :meth:`PolicyPool.gather` or :func:`gather_slots`; a rollout builds one per episode and calls it at
-    every step. Computes the actor of :func:`~daim_torchrl.policies.actor.make_actor`: ReLU after every hidden
-    layer, tanh after the last, each layer one ``torch.baddbmm`` over all M slots.
-
-    Args:
-        weights: per Linear layer, ``(M, out_features, in_features)`` contiguous (``nn.Linear`` layout).
-        biases: per Linear layer, ``(M, out_features)``.
-        slot_shape: shape of the slot assignment, ``prod(slot_shape) == M`` (e.g. ``(num_envs, team_size)``).
-        order: ``(M,)`` int64 or ``None``: row r of ``weights`` belongs to flattened slot ``order[r]``
-            (:func:`gather_slots` groups rows by class); ``None`` for slot order.
-        compile: evaluate through ``torch.compile`` (:func:`_mlp_mulsum`, one fused pass over each layer's weights
-            instead of ``baddbmm``): equal to float tolerance, about a third faster for many distinct policies on
-            CPU, after a one-off compilation per shape. Can be switched later through the attribute.
-
-    Attributes:
-        slot_shape: as given.
-        obs_dim: input size.
-        action_dim: output size.
-    """
-
-    def __init__(
-        self,
-        weights: list[torch.Tensor],
-        biases: list[torch.Tensor],
-        slot_shape: Sequence[int],
-        order: torch.Tensor | None = None,
-        *,
-        compile: bool = False,
-    ) -> None:
-        self.compile = compile
-        self.weights = weights
-        self.biases = biases
-        self.slot_shape = torch.Size(slot_shape)
-        self.order = order
-        self.obs_dim = weights[0].shape[2]
-        self.action_dim = weights[-1].shape[1]
-        # The (M, out, in) storage read through a transposed view ran faster than an (M, in, out) copy here.
-        self._mats = [w.transpose(1, 2) for w in weights]
-        self._adds = [b.unsqueeze(1) for b in biases]
-
-    @property
-    def num_slots(self) -> int:
-        """M, the number of slots."""
-        return self.weights[0].shape[0]
-
-    def functional(self) -> tuple[Callable[..., torch.Tensor], tuple[torch.Tensor | None, ...]]:
-        """``(fn, args)`` such that ``fn(obs, *args)`` equals ``self(obs)`` for ``obs`` ``(*slot_shape, obs_dim)``.
-
-        ``fn`` is one module-level pure tensor function and ``args`` are this object's tensors (the slot order,
-        then the weights and biases), so that a caller's ``torch.compile`` can trace the policies into its own
-        graph without guarding on this object: :meth:`MiningEnv.act_and_step
-        <daim_torchrl.envs.mining.MiningEnv.act_and_step>` fuses them with the env's rules. Computed through
-        :func:`_mlp_mulsum`, which is slow eager: meant to run compiled.
-        """
-        return _slots_forward, (self.order, *self.weights, *self.biases)
-
-    def __call__(self, obs: torch.Tensor) -> torch.Tensor:
-        """Actions of every slot.
-
-        Args:
-            obs: ``(*prefix, *slot_shape, obs_dim)``; any leading ``prefix`` (e.g. time steps) shares the slots'
-                weights and is evaluated in the same batched matmul.
-
-        Returns:
-            ``(*prefix, *slot_shape, action_dim)`` actions in [-1, 1].
-        """
-        if not isinstance(obs, torch.Tensor):
-            raise ValueError(f"obs must be a tensor, got {type(obs).__name__}")
-        n = len(self.slot_shape)
-        if (
-            obs.dim() < n + 1
-            or obs.shape[-1] != self.obs_dim
-            or obs.shape[obs.dim() - 1 - n : -1] != self.slot_shape
-        ):
-            raise ValueError(
-                f"obs must have shape (..., {', '.join(map(str, self.slot_shape))}{', ' if n else ''}"
-                f"{self.obs_dim}), got {tuple(obs.shape)}"
-            )
-        prefix = obs.shape[: obs.dim() - 1 - n]
-        x = obs.reshape(math.prod(prefix), self.num_slots, self.obs_dim)  # (K, M, obs_dim)
-        if self.order is not None:
-            x = x.index_select(1, self.order)
-        x = x.transpose(0, 1)  # (M, K, obs_dim)
-        if self.compile:
-            x = _compiled_mlp()(x.contiguous(), *self.weights, *self.biases)
-        else:
-            last = len(self._mats) - 1
-            for i, (w, b) in enumerate(zip(self._mats, self._adds, strict=True)):
-                x = torch.baddbmm(b, x, w)
-                x = x.tanh_() if i == last else x.relu_()
-        y = x.transpose(0, 1)  # (K, M, action_dim)
-        if self.order is not None:
-            y = torch.empty_like(y).index_copy_(1, self.order, y)
-        return y.reshape(*prefix, *self.slot_shape, self.action_dim)
-
-
-def _buffers(
-    m: int, dims: list[tuple[int, int]], device: torch.device, out: GatheredPolicies | None
-) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
-    """Weight ``(m, out, in)`` and bias ``(m, out)`` buffers: ``out``'s when given (checked), else new ones."""
-    if out is None:
-        return (
-            [torch.empty(m, fan_out, fan_in, device=device) for fan_in, fan_out in dims],
-            [torch.empty(m, fan_out, device=device) for _, fan_out in dims],
-        )
-    if not isinstance(out, GatheredPolicies):
-        raise TypeError(f"out must be a GatheredPolicies or None, got {type(out).__name__}")
-    expected = [(m, fan_out, fan_in) for fan_in, fan_out in dims]
-    if [tuple(w.shape) for w in out.weights] != expected or out.weights[0].device != device:
-        raise ValueError(
-            f"out must hold {m} slots of layers {dims} on {device}, got {out.num_slots} slots of layers "
-            f"{[(w.shape[2], w.shape[1]) for w in out.weights]} on {out.weights[0].device}"
-        )
-    return out.weights, out.biases
-
-
-def _finish(
-    out: GatheredPolicies | None,
-    weights: list[torch.Tensor],
-    biases: list[torch.Tensor],
-    slot_shape: Sequence[int],
-    order: torch.Tensor | None,
-) -> GatheredPolicies:
-    if out is None:
-        return GatheredPolicies(weights, biases, slot_shape, order)
-    out.slot_shape = torch.Size(slot_shape)
-    out.order = order
-    return out
 
 
 class PolicyPool:
@@ -644,12 +468,6 @@ class PolicyPool:
             self.generator.set_state(state["generator"])
 
 
-def _check_obs_dim(obs: Any, obs_dim: int) -> None:
-    if not isinstance(obs, torch.Tensor) or obs.dim() < 1 or obs.shape[-1] != obs_dim:
-        shape = tuple(obs.shape) if isinstance(obs, torch.Tensor) else type(obs).__name__
-        raise ValueError(f"obs must have last dimension obs_dim={obs_dim} (the pools' actors), got {shape}")
-
-
 def gather_slots(
     pools: Sequence[PolicyPool | None],
     class_ids: torch.Tensor,
@@ -753,46 +571,3 @@ def forward_slots(
     if first is not None:
         _check_obs_dim(obs, first.cfg.obs_dim)
     return gather_slots(pools, class_ids, policy_ids)(obs)
-
-
-class TeamActor(TensorDictModuleBase):
-    """A fixed assignment of pool policies to slots as a TorchRL policy, gathered once at construction.
-
-    Reads ``keys.OBSERVATION`` ``(*batch, *slot_shape, obs_dim)``, writes ``keys.ACTION`` and
-    ``keys.POLICY_ID`` (the slots' policy ids, so a rollout records which policy acted). For a batched env,
-    ``slot_shape`` is ``(num_envs, team_size)``.
-
-    Args:
-        pools: one pool per class (``None`` for a class without one).
-        class_ids: ``(*slot_shape)`` integer class of every slot.
-        policy_ids: ``(*slot_shape)`` integer policy id of every slot in its class's pool.
-
-    Examples:
-        >>> import torch
-        >>> from daim_torchrl import keys
-        >>> from daim_torchrl.envs import make_env
-        >>> from daim_torchrl.policies import ActorConfig, PolicyPool, TeamActor
-        >>> env = make_env("common_interest_mining", num_envs=4, seed=0)
-        >>> pools = [PolicyPool(ActorConfig(obs_dim=24), 4) for _ in range(3)]
-        >>> for pool in pools:
-        ...     _ = pool.init_random(4)
-        >>> class_ids = env.reset()[keys.AGENT_CLASS]
-        >>> actor = TeamActor(pools, class_ids, torch.randint(4, class_ids.shape))
-        >>> env.rollout(5, actor)[keys.ACTION].shape
-        torch.Size([4, 5, 12, 3])
-    """
-
-    def __init__(
-        self, pools: Sequence[PolicyPool | None], class_ids: torch.Tensor, policy_ids: torch.Tensor
-    ) -> None:
-        super().__init__()
-        self.in_keys = [keys.OBSERVATION]
-        self.out_keys = [keys.ACTION, keys.POLICY_ID]
-        self.policies = gather_slots(pools, class_ids, policy_ids)
-        self.policy_ids = policy_ids.to(device=self.policies.weights[0].device, dtype=torch.int64)
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        obs = tensordict.get(keys.OBSERVATION)
-        tensordict.set(keys.ACTION, self.policies(obs))
-        tensordict.set(keys.POLICY_ID, self.policy_ids.expand(obs.shape[:-1]))
-        return tensordict
