@@ -15,7 +15,15 @@ import pytest
 
 from daim_torchrl import compare as cmp
 from daim_torchrl.algorithms import ALGORITHMS, PRESETS, base
-from daim_torchrl.compare import METHODS, SUMMARY_COLUMNS, compare, register_method, run_state, t_quantile_975
+from daim_torchrl.compare import (
+    METHODS,
+    SUMMARY_COLUMNS,
+    compare,
+    register_method,
+    run_state,
+    running,
+    t_quantile_975,
+)
 from daim_torchrl.recipe import run_recipe
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -278,7 +286,7 @@ def test_run_state_reads_the_last_status_line(tmp_path):
     with (run_dir / "log.txt").open("a") as fh:
         fh.write("2026-01-01 00:03:00 finished (max_frames) at iteration 2, generation 8, 2,400 frames\n")
     assert run_state(run_dir, 2000) == ("finished", 2400)
-    assert cmp._move_aside(run_dir).name == "seed0.failed1" and not run_dir.exists()
+    assert running._move_aside(run_dir).name == "seed0.failed1" and not run_dir.exists()
 
 
 def test_t_quantiles_and_interval():
