@@ -14,7 +14,7 @@ import argparse
 import itertools
 from pathlib import Path
 
-from daim_torchrl.logging import read_wandb_offline_run
+from daim_torchrl.wandb_offline import read_wandb_offline_run
 
 
 def main(argv: list[str] | None = None) -> None:

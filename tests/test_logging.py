@@ -8,14 +8,8 @@ import importlib.util
 import numpy as np
 import pytest
 
-from daim_torchrl.logging import (
-    FIXED_COLUMNS,
-    RunLogger,
-    _wandb_api_key_configured,
-    _wandb_records,
-    read_wandb_offline,
-    read_wandb_offline_run,
-)
+from daim_torchrl.logging import FIXED_COLUMNS, RunLogger, _wandb_api_key_configured
+from daim_torchrl.wandb_offline import _wandb_records, read_wandb_offline, read_wandb_offline_run
 
 CONFIG = {"algorithm": {"env": {"coupling": 3, "name": "cim"}, "lr": 1e-3, "dims": (64, 64)}, "run": {"seed": 0}}
 

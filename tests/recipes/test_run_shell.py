@@ -204,7 +204,7 @@ def test_tensorboard_and_wandb_logs_continue_after_sigkill(tmp_path, monkeypatch
     monkeypatch.setenv("WANDB_SILENT", "true")
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    from daim_torchrl.logging import read_wandb_offline
+    from daim_torchrl.wandb_offline import read_wandb_offline
 
     def tb_scalars(run_dir: Path) -> dict[str, list[tuple[int, float]]]:
         acc = EventAccumulator(str(run_dir / "t"), purge_orphaned_data=True)
