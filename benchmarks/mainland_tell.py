@@ -7,7 +7,7 @@ Builds the CCEA of ``benchmarks/mainland_generation.py``, runs 4 generations (so
 population's duplicates), then times ``tell`` on the same fitness from the same saved state, and the hit sampling
 of that generation's size (about 650 mutated policies of 10,115 parameters at m_p = 0.6, m_f = 0.15) two ways: one
 uniform per parameter and ``nonzero`` (the plain Bernoulli mask), and geometric skipping
-(``mainland._hit_positions``, what ``tell`` uses); plus the ~1 M normal draws of the noise. Min and median ms.
+(``operators._hit_positions``, what ``tell`` uses); plus the ~1 M normal draws of the noise. Min and median ms.
 """
 
 from __future__ import annotations
@@ -19,7 +19,8 @@ import torch
 from _timing import timeit  # benchmarks/_timing.py (scripts run from benchmarks/)
 
 from daim_torchrl.algorithms import CCEA, CCEAConfig
-from daim_torchrl.mainland import MainlandConfig, _hit_positions
+from daim_torchrl.mainland import MainlandConfig
+from daim_torchrl.operators import _hit_positions
 from daim_torchrl.rollout import evaluate_teams
 
 

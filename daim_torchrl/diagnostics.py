@@ -1,9 +1,9 @@
 """Diagnostics of DA-IM's mechanisms (issue 11): does each part of Algorithms 2 and 4 do its job?
 
 The paper's metrics (``metrics.py``: phi, EAV, coverage) say whether DA-IM learns; these say *why not*. Each is a
-small vectorized function with a slow reference implementation in ``tests/test_diagnostics.py``, and
-:func:`daim_diagnostics` composes them into the ``diag/...`` metrics that :meth:`DAIM.step
-<daim_torchrl.algorithms.daim.DAIM.step>` returns every iteration (so they reach the CSV and W&B with the rest):
+small vectorized function with a slow reference implementation in ``tests/test_diagnostics.py``;
+:func:`daim_torchrl.algorithms.daim_diagnostics.daim_diagnostics` composes them into the ``diag/...`` metrics
+that ``DAIM.step`` returns every iteration (so they reach the CSV and W&B with the rest):
 
 * **Island products in elite teams** (Algorithm 4 line 7): Phi of theta^pg and theta^n, each played in elite
   teams by :meth:`Island.evaluate_policies <daim_torchrl.island.Island.evaluate_policies>`, next to the mean phi
@@ -22,8 +22,6 @@ Definitions and metric names: ``docs/metrics.md`` ("Diagnostics").
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from typing import TYPE_CHECKING
 
 import torch
 from tensordict import TensorDictBase
@@ -32,12 +30,8 @@ from daim_torchrl import keys
 from daim_torchrl.envs.config import NUM_CLASSES, MiningRules
 from daim_torchrl.policies import ActorConfig, PolicyPool
 
-if TYPE_CHECKING:
-    from daim_torchrl.algorithms.daim import DAIM
-
 __all__ = [
     "actable_kinds",
-    "daim_diagnostics",
     "descends_from",
     "fire_rates",
     "ore_in_reach",
@@ -237,62 +231,3 @@ def descends_from(
     inside = (query >= 0) & (query < size)
     out[inside] = flag[query[inside]]
     return out
-
-
-def _mean(values: torch.Tensor) -> float:
-    return float(values.float().mean()) if values.numel() else math.nan
-
-
-def daim_diagnostics(
-    algo: DAIM, last: TensorDictBase, pools: Sequence[PolicyPool], elite_rows: torch.Tensor,
-    *, max_states: int = MAX_REACH_STATES,
-) -> dict[str, float]:
-    """The ``diag/...`` metrics of one DA-IM iteration (names and formulas: ``docs/metrics.md``).
-
-    Read-only: it draws no random number and changes no state, so a run with and without it is the same run.
-    A value that is undefined this iteration (no state within reach) is left out, not NaN.
-
-    Args:
-        algo: the DA-IM whose islands have just stepped (their ``last_product_*`` attributes are this
-            iteration's products for every class present in the elite teams).
-        last: the last generation's ``evaluate_teams`` result (``phi``, ``("team", "class_fitness")``,
-            ``("agents", "class" | "policy_id" | "policy_uid")``, ``trajectories``), batch ``(population_size,)``.
-        pools: the pools ``last``'s policy ids index.
-        elite_rows: ``(e,)`` rows of ``last``'s elite teams, best first (as ``Mainland.tell`` ranked them).
-    """
-    names = algo.env.config.class_names
-    actable = actable_kinds(algo.env.rules)
-    actor_cfg = algo.islands[0].actor
-    phi = last[keys.PHI][elite_rows]
-    classes = last[keys.AGENT_CLASS][elite_rows]  # (e, S)
-    ids, uids = last[keys.POLICY_ID][elite_rows], last[keys.POLICY_UID][elite_rows]
-    trajectories = last[keys.TRAJECTORIES][elite_rows]
-    class_fitness = last[keys.CLASS_FITNESS][elite_rows]  # (e, 3)
-    lineage = algo.mainland.lineage
-    products = torch.cat([island.product_uids for island in algo.islands])
-    out: dict[str, float] = {"diag/phi/elite_mean": _mean(phi)}
-    for island in algo.islands:
-        c, name = island.cls, names[island.cls]
-        out[f"diag/best_team/{name}/transitions"] = float(class_fitness[0, c])
-        out[f"diag/elite_teams/{name}/transitions"] = _mean(class_fitness[:, c])
-        in_class = classes == c
-        if not bool(in_class.any()):  # the class's island did not step this iteration
-            continue
-        out[f"diag/phi/{name}/elite_teams"] = _mean(phi[in_class.any(1)])
-        states, in_reach, total = reach_states(trajectories, c, actable, max_states)
-        out[f"diag/reach/{name}/share"] = in_reach / total if total else math.nan
-        elite_ids = torch.unique(ids[in_class])
-        out[f"diag/fire/{name}/elites"] = _mean(fire_rates(pools[c].get_flat(elite_ids), actor_cfg, states))
-        if island.last_product_params is not None:
-            rates = fire_rates(island.last_product_params, actor_cfg, states)
-            out[f"diag/fire/{name}/pg"], out[f"diag/fire/{name}/es"] = float(rates[0]), float(rates[1])
-            out[f"diag/phi/{name}/pg"] = float(island.last_product_phi[0])
-            out[f"diag/phi/{name}/es"] = float(island.last_product_phi[1])
-        elite_uids = torch.unique(uids[in_class])
-        direct = torch.isin(elite_uids, products)
-        descends = descends_from(elite_uids, lineage["uid"], lineage["parent_uid"], products)
-        out[f"diag/migration/{name}/elite_policies"] = float(elite_uids.numel())
-        out[f"diag/migration/{name}/island_products"] = float(direct.sum())
-        out[f"diag/migration/{name}/from_island"] = float(descends.sum())
-    # An undefined value (no state within reach, no elite team) is left out rather than logged as NaN.
-    return {k: v for k, v in out.items() if not math.isnan(v)}

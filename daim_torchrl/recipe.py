@@ -19,13 +19,13 @@ import torch
 from tqdm.auto import tqdm
 
 from daim_torchrl.algorithms import ALGORITHMS, load_checkpoint, run, save_checkpoint
-from daim_torchrl.algorithms.base import CHECKPOINT_NAME
 from daim_torchrl.config import ConfigError, field_docs, from_dict, leaves, to_dict
 from daim_torchrl.envs import MiningEnv
 from daim_torchrl.logging import LOGGERS, METRICS_CSV, RunLogger, read_metrics
 from daim_torchrl.plots import plot_behavior_spaces, plot_series, save_gif
 from daim_torchrl.rollout import render_team
 from daim_torchrl.rundir import (
+    CHECKPOINT_NAME,
     check_same_run,
     check_writable,
     claim_new,

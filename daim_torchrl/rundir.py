@@ -13,9 +13,9 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from daim_torchrl.algorithms.base import CHECKPOINT_NAME
-
 CONFIG_NAME = "config.json"
+#: The checkpoint file of a run directory (``save_checkpoint`` writes it).
+CHECKPOINT_NAME = "checkpoint.pt"
 
 
 class RunError(RuntimeError):

@@ -112,6 +112,6 @@ def test_every_named_function_exists(section, hint, line, names):
 
 
 def test_the_resolver_rejects_a_name_that_does_not_exist():
-    assert resolve("mainland.select_parents", None) and resolve("Mainland.elites", "daim_torchrl.mainland")
-    assert not resolve("mainland.no_such_function", None)
+    assert resolve("operators.select_parents", None) and resolve("Mainland.elites", "daim_torchrl.mainland")
+    assert not resolve("operators.no_such_function", None)
     assert not resolve("Mainland.no_such_attribute", "daim_torchrl.mainland")

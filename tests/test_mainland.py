@@ -15,8 +15,9 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from daim_torchrl import mainland as mainland_mod
-from daim_torchrl.mainland import Mainland, MainlandConfig, perturb
+from daim_torchrl import operators as mainland_mod  # Algorithm 3's operators (issue 12: out of mainland.py)
+from daim_torchrl.mainland import Mainland, MainlandConfig
+from daim_torchrl.operators import perturb
 from daim_torchrl.policies import ActorConfig, PolicyPool
 from daim_torchrl.teams import TeamBatch
 

@@ -13,7 +13,8 @@ from typing import Literal
 import torch
 from tqdm.auto import tqdm
 
-CHECKPOINT_NAME = "checkpoint.pt"
+from daim_torchrl.rundir import CHECKPOINT_NAME
+
 CHECKPOINT_VERSION = 1
 
 

@@ -14,7 +14,8 @@ from daim_torchrl import keys
 from daim_torchrl.algorithms.base import Algorithm
 from daim_torchrl.config import ConfigError, check_device
 from daim_torchrl.envs import EnvConfig
-from daim_torchrl.mainland import Mainland, MainlandConfig, tie_break_keys
+from daim_torchrl.mainland import Mainland, MainlandConfig
+from daim_torchrl.operators import tie_break_keys
 from daim_torchrl.policies import ActorConfig
 from daim_torchrl.rollout import evaluate_teams
 from daim_torchrl.seeding import split_seeds

@@ -23,14 +23,15 @@ from tensordict import TensorDict
 
 from daim_torchrl import keys
 from daim_torchrl.algorithms.base import Algorithm, StopRequested
+from daim_torchrl.algorithms.daim_diagnostics import daim_diagnostics
 from daim_torchrl.alignment import AlignmentConfig, TeamComposition
 from daim_torchrl.buffers import ClassReplayBuffers, EpisodeStore, ReplayConfig
 from daim_torchrl.config import ConfigError, apply_overrides, check_device, merge
-from daim_torchrl.diagnostics import daim_diagnostics
 from daim_torchrl.envs import EnvConfig
 from daim_torchrl.island import EliteContext, Island, IslandConfig
-from daim_torchrl.mainland import Generation, Mainland, MainlandConfig, rank_teams, tie_break_keys
+from daim_torchrl.mainland import Generation, Mainland, MainlandConfig
 from daim_torchrl.metrics import eav_per_class, states_from_trajectories
+from daim_torchrl.operators import rank_teams, tie_break_keys
 from daim_torchrl.policies import ActorConfig, PolicyPool
 from daim_torchrl.rollout import evaluate_teams
 from daim_torchrl.seeding import split_seeds
@@ -262,7 +263,9 @@ class DAIM(Algorithm):
         self._replace_non_elites()  # lines 14-15
         if cfg.eav_states:
             metrics.update(self._eav(last, elite_rows))
-        metrics.update(daim_diagnostics(self, last, last_pools, elite_rows))  # diag/...: read-only (issue 11)
+        metrics.update(daim_diagnostics(  # diag/...: read-only (issue 11)
+            names, self.env.rules, self.islands, self.mainland.lineage, last, last_pools, elite_rows
+        ))
         metrics.update(timings)
         metrics["mainland/best_phi"] = float(last[keys.PHI].max())
         metrics["mainland/best_phi_so_far"] = self.best_phi

@@ -20,9 +20,9 @@ from typing import Any
 
 from tqdm.auto import tqdm
 
-from daim_torchrl.algorithms.base import CHECKPOINT_NAME
 from daim_torchrl.compare.plan import Plan, RunSpec
 from daim_torchrl.logging import METRICS_CSV, read_metrics
+from daim_torchrl.rundir import CHECKPOINT_NAME
 
 _START = re.compile(r"\d\d:\d\d:\d\d (new run in |resumed )")
 _FINISH = re.compile(

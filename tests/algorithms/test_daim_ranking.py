@@ -153,7 +153,7 @@ def test_cumulative_f_survives_a_checkpoint_inside_a_cut_iteration(rigged):
 
 
 def test_recipe_override_class_blocks_reaches_the_mainland(monkeypatch):
-    from daim_torchrl import mainland as mainland_mod
+    from daim_torchrl import operators as mainland_mod
 
     calls = []
     real = mainland_mod.class_block_crossover

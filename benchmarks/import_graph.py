@@ -1,0 +1,178 @@
+"""The package's module map from its imports: layers, who imports whom, file sizes (docs/architecture.md).
+
+    python benchmarks/import_graph.py                          # print the map
+    python benchmarks/import_graph.py --write docs/architecture.md   # replaces the generated block only
+
+Every ``import`` / ``from ... import`` of ``daim_torchrl`` anywhere in a file counts, function bodies included
+(an import inside a function to dodge a cycle is still an edge), and importing ``a.b.c`` also counts as importing
+the package ``a.b`` (Python runs its ``__init__`` first). Nodes are the package's modules; a module's
+layer is the length of the longest import chain below it, so layer 0 imports nothing of the package. An import
+"runs back up" when it closes a cycle; ``cycles()`` lists them (there must be none, tests/test_architecture.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import sys
+from collections.abc import Mapping
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGE = ROOT / "daim_torchrl"
+
+
+def module_name(path: Path) -> str:
+    rel = path.relative_to(ROOT).with_suffix("")
+    parts = list(rel.parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def modules() -> dict[str, Path]:
+    return {module_name(p): p for p in sorted(PACKAGE.rglob("*.py"))}
+
+
+def imports_of(path: Path, names: Mapping[str, Path]) -> set[str]:
+    """Package modules that ``path`` imports (resolved to the deepest module named; a package counts as its
+    ``__init__``)."""
+    tree = ast.parse(path.read_text())
+    this = module_name(path)
+    package = this if path.name == "__init__.py" else this.rpartition(".")[0]
+    out: set[str] = set()
+    for node in ast.walk(tree):
+        targets: list[str] = []
+        if isinstance(node, ast.Import):
+            targets = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parent = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join(parent + ([base] if base else []))
+            targets = [f"{base}.{a.name}" for a in node.names] + [base]
+        for target in targets:
+            while target and target not in names:
+                target = target.rpartition(".")[0]
+            if target and target != this:
+                out.add(target)
+                break
+    # Importing a.b.c runs a.b's __init__ first: an edge to every enclosing package (not the root package, and not
+    # this module's own packages, which are running already).
+    for target in list(out):
+        parent = target.rpartition(".")[0]
+        while parent.count("."):
+            if not (this == parent or this.startswith(parent + ".")):
+                out.add(parent)
+            parent = parent.rpartition(".")[0]
+    return out
+
+
+def graph() -> dict[str, set[str]]:
+    names = modules()
+    return {name: imports_of(path, names) for name, path in names.items()}
+
+
+def cycles(edges: Mapping[str, set[str]]) -> list[list[str]]:
+    """Every elementary cycle found by a depth-first search (each reported once, from its first node)."""
+    found, seen = [], set()
+    state: dict[str, int] = {}
+
+    def visit(node: str, stack: list[str]) -> None:
+        state[node] = 1
+        stack.append(node)
+        for nxt in sorted(edges.get(node, ())):
+            if state.get(nxt) == 1:
+                cycle = stack[stack.index(nxt):]
+                key = frozenset(cycle)
+                if key not in seen:
+                    seen.add(key)
+                    found.append([*cycle, nxt])
+            elif nxt not in state:
+                visit(nxt, stack)
+        stack.pop()
+        state[node] = 2
+
+    for node in sorted(edges):
+        if node not in state:
+            visit(node, [])
+    return found
+
+
+def layers(edges: Mapping[str, set[str]]) -> dict[str, int]:
+    """Longest import chain below each module (requires no cycles)."""
+    memo: dict[str, int] = {}
+
+    def depth(node: str) -> int:
+        if node not in memo:
+            memo[node] = 1 + max((depth(d) for d in edges[node]), default=-1)
+        return memo[node]
+
+    return {node: depth(node) for node in edges}
+
+
+def render(edges: Mapping[str, set[str]]) -> str:
+    names = modules()
+    loops = cycles(edges)
+    short = lambda m: m.removeprefix("daim_torchrl.") or "daim_torchrl"  # noqa: E731
+    lines = [
+        "## The module map",
+        "",
+        "Generated from the imports by `python benchmarks/import_graph.py --write docs/architecture.md` (every import",
+        "in a file counts, function bodies included); `tests/test_architecture.py` fails when this page is out of date",
+        "or when an import closes a cycle. A module's layer is the longest chain of package imports below it: layer 0",
+        "imports nothing of the package, and every import points to a lower layer, so none runs back up.",
+        "",
+        f"{len(edges)} modules; cycles: {len(loops) if loops else 'none'}.",
+        "",
+    ]
+    if loops:
+        lines += ["Cycles (imports that run back up):", ""] + [f"- {' -> '.join(map(short, c))}" for c in loops] + [""]
+        return "\n".join(lines) + "\n"
+    by_layer: dict[int, list[str]] = {}
+    for node, layer in layers(edges).items():
+        by_layer.setdefault(layer, []).append(node)
+    lines += ["| layer | module | lines | imports (package modules) |", "|---|---|---|---|"]
+    for layer in sorted(by_layer):
+        for node in sorted(by_layer[layer]):
+            size = len(names[node].read_text().splitlines())
+            deps = ", ".join(sorted(map(short, edges[node]))) or "-"
+            lines.append(f"| {layer} | `{short(node)}` | {size} | {deps} |")
+    return "\n".join(lines) + "\n"
+
+
+BEGIN = "<!-- generated by benchmarks/import_graph.py: do not edit by hand -->"
+END = "<!-- end of the generated block -->"
+
+
+def generated_block(page: str) -> str:
+    """The generated part of a page (between :data:`BEGIN` and :data:`END`), or "" if it has none."""
+    if BEGIN not in page or END not in page:
+        return ""
+    return page.split(BEGIN, 1)[1].split(END, 1)[0].strip("\n") + "\n"
+
+
+def write(path: Path, text: str) -> None:
+    """Put ``text`` between the markers of ``path`` (the rest of the page is kept), or write a new page."""
+    block = f"{BEGIN}\n{text}{END}\n"
+    if path.is_file() and BEGIN in (page := path.read_text()) and END in page:
+        head, rest = page.split(BEGIN, 1)
+        block = head + block + rest.split(END, 1)[1].lstrip("\n")
+    path.write_text(block)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--write", type=Path, help="write the map to this file instead of printing it")
+    args = parser.parse_args(argv)
+    text = render(graph())
+    if args.write:
+        write(args.write, text)
+        print(f"wrote {args.write}")
+    else:
+        print(text, end="")
+    return 1 if cycles(graph()) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
