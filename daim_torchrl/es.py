@@ -27,7 +27,12 @@ __all__ = ["ESConfig", "OpenAIES", "centered_ranks"]
 
 @dataclass
 class ESConfig:
-    """Hyperparameters of the ES step (Algorithm 1). The paper gives none of them; each field says its source."""
+    """Hyperparameters of the ES step (Algorithm 1). The paper gives none of them; each field says its source.
+
+    Warning: the defaults are Algorithm 1 literally (raw fitness, plain SGD) and diverge on raw returns (CartPole,
+    docs/components.md); the islands use ``rank_normalize=True, antithetic=True`` (``IslandConfig.es``), the
+    setting to start from on a new task.
+    """
 
     num_perturbations: int = 16
     """Z, perturbations per step. Each costs one episode rollout (all Z run in one batched env call), and the
