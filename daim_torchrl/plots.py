@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import torch
+
 
 def _pyplot():
     """matplotlib's pyplot on the non-interactive Agg backend (plots are only ever written to files)."""
@@ -44,20 +46,26 @@ def plot_series(
     return _save(fig, path)
 
 
-def plot_behavior_spaces(islands, class_names: tuple[str, ...], path: str | Path, *, title: str) -> Path | None:
-    """Figure 6 style: each class's elite archive in its 2-D behavior space, colored by Phi."""
+def plot_behavior_spaces(
+    spaces: dict[int, tuple[torch.Tensor, torch.Tensor]], class_names: tuple[str, ...], path: str | Path, *, title: str
+) -> Path | None:
+    """Figure 6 style: each class's elite archive in its 2-D behavior space, colored by Phi.
+
+    Args:
+        spaces: class id -> (descriptors (n, d), Phi (n,)) (``Algorithm.behavior_spaces()``); None is returned
+            when it is empty.
+    """
     plt = _pyplot()
-    shown = [i for i in islands if len(i.elite) > 0]
+    shown = [(c, d, phi) for c, (d, phi) in sorted(spaces.items()) if d.shape[0] > 0]
     if not shown:
         return None
     fig, axes = plt.subplots(1, len(shown), figsize=(3.4 * len(shown), 3.2), squeeze=False)
-    for ax, island in zip(axes[0], shown, strict=True):
-        d = island.elite.descriptors.detach().cpu()
-        phi = island.elite.phi.detach().cpu()
+    for ax, (c, d, phi) in zip(axes[0], shown, strict=True):
+        d, phi = d.detach().cpu(), phi.detach().cpu()
         y = d[:, 1] if d.shape[1] > 1 else d[:, 0] * 0
         top = float(phi.max())
         sc = ax.scatter(d[:, 0], y, c=phi, cmap="viridis", vmin=0.0, vmax=top if top > 0 else 1.0, s=12)
-        ax.set_title(f"{class_names[island.cls]} ({len(island.elite)} elites)", fontsize=9)
+        ax.set_title(f"{class_names[c]} ({d.shape[0]} elites)", fontsize=9)
         ax.set_xticks([])
         ax.set_yticks([])
         fig.colorbar(sc, ax=ax, fraction=0.046, label="Phi")

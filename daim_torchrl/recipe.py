@@ -323,8 +323,7 @@ def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
 
     algo.on_iteration(on_iteration)
     algo.on_generation(lambda a, metrics: row("generation", a, metrics))
-    if hasattr(algo, "checkpoint_buffers"):
-        algo.checkpoint_buffers = run_cfg.checkpoint_buffers
+    algo.checkpoint_buffers = run_cfg.checkpoint_buffers
 
     def checkpoint() -> None:
         try:
@@ -381,22 +380,23 @@ def write_plots(algo, name: str, run_dir: Path, logger: RunLogger | None = None,
     history = read_metrics(run_dir / METRICS_CSV)
     env_cfg = algo.config.env
     title = f"{name}: {env_cfg.name}, c={env_cfg.coupling}, seed {algo.config.seed}"
-    names = algo.env.config.class_names
+    names = algo.env_config.class_names
     fitness = [h for h in history if "mainland/mean_phi" in h]
     paths = [
         plot_series(fitness, ["mainland/best_phi_so_far", "mainland/best_phi", "mainland/mean_phi"], run_dir / "fitness.png",
                     title=title, ylabel="team fitness phi"),
         plot_series(history, [f"alignment/mu/{n}" for n in names], run_dir / "mu.png", title=title, ylabel="mu (team composition)"),
         plot_series(history, [f"eval/eav/{n}" for n in names], run_dir / "eav.png", title=title, ylabel="EAV"),
+        plot_behavior_spaces(algo.behavior_spaces(), names, run_dir / "behavior_space.png", title=title),
     ]
-    if getattr(algo, "islands", None):
-        paths.append(plot_behavior_spaces(algo.islands, names, run_dir / "behavior_space.png", title=title))
     paths = [p for p in paths if p is not None]
     if logger is not None:
         logger.log_images(paths, frames=algo.frames)
-    if video and algo.mainland.elites is not None:
-        env = MiningEnv(algo.env.config, num_envs=1, device=algo.env.device, seed=0)
-        frames = render_team(env, algo.mainland.pools, algo.mainland.elites[0])
+    best = algo.best_team() if video else None
+    if best is not None:
+        pools, team = best
+        env = MiningEnv(algo.env_config, num_envs=1, device=pools[0].device, seed=0)
+        frames = render_team(env, pools, team)
         paths.append(save_gif(frames, run_dir / "best_team.gif"))
         if logger is not None:
             logger.log_video("eval/best_team", frames, frames=algo.frames)

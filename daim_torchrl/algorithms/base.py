@@ -64,6 +64,30 @@ class Algorithm(ABC):
         """Mainland generations completed (the iteration count for algorithms without a mainland)."""
         return self.iteration
 
+    # ------------------------------------------------------------------ what a recipe may ask (issue 12)
+    # A recipe (``daim_torchrl.recipe``) reads an algorithm only through these, ``config``, ``frames``,
+    # ``iteration``, ``best_phi``, the hooks, ``state_dict`` and ``checkpoint_buffers``; new algorithms
+    # implement them and nothing else for the recipes' plots, video and checkpoints.
+
+    #: Include replay buffers and episode stores in ``state_dict`` (an exact resume needs them; they are most
+    #: of a checkpoint). Algorithms without such stores ignore it.
+    checkpoint_buffers: bool = True
+
+    @property
+    @abstractmethod
+    def env_config(self):
+        """The :class:`~daim_torchrl.envs.MiningConfig` of the problem the algorithm runs on."""
+
+    def behavior_spaces(self) -> dict[int, tuple[torch.Tensor, torch.Tensor]]:
+        """Per class id with a non-empty elite archive: its descriptors (n, d) and Phi (n,), for Figure 6.
+        Algorithms without behavior spaces return {}."""
+        return {}
+
+    @abstractmethod
+    def best_team(self):
+        """``(pools, team)``: the per-class pools and the best team of the last generation (a one-team
+        ``TeamBatch`` whose ids index ``pools``), or None before the first generation (the recipes' video)."""
+
     @property
     def mid_iteration(self) -> bool:
         """True when a :class:`StopRequested` left the current iteration unfinished (the next step resumes it)."""

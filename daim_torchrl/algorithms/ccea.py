@@ -90,6 +90,14 @@ class CCEA(Algorithm):
     def generation(self) -> int:
         return self.mainland.generation
 
+    @property
+    def env_config(self):
+        return self.env.config
+
+    def best_team(self):
+        elites = self.mainland.elites
+        return None if elites is None else (self.mainland.pools, elites[0])
+
     def _step(self) -> dict[str, float]:
         teams = self.mainland.ask()
         result = evaluate_teams(

@@ -209,8 +209,6 @@ class DAIM(Algorithm):
         #: The (num_classes,) float64 sum of ("team", "class_fitness") over every team of the iteration's generations so
         #: far (line 13's f_i).
         self._class_fitness_sum = torch.zeros(num_classes, dtype=torch.float64, device=device)
-        #: Include R_i and the episode store in ``state_dict`` (needed for an exact resume; the largest part).
-        self.checkpoint_buffers = True
 
     # ------------------------------------------------------------------ Algorithm 2
     def _step(self) -> dict[str, float]:
@@ -274,6 +272,17 @@ class DAIM(Algorithm):
     @property
     def generation(self) -> int:
         return self.mainland.generation
+
+    @property
+    def env_config(self):
+        return self.env.config
+
+    def behavior_spaces(self) -> dict[int, tuple[torch.Tensor, torch.Tensor]]:
+        return {i.cls: (i.elite.descriptors, i.elite.phi) for i in self.islands if len(i.elite) > 0}
+
+    def best_team(self):
+        elites = self.mainland.elites
+        return None if elites is None else (self.mainland.pools, elites[0])
 
     @property
     def mid_iteration(self) -> bool:

@@ -272,3 +272,29 @@ def test_env_demo_smoke(tmp_path):
     assert rows[("common_interest_mining", "heuristic")] > 0.9 and rows[("common_interest_mining", "random")] < 0.1
     assert sorted(p.name for p in tmp_path.glob("*_heuristic.png")) == ["common_interest_mining_heuristic.png",
                                                                          "cooperative_mining_heuristic.png"]
+
+
+def test_write_plots_reads_only_the_declared_interface(tmp_path):
+    """The recipe's plots and video use Algorithm's declared interface and nothing else of an algorithm."""
+    from daim_torchrl.algorithms import DAIM
+    from daim_torchrl.recipe import parse, write_plots
+
+    allowed = {"config", "frames", "iteration", "best_phi", "env_config", "behavior_spaces", "best_team"}
+
+    class OnlyTheInterface:
+        def __init__(self, algo):
+            self._algo = algo
+
+        def __getattr__(self, name):
+            if name not in allowed:
+                raise AttributeError(f"the recipe read {name!r}, outside Algorithm's declared interface")
+            return getattr(self._algo, name)
+
+    algo = DAIM(parse("daim", tiny_daim_dict())[1])
+    algo.step()
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "metrics.csv").write_text("kind,frames,seed,iteration,generation,mainland/mean_phi\n"
+                                         "generation,300,0,0,1,0.0\n")
+    paths = write_plots(OnlyTheInterface(algo), "t", run_dir, video=True)
+    assert {p.name for p in paths} >= {"fitness.png", "behavior_space.png", "best_team.gif"}
