@@ -488,7 +488,9 @@ def probe_run(algo, flat: torch.Tensor, *, episodes: int = 4, max_products: int 
         half = episodes // 2
         noise = float((own[:, :half].mean(1) - own[:, half:].mean(1)).norm(dim=-1).median()) if half else float("nan")
         archive = island.elite
-        is_product = torch.isin(archive.uids, island.product_uids)
+        own_products = island.lineage["uid"][(island.lineage["cls"] == c) & torch.isin(
+            island.lineage["uid"], island.lineage.uids_of("island_pg", "island_es"))]
+        is_product = torch.isin(archive.uids, own_products)
         products = archive.flat[is_product][-max_products:]
         candidates = torch.cat([flat[c : c + 1], island.learner.actor_flat().unsqueeze(0), products])
         codes, phi = _slot_descriptors(env, pools, elites, c, candidates, episodes, island.behavior)

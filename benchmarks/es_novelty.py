@@ -36,7 +36,7 @@ def trial(seed: int, es: ESConfig, es_steps: int) -> tuple[float, float, float]:
     m.tell(result[keys.PHI])
     cfg = IslandConfig(num_updates=0, es_steps=es_steps, es=es, behavior=BehaviorConfig(epochs=2), product_episodes=4)
     island = Island(0, cfg, actor=m.pools[0].cfg, env_config=algo.env.config, replay=buffers[0], episodes=store,
-                    new_uids=m.new_uids, seed=seed)
+                    lineage=m.lineage, seed=seed)
     island.behavior.fit(store.episodes(0))
     pop = m.population
     flat0 = m.pools[0].get_flat(pop.policy_ids[pop.classes == 0].unique())

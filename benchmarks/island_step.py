@@ -49,7 +49,7 @@ def main(argv: list[str] | None = None) -> None:
         es=ESConfig(num_perturbations=args.perturbations, rank_normalize=True, antithetic=args.perturbations % 2 == 0),
     )
     island = Island(0, cfg, actor=m.pools[0].cfg, env_config=algo.env.config, replay=buffers[0], episodes=store,
-                    new_uids=m.new_uids)
+                    lineage=m.lineage)
     parts = ("time_projection", "time_es", "time_ddpg", "time_archive")
     rows = []
     for _ in range(args.iterations):

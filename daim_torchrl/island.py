@@ -21,7 +21,7 @@ The ES rollouts are the only environment use of an island; they go through
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -43,6 +43,7 @@ from daim_torchrl.diagnostics import actable_kinds, ore_in_reach, ore_within
 from daim_torchrl.envs import MiningConfig, MiningEnv
 from daim_torchrl.es import ESConfig, OpenAIES
 from daim_torchrl.learners import DDPGConfig, DDPGLearner
+from daim_torchrl.lineage import Lineage
 from daim_torchrl.policies import ActorConfig, PolicyPool
 from daim_torchrl.rollout import evaluate_teams
 from daim_torchrl.seeding import split_seeds
@@ -144,6 +145,8 @@ class EliteContext:
 
     teams: TeamBatch
     pools: Sequence[PolicyPool]
+    generation: int = 0
+    """The mainland generation the elites come from (the birth generation recorded for the island's products)."""
 
 
 class IslandError(RuntimeError):
@@ -160,7 +163,8 @@ class Island:
         env_config: the mining problem (the ES evaluation env is built from it).
         replay: R_i, the class's replay buffer (a TorchRL replay buffer filled by the mainland).
         episodes: the episode store the behavior space trains on (class ``cls`` is used).
-        new_uids: ``n -> (n,)`` int64 fresh policy uids (shared with the mainland so uids never collide).
+        lineage: the run's :class:`~daim_torchrl.lineage.Lineage` (shared with the mainland: one uid counter, one
+            phylogeny); the island draws its products' uids from it and records them.
         device: device of every component.
         seed: the island's seed (split into learner, behavior space, ES, env and sampling seeds).
     """
@@ -174,7 +178,7 @@ class Island:
         env_config: MiningConfig,
         replay,
         episodes: EpisodeStore,
-        new_uids: Callable[[int], torch.Tensor],
+        lineage: Lineage,
         device: torch.device | str = "cpu",
         seed: int = 0,
     ) -> None:
@@ -184,7 +188,7 @@ class Island:
         self.device = torch.device(device)
         self.replay = replay
         self.episode_store = episodes
-        self.new_uids = new_uids
+        self.lineage = lineage
         seeds = split_seeds(seed, ("ddpg", "behavior", "es", "env", "sample", "own_replay"))
         self.learner = DDPGLearner(actor, config.ddpg, device=device, seed=seeds["ddpg"])
         #: theta^pg's own transitions (``pg_rollouts``), or None.
@@ -205,14 +209,10 @@ class Island:
         #: Frames of :meth:`explore` so far (for ``pg_random_frames``).
         self.explore_frames = 0
         self.iterations = 0
-        self.ddpg_uid = int(new_uids(1)[0])  # the DDPG actor is one lineage; each archived copy gets a new uid
-        #: (uids (2,), parent uids (2,)) of the theta^pg and theta^n archived by the last step, or None.
-        self.last_products: tuple[torch.Tensor, torch.Tensor] | None = None
+        self.ddpg_uid = int(lineage.new_uids(1)[0])  # the DDPG actor is one lineage; each archived copy gets a new uid
         #: (2, P) parameters and (2,) Phi of the last step's theta^pg and theta^n (archived or not), or None.
         self.last_product_params: torch.Tensor | None = None
         self.last_product_phi: torch.Tensor | None = None
-        #: (n,) int64 uids of every product this island has archived (the migration diagnostic looks for them).
-        self.product_uids = torch.zeros(0, dtype=torch.long, device=self.device)
         #: (3, num_kinds) bool: the ore kinds each class acts on (the reach test of ``fire="shaped"``).
         self.actable = actable_kinds(self.es_env.rules)
         self.ore_values = torch.tensor(env_config.ore_values, dtype=torch.float32, device=self.device)
@@ -235,7 +235,7 @@ class Island:
         teams = self._teams_with_class(context.teams)
         metrics: dict[str, float] = {}
         frames_before = self.frames
-        self.last_products = self.last_product_params = self.last_product_phi = None
+        self.last_product_params = self.last_product_phi = None
         clock = time.perf_counter()
         # Line 2: update_projection.
         if len(self.episode_store[self.cls]) > 0:
@@ -289,12 +289,13 @@ class Island:
             descriptors = self.behavior.encode(episodes)
             if not bool(torch.isfinite(descriptors).all()):
                 raise IslandError(f"island {self.cls}, iteration {self.iterations}: non-finite descriptors")
-            uids = self.new_uids(2).to(self.device)
+            uids = self.lineage.new_uids(2).to(self.device)
             parents = torch.tensor([pg_parent, parent_uid], device=self.device)
             for archive in (self.elite, self.novelty):
                 archive.add(products, episodes, descriptors, phi, uids, parents)
-            self.last_products = (uids, parents)
-            self.product_uids = torch.cat([self.product_uids, uids])
+            for k, origin in enumerate(("island_pg", "island_es")):
+                self.lineage.record(uids[k : k + 1], parents[k : k + 1], cls=self.cls, generation=context.generation,
+                                    origin=origin)
             metrics["product_phi_pg"], metrics["product_phi_es"] = float(phi[0]), float(phi[1])
             metrics["product_rd_pg"], metrics["product_rd_es"] = (float(x) for x in self.last_product_rd)
         metrics["time_archive"] = time.perf_counter() - clock
@@ -480,7 +481,6 @@ class Island:
             "own_replay": None if self.own_replay is None else buffer_state_dict(self.own_replay),
             "iterations": self.iterations,
             "ddpg_uid": self.ddpg_uid,
-            "product_uids": self.product_uids.clone(),
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -497,8 +497,6 @@ class Island:
             load_buffer_state_dict(self.own_replay, state["own_replay"])
         self.iterations = state["iterations"]
         self.ddpg_uid = state["ddpg_uid"]
-        # Checkpoints from before issue 11 lack it: the migration diagnostic then counts only later products.
-        self.product_uids = state.get("product_uids", torch.zeros(0, dtype=torch.long)).to(self.device)
 
 
 __all__ = ["EliteContext", "Island", "IslandConfig", "IslandError"]

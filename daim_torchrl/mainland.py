@@ -10,8 +10,8 @@ The mainland speaks ask/tell and never touches the environment (evaluation is
 Policies live in one :class:`~daim_torchrl.policies.PolicyPool` per class, owned by the mainland. Mutated
 policies are new pool entries; after every ``tell`` the pools are compacted to the policies the new population
 uses, so read ``mainland.pools`` again after each ``tell``. Every policy also carries a ``uid`` that never
-changes or repeats, and ``mainland.lineage`` records ``(uid, parent_uid, class, generation)`` of each policy
-ever created (the phylogenetic tree of Figure 5 needs it).
+changes or repeats, and ``mainland.lineage`` (:class:`~daim_torchrl.lineage.Lineage`) records ``(uid, parent_uid, class,
+generation, origin)`` of each policy ever created (the phylogenetic tree of Figure 5 needs it).
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from typing import Literal
 
 import torch
 
+from daim_torchrl.lineage import Lineage
 from daim_torchrl.operators import (
     crossover,
     mutation_units,
@@ -160,6 +161,7 @@ class Mainland:
         pools: one :class:`PolicyPool` per class holding every policy the population uses.
         population: the initial teams, ``config.population_size`` of them (Algorithm 2 line 6).
         generator: the mainland's own randomness (tournaments, crossover points, mutation).
+        lineage: the run's :class:`~daim_torchrl.lineage.Lineage` (None: the mainland keeps and checkpoints its own).
 
     Examples:
         >>> import torch
@@ -180,6 +182,7 @@ class Mainland:
         population: TeamBatch,
         *,
         generator: torch.Generator | None = None,
+        lineage: Lineage | None = None,
     ) -> None:
         if population.num_teams != config.population_size:
             raise ValueError(
@@ -192,14 +195,13 @@ class Mainland:
         self.generator = generator
         self.generation = 0
         self.device = self.pools[0].device
-        self._next_uid = 0
-        self.uids = [self._new_uids(len(p)) for p in self.pools]
-        self.lineage = {
-            "uid": torch.cat(self.uids),
-            "parent_uid": torch.full((sum(len(p) for p in self.pools),), -1, dtype=torch.long, device=self.device),
-            "cls": torch.cat([torch.full((len(p),), c, dtype=torch.long, device=self.device) for c, p in enumerate(self.pools)]),
-            "generation": torch.zeros(sum(len(p) for p in self.pools), dtype=torch.long, device=self.device),
-        }
+        #: The run's :class:`Lineage` (uids and the phylogeny): the algorithm's when given, else the mainland's own
+        #: (then checkpointed with the mainland).
+        self._owns_lineage = lineage is None
+        self.lineage = Lineage(self.device) if lineage is None else lineage
+        self.uids = [self.lineage.new_uids(len(p)) for p in self.pools]
+        for c, u in enumerate(self.uids):
+            self.lineage.record(u, torch.full_like(u, -1), cls=c, generation=0, origin="initial")
         self._asked = False
         #: The :class:`Generation` the last ``tell`` acted on (as it returned it); ``None`` before the first
         #: ``tell`` and after ``load_state_dict`` (not checkpointed).
@@ -219,6 +221,7 @@ class Mainland:
         shared_init: bool = False,
         device: torch.device | str = "cpu",
         generator: torch.Generator | None = None,
+        lineage: Lineage | None = None,
     ) -> Mainland:
         """A population of randomly initialised teams (Algorithm 2 lines 2 and 6).
 
@@ -233,6 +236,7 @@ class Mainland:
                 the coupling by chance, see docs/mainland.md).
             device: device of the pools.
             generator: randomness for initial weights and for the mainland.
+            lineage: the run's :class:`Lineage` (None: the mainland keeps its own).
         """
         classes = torch.as_tensor(composition, dtype=torch.long, device=device)
         if classes.dim() == 1:
@@ -260,7 +264,7 @@ class Mainland:
                 every = torch.arange(len(pool), device=pool.device)
                 pool.set_flat(every, pool.get_flat(every) * config.init_scale)
             pools.append(pool)
-        return cls(config, pools, TeamBatch(classes, ids), generator=generator)
+        return cls(config, pools, TeamBatch(classes, ids), generator=generator, lineage=lineage)
 
     # ------------------------------------------------------------------ ask / tell
     def ask(self) -> TeamBatch:
@@ -381,8 +385,8 @@ class Mainland:
             fresh = pool.derive(keep, parents)
             fresh.flat[keep.numel() :] = children
         n = mutating.numel()
-        child_uids = self._new_uids(n)
-        self.record_lineage(child_uids, self.uids[c][parents], c, self.generation + 1)
+        child_uids = self.lineage.new_uids(n)
+        self.lineage.record(child_uids, self.uids[c][parents], cls=c, generation=self.generation + 1, origin="mutation")
         kept = keep_mask.nonzero().squeeze(1)
         flat_ids[kept] = torch.searchsorted(keep, flat_ids[kept])
         flat_ids[mutating] = keep.numel() + torch.arange(n, device=self.device)
@@ -421,28 +425,6 @@ class Mainland:
         self.pools = pools
         self.uids = uids
         self.population = TeamBatch(classes, ids)
-
-    def new_uids(self, n: int) -> torch.Tensor:
-        """(n,) fresh policy uids; islands draw from the same counter so that uids never collide."""
-        return self._new_uids(n)
-
-    def _new_uids(self, n: int) -> torch.Tensor:
-        out = torch.arange(self._next_uid, self._next_uid + n, dtype=torch.long, device=self.device)
-        self._next_uid += n
-        return out
-
-    def record_lineage(self, uids: torch.Tensor, parent_uids: torch.Tensor, cls: int, generation: int | None = None) -> None:
-        """Append policies created outside ``tell`` (island products) to :attr:`lineage`."""
-        n = uids.numel()
-        gen = self.generation if generation is None else generation
-        part = {
-            "uid": uids.reshape(-1).to(self.device),
-            "parent_uid": parent_uids.reshape(-1).to(self.device),
-            "cls": torch.full((n,), cls, dtype=torch.long, device=self.device),
-            "generation": torch.full((n,), gen, dtype=torch.long, device=self.device),
-        }
-        for k, v in part.items():
-            self.lineage[k] = torch.cat([self.lineage[k], v])
 
     def replace_non_elites(self, classes: torch.Tensor, policies: list) -> None:
         """Replace every team after the elites by new teams (Algorithm 2 lines 14-15: T <- T[0:e] u T').
@@ -499,8 +481,7 @@ class Mainland:
             "classes": self.population.classes.clone(),
             "policy_ids": self.population.policy_ids.clone(),
             "generation": self.generation,
-            "next_uid": self._next_uid,
-            "lineage": {k: v.clone() for k, v in self.lineage.items()},
+            "lineage": self.lineage.state_dict() if self._owns_lineage else None,
             "asked": self._asked,
             "generator": None if self.generator is None else self.generator.get_state(),
         }
@@ -515,8 +496,10 @@ class Mainland:
         self.uids = [u.to(self.device) for u in state["uids"]]
         self.population = TeamBatch(state["classes"].to(self.device), state["policy_ids"].to(self.device))
         self.generation = state["generation"]
-        self._next_uid = state["next_uid"]
-        self.lineage = {k: v.to(self.device) for k, v in state["lineage"].items()}
+        if self._owns_lineage and "next_uid" in state:  # before Lineage (issue 12)
+            self.lineage.load_legacy(state["lineage"], state["next_uid"])
+        elif self._owns_lineage:
+            self.lineage.load_state_dict(state["lineage"])
         self._asked = state["asked"]
         # elites is derived state: the population's first num_elites teams once a generation has been told
         self.elites = self.population[: self.config.num_elites] if self.generation > 0 else None

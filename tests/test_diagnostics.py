@@ -214,7 +214,7 @@ def test_migration_counts_archive_drawn_island_products():
     algo = tiny_daim(seed=1)
     for _ in range(4):
         algo.step()
-    products = torch.cat([i.product_uids for i in algo.islands])
+    products = algo.lineage.uids_of("island_pg", "island_es")
     lineage = algo.mainland.lineage
     assert products.numel() > 0 and products.unique().numel() == products.numel()
     uids = torch.cat(algo.mainland.uids)

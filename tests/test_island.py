@@ -59,7 +59,7 @@ def setup(seed=0, *, num_updates=5, es_steps=3, fill_replay=True, Z=4, **island)
     )
     island = Island(
         0, cfg, actor=m.pools[0].cfg, env_config=env.config, replay=buffers[0], episodes=store,
-        new_uids=m.new_uids, seed=seed,
+        lineage=m.lineage, seed=seed,
     )
     return m, island
 
@@ -151,11 +151,15 @@ def test_candidate_teams_tolerate_a_class_missing_from_every_team():
     assert len(island.elite) == 2 and out["frames"] > 0
 
 
-def test_products_are_reported_for_the_lineage():
+def test_products_are_recorded_in_the_lineage():
     m, island = setup()
-    island.step(EliteContext(m.elites, m.pools))
-    uids, parents = island.last_products
+    before = len(m.lineage)
+    island.step(EliteContext(m.elites, m.pools, generation=7))
+    rows = slice(before, len(m.lineage))
+    uids, parents = m.lineage["uid"][rows], m.lineage["parent_uid"][rows]
     assert uids.numel() == 2 and int(parents[0]) == island.ddpg_uid
+    assert torch.equal(m.lineage.uids_of("island_pg"), uids[:1]) and torch.equal(m.lineage.uids_of("island_es"), uids[1:])
+    assert m.lineage["generation"][rows].tolist() == [7, 7] and m.lineage["cls"][rows].tolist() == [0, 0]
     assert torch.equal(island.elite.uids[island.elite.slots_of(uids) >= 0].sort().values, uids.sort().values)
 
 
@@ -240,8 +244,9 @@ def test_parent_product_keeps_its_elite_parent_s_fire_output():
     island.elite.add(firing[None], episodes, island.behavior.encode(episodes), torch.ones(1), torch.tensor([10**6]))
     island.elite._phi[: len(island.elite)][island.elite.uids != 10**6] = 0.0  # the only Phi > 0: line 3 draws it
     island.config.fire = "parent"
+    before = len(island.lineage)
     island.step(context)
-    _, parents = island.last_products
+    parents = island.lineage["parent_uid"][before:]
     assert int(parents[0]) == 10**6
     pg = island.last_product_params[0]
     for a, b in zip(fire_layer(pg, island.actor), fire_layer(firing, island.actor), strict=True):
@@ -252,15 +257,22 @@ def test_parent_product_keeps_its_elite_parent_s_fire_output():
     assert float(fire_output(pg, island.actor, excavator_scene())) > 0
 
 
-def test_product_uids_are_recorded_and_checkpointed():
+def test_lineage_records_products_and_survives_a_legacy_checkpoint():
+    """Products are the lineage's island rows; a checkpoint from before Lineage (the islands' product_uids) loads
+    into the same rows and origins."""
+    from daim_torchrl.lineage import Lineage
+
     m, island = setup()
     island.step(EliteContext(m.elites, m.pools))
     island.step(EliteContext(m.elites, m.pools))
-    assert island.product_uids.numel() == 4
-    assert torch.equal(island.product_uids[2:], island.last_products[0])
-    _, other = setup(seed=7)
-    other.load_state_dict(island.state_dict())
-    assert torch.equal(other.product_uids, island.product_uids)
+    products = m.lineage.uids_of("island_pg", "island_es")
+    assert products.numel() == 4
+    old_rows = {k: m.lineage[k] for k in ("uid", "parent_uid", "cls", "generation")}
+    legacy = Lineage()
+    legacy.load_legacy(old_rows, m.lineage.next_uid, island_products=products)
+    assert legacy.state_dict().keys() == m.lineage.state_dict().keys()
+    for key, value in m.lineage.state_dict().items():
+        assert torch.equal(torch.as_tensor(legacy.state_dict()[key]), torch.as_tensor(value)), key
 
 
 @pytest.mark.parametrize("candidate_slots", ["one", "team_policy"])

@@ -137,7 +137,7 @@ def test_elites_index_the_new_pools():
             policies = []
             for c, pool in enumerate(m.pools):
                 n = int((classes == c).sum())
-                uid = m.new_uids(n)
+                uid = m.lineage.new_uids(n)
                 policies.append((torch.randn(n, pool.num_params, generator=torch.Generator().manual_seed(c)), uid))
             m.replace_non_elites(classes, policies)
         assert torch.equal(m.team_uids(m.elites), before_uids[top])

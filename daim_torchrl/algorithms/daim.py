@@ -29,6 +29,7 @@ from daim_torchrl.buffers import ClassReplayBuffers, EpisodeStore, ReplayConfig
 from daim_torchrl.config import ConfigError, apply_overrides, check_device, merge
 from daim_torchrl.envs import EnvConfig
 from daim_torchrl.island import EliteContext, Island, IslandConfig
+from daim_torchrl.lineage import Lineage
 from daim_torchrl.mainland import Generation, Mainland, MainlandConfig
 from daim_torchrl.metrics import eav_per_class, states_from_trajectories
 from daim_torchrl.operators import rank_teams, tie_break_keys
@@ -185,8 +186,11 @@ class DAIM(Algorithm):
         # Lines 1-6: initial populations and teams drawn from mu.
         self.mainland_generator = torch.Generator(device=device).manual_seed(seeds["mainland"])
         classes = self.composition.sample_compositions(P)
+        #: The run's one uid counter and phylogeny, shared by the mainland and the islands (Figure 5).
+        self.lineage = Lineage(device)
         self.mainland = Mainland.random(
-            config.mainland, actor, classes, shared_init=config.shared_init, device=device, generator=self.mainland_generator
+            config.mainland, actor, classes, shared_init=config.shared_init, device=device, generator=self.mainland_generator,
+            lineage=self.lineage,
         )
         # Line 4: cyclic replay buffers R_i; the episode store feeds the autoencoders.
         num_classes = mining.num_classes
@@ -196,7 +200,7 @@ class DAIM(Algorithm):
         self.islands = [
             Island(
                 c, config.island, actor=actor, env_config=mining, replay=self.buffers[c], episodes=self.episodes,
-                new_uids=self.mainland.new_uids, device=device, seed=seeds[f"island{c}"],
+                lineage=self.lineage, device=device, seed=seeds[f"island{c}"],
             )
             for c in range(num_classes)
         ]
@@ -225,7 +229,7 @@ class DAIM(Algorithm):
         class_fitness_sum = self._class_fitness_sum
         self._class_fitness_sum = torch.zeros_like(class_fitness_sum)
         elites = self.mainland.elites
-        context = EliteContext(elites, self.mainland.pools)
+        context = EliteContext(elites, self.mainland.pools, self.mainland.generation)
         metrics: dict[str, float] = {}
         names = self.env.config.class_names
         for island in self.islands:  # line 11
@@ -235,7 +239,6 @@ class DAIM(Algorithm):
             frames_before = island.frames
             out = island.step(context)
             self.frames += island.frames - frames_before
-            self._record_products(island)
             name = names[island.cls]
             timings[f"time/island/{name}/total"] = time.perf_counter() - t1
             for k, v in out.items():
@@ -262,7 +265,7 @@ class DAIM(Algorithm):
         if cfg.eav_states:
             metrics.update(self._eav(last, elite_rows))
         metrics.update(daim_diagnostics(  # diag/...: read-only (issue 11)
-            names, self.env.rules, self.islands, self.mainland.lineage, last, last_pools, elite_rows
+            names, self.env.rules, self.islands, self.lineage, last, last_pools, elite_rows
         ))
         metrics.update(timings)
         metrics["mainland/best_phi"] = float(last[keys.PHI].max())
@@ -342,12 +345,6 @@ class DAIM(Algorithm):
                     flat[rows], episodes[rows], phi[team_of_slot][rows], uids[mask][rows], elite=elite
                 )
 
-    def _record_products(self, island: Island) -> None:
-        """Island products join the mainland's lineage (Figure 5's phylogeny spans both)."""
-        if island.last_products is not None:
-            uids, parents = island.last_products
-            self.mainland.record_lineage(uids, parents, island.cls)
-
     def _replace_non_elites(self) -> None:
         """Lines 14-15: T' ~ Categorical^S_{A^E}(mu), drawn from the elite archives; T <- T[0:e] u T'."""
         n = self.config.mainland.population_size - self.config.mainland.num_elites
@@ -377,6 +374,7 @@ class DAIM(Algorithm):
     def state_dict(self) -> dict:
         return {
             "mainland": self.mainland.state_dict(),
+            "lineage": self.lineage.state_dict(),
             "islands": [i.state_dict() for i in self.islands],
             "composition": self.composition.state_dict(),
             "buffers": self.buffers.state_dict() if self.checkpoint_buffers else None,
@@ -404,7 +402,12 @@ class DAIM(Algorithm):
         self.mainland.load_state_dict(state["mainland"])
         for island, s in zip(self.islands, state["islands"], strict=True):
             island.load_state_dict(s)
-            island.new_uids = self.mainland.new_uids
+        if "lineage" in state:
+            self.lineage.load_state_dict(state["lineage"])
+        else:  # before Lineage (issue 12): the mainland held it, the islands their product uids
+            products = [s.get("product_uids") for s in state["islands"]]
+            products = torch.cat([p for p in products if p is not None] or [torch.zeros(0, dtype=torch.long)])
+            self.lineage.load_legacy(state["mainland"]["lineage"], state["mainland"]["next_uid"], products)
         self.composition.load_state_dict(state["composition"])
         if state["buffers"] is not None:  # saved without buffers: they refill from the next generations
             self.buffers.load_state_dict(state["buffers"])

@@ -12,6 +12,7 @@ from daim_torchrl import keys
 from daim_torchrl.diagnostics import MAX_REACH_STATES, actable_kinds, descends_from, fire_rates, reach_states
 from daim_torchrl.envs.config import MiningRules
 from daim_torchrl.island import Island
+from daim_torchrl.lineage import Lineage
 from daim_torchrl.policies import PolicyPool
 
 
@@ -20,7 +21,7 @@ def _mean(values: torch.Tensor) -> float:
 
 
 def daim_diagnostics(
-    class_names: Sequence[str], rules: MiningRules, islands: Sequence[Island], lineage: dict[str, torch.Tensor],
+    class_names: Sequence[str], rules: MiningRules, islands: Sequence[Island], lineage: Lineage,
     last: TensorDictBase, pools: Sequence[PolicyPool], elite_rows: torch.Tensor, *, max_states: int = MAX_REACH_STATES,
 ) -> dict[str, float]:
     """The ``diag/...`` metrics of one DA-IM iteration (names and formulas: ``docs/metrics.md``).
@@ -30,9 +31,9 @@ def daim_diagnostics(
 
     Args:
         class_names: the env's class names; rules: its :class:`MiningRules` (which class acts on which ore).
-        islands: the islands that have just stepped (their ``last_product_*`` and ``product_uids`` are this
-            iteration's products for every class present in the elite teams).
-        lineage: ``Mainland.lineage`` (``uid``, ``parent_uid``: (n,) each).
+        islands: the islands that have just stepped (their ``last_product_*`` are this iteration's products for
+            every class present in the elite teams).
+        lineage: the run's :class:`Lineage` (the island products are its ``island_pg`` / ``island_es`` rows).
         last: the last generation's ``evaluate_teams`` result (``phi``, ``("team", "class_fitness")``,
             ``("agents", "class" | "policy_id" | "policy_uid")``, ``trajectories``), batch ``(population_size,)``.
         pools: the pools ``last``'s policy ids index.
@@ -46,7 +47,7 @@ def daim_diagnostics(
     ids, uids = last[keys.POLICY_ID][elite_rows], last[keys.POLICY_UID][elite_rows]
     trajectories = last[keys.TRAJECTORIES][elite_rows]
     class_fitness = last[keys.CLASS_FITNESS][elite_rows]  # (e, 3)
-    products = torch.cat([island.product_uids for island in islands])
+    products = lineage.uids_of("island_pg", "island_es")
     out: dict[str, float] = {"diag/phi/elite_mean": _mean(phi)}
     for island in islands:
         c, name = island.cls, names[island.cls]
