@@ -268,11 +268,19 @@ class Mainland:
 
     # ------------------------------------------------------------------ ask / tell
     def ask(self) -> TeamBatch:
-        """The population to evaluate (Algorithm 3 line 3). Must be followed by :meth:`tell`."""
+        """The population to evaluate (Algorithm 3 line 3). Must be followed by :meth:`tell` (or :meth:`cancel`)."""
         if self._asked:
-            raise RuntimeError("Mainland.ask() called twice without tell(): evaluate the asked teams and tell their fitness")
+            raise RuntimeError("Mainland.ask() called twice without tell(): evaluate the asked teams and tell their "
+                               "fitness, or cancel() the ask")
         self._asked = True
         return self.population
+
+    def cancel(self) -> None:
+        """Withdraw the pending :meth:`ask` (an evaluation that failed): nothing changes, the next ``ask`` gives
+        the same population again."""
+        if not self._asked:
+            raise RuntimeError("Mainland.cancel() without a pending ask()")
+        self._asked = False
 
     def tell(self, phi: torch.Tensor, tie_break: torch.Tensor | None = None) -> Generation:
         """Take the fitness of the asked teams and make the next generation (Algorithm 3 lines 4-11):

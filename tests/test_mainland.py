@@ -621,3 +621,18 @@ def test_team_policy_mutation_that_fails_keeps_the_whole_group_on_its_parent():
         for c, pool in enumerate(m.pools):
             assert torch.isfinite(pool.get_flat(torch.arange(len(pool)))).all()
             assert torch.equal(pop.policy_ids[pop.classes == c].unique(), torch.arange(len(pool)))
+
+
+def test_cancel_withdraws_an_ask_and_changes_nothing():
+    m = make(pop=6, elites=2)
+    state = m.state_dict()
+    teams = m.ask()
+    m.cancel()  # e.g. the evaluation raised
+    with pytest.raises(RuntimeError, match="tell"):
+        m.tell(torch.zeros(6))
+    with pytest.raises(RuntimeError, match="pending"):
+        m.cancel()
+    again = m.ask()
+    assert torch.equal(again.policy_ids, teams.policy_ids) and torch.equal(again.classes, teams.classes)
+    assert m.generation == 0 and state["generator"] is not None
+    assert torch.equal(m.generator.get_state(), state["generator"])  # no random draw either
