@@ -11,7 +11,7 @@ from typing import Literal
 import torch
 
 from daim_torchrl import keys
-from daim_torchrl.algorithms.base import Algorithm
+from daim_torchrl.algorithms.mainland_based import MainlandAlgorithm
 from daim_torchrl.config import ConfigError, check_device
 from daim_torchrl.envs import EnvConfig
 from daim_torchrl.mainland import Mainland, MainlandConfig
@@ -55,7 +55,7 @@ class CCEAConfig:
         check_device(self.device)
 
 
-class CCEA(Algorithm):
+class CCEA(MainlandAlgorithm):
     """Mainland only: each ``step()`` is one generation (Algorithm 3 lines 3-11).
 
     Examples:
@@ -85,18 +85,6 @@ class CCEA(Algorithm):
             generator=self.generator,
         )
         self._workspace: dict = {}
-
-    @property
-    def generation(self) -> int:
-        return self.mainland.generation
-
-    @property
-    def env_config(self):
-        return self.env.config
-
-    def best_team(self):
-        elites = self.mainland.elites
-        return None if elites is None else (self.mainland.pools, elites[0])
 
     def _step(self) -> dict[str, float]:
         teams = self.mainland.ask()

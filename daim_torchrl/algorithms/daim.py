@@ -22,8 +22,9 @@ import torch
 from tensordict import TensorDict
 
 from daim_torchrl import keys
-from daim_torchrl.algorithms.base import Algorithm, StopRequested
+from daim_torchrl.algorithms.base import StopRequested
 from daim_torchrl.algorithms.daim_diagnostics import daim_diagnostics
+from daim_torchrl.algorithms.mainland_based import MainlandAlgorithm
 from daim_torchrl.alignment import AlignmentConfig, TeamComposition
 from daim_torchrl.buffers import ClassReplayBuffers, EpisodeStore, ReplayConfig
 from daim_torchrl.config import ConfigError, apply_overrides, check_device, merge
@@ -157,7 +158,7 @@ FIXES: dict[str, Any] = {
 PRESETS["laptop_fixes"] = merge(PRESETS["laptop"], FIXES)
 
 
-class DAIM(Algorithm):
+class DAIM(MainlandAlgorithm):
     """DA-IM (Algorithm 2). ``step()`` is one iteration: N generations, the islands, alignment.
 
     Attributes:
@@ -272,20 +273,8 @@ class DAIM(Algorithm):
         metrics["mainland/best_phi_so_far"] = self.best_phi
         return metrics
 
-    @property
-    def generation(self) -> int:
-        return self.mainland.generation
-
-    @property
-    def env_config(self):
-        return self.env.config
-
     def behavior_spaces(self) -> dict[int, tuple[torch.Tensor, torch.Tensor]]:
         return {i.cls: (i.elite.descriptors, i.elite.phi) for i in self.islands if len(i.elite) > 0}
-
-    def best_team(self):
-        elites = self.mainland.elites
-        return None if elites is None else (self.mainland.pools, elites[0])
 
     @property
     def mid_iteration(self) -> bool:
