@@ -68,7 +68,7 @@ class AlignmentConfig:
     for ore counts in the tens to hundreds. Only read with ``init="random"``."""
     min_per_class: int | None = None
     """Minimum number of agents of each required class in every sampled team. ``None``: the coupling ``c``
-    (given to :class:`TeamComposition` or taken from the :class:`MiningConfig`): an ore stage needs ``c`` agents
+    (given to :class:`TeamComposition` or taken from the :class:`MiningConfig`; 0 without one): an ore stage needs ``c`` agents
     of its class at once, so a team with fewer than ``c`` agents of a required class can never finish the ore
     kinds that need that class. Paper: not stated (section 3.3 only says the entropy term keeps "a non-zero
     number of agents from each class" in every team)."""
@@ -312,7 +312,8 @@ class TeamComposition:
         num_classes: number of agent classes ``I`` (the paper's problems have 3).
         team_size: slots per team ``S``.
         config: settings; ``AlignmentConfig()`` when None.
-        coupling: the coupling ``c``, the default of ``config.min_per_class``.
+        coupling: the coupling ``c``, the default of ``config.min_per_class``; without either, no class has a
+            minimum (any task: :meth:`from_mining` passes the mining problem's coupling).
         required_classes: ``(I,)`` bool, the classes that need ``min_per_class`` agents in every team; default
             all (true of both mining problems, see :func:`required_classes`).
         device: device of ``w``, :attr:`mu` and the sampled classes.
@@ -354,8 +355,8 @@ class TeamComposition:
 
     def __init__(
         self,
-        num_classes: int = NUM_CLASSES,
-        team_size: int | None = None,
+        num_classes: int,
+        team_size: int,
         config: AlignmentConfig | None = None,
         *,
         coupling: int | None = None,
@@ -377,13 +378,8 @@ class TeamComposition:
             raise ValueError(f"coupling must be None or an integer >= 1, got {coupling!r}")
         if config.min_per_class is not None:
             min_per_class = config.min_per_class
-        elif coupling is not None:
-            min_per_class = coupling
-        else:
-            raise ValueError(
-                "AlignmentConfig.min_per_class is None (meaning the coupling c) but no coupling was given: "
-                "pass coupling=c, set min_per_class, or build with TeamComposition.from_mining"
-            )
+        else:  # None: the coupling when there is one (mining, from_mining), else no minimum
+            min_per_class = 0 if coupling is None else coupling
         self.device = torch.device(device)
         if required_classes is None:
             required = torch.ones(num_classes, dtype=torch.bool)

@@ -108,8 +108,9 @@ def test_config_defaults_are_the_papers():
 def test_min_per_class_defaults_to_coupling_and_team_size_is_checked():
     comp = TeamComposition(3, 12, coupling=3, generator=torch.Generator().manual_seed(0))
     assert comp.min_per_class == 3 and comp.minimum.tolist() == [3, 3, 3]
-    with pytest.raises(ValueError, match="no coupling was given"):
-        TeamComposition(3, 12)
+    free = TeamComposition(4, 5, generator=torch.Generator().manual_seed(0))  # no coupling: any task, no minimum
+    assert free.min_per_class == 0 and free.sample_compositions(100).shape == (100, 5)
+    assert (torch.nn.functional.one_hot(free.sample_compositions(2000), 4).sum(1) == 0).any()  # a class may be absent
     with pytest.raises(ValueError, match="team_size=8 cannot hold min_per_class=3"):
         TeamComposition(3, 8, coupling=3)
     # Only the required classes count: 2 required classes x 3 agents fit in 8 slots.
