@@ -132,6 +132,8 @@ class BehaviorSpace:
         device: device of the networks; episodes are moved to it.
         seed: seeds the initial weights and the minibatch order (its own generator: the global torch RNG is
             neither read nor advanced), so that the same seed gives the same descriptors on CPU.
+        step_keys: the episodes' keys of ``(s_t, a_t, s_{t+1})`` (default the mining env's nested keys).
+        valid_key: the key of the (..., T) bool valid-step mask, or None (every step valid).
 
     Examples:
         >>> import torch
@@ -165,7 +167,13 @@ class BehaviorSpace:
         *,
         device: torch.device | str = "cpu",
         seed: int = 0,
+        step_keys: tuple = (keys.OBSERVATION, keys.ACTION, keys.NEXT_OBSERVATION),
+        valid_key: str | tuple | None = keys.VALID,
     ) -> None:
+        if len(step_keys) != 3:
+            raise ValueError(f"BehaviorSpace: step_keys must name (s_t, a_t, s_t+1), got {step_keys!r}")
+        #: The episode keys of s_t, a_t and s_{t+1}, and of the valid-step mask (None: every step is valid).
+        self.step_keys, self.valid_key = tuple(step_keys), valid_key
         for name, value in (("obs_dim", obs_dim), ("action_dim", action_dim), ("max_steps", max_steps)):
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"BehaviorSpace: {name} must be an integer >= 1, got {value!r}")
@@ -236,34 +244,39 @@ class BehaviorSpace:
         """
         _check_tensordict(episodes)
         present = set(episodes.keys(True))
-        missing = [k for k in EPISODE_KEYS if k not in present]
+        needed = [*self.step_keys, *([] if self.valid_key is None else [self.valid_key])]
+        missing = [k for k in needed if k not in present]
         if missing:
-            raise KeyError(f"BehaviorSpace: episodes lack the key(s) {missing}; needed: {list(EPISODE_KEYS)}")
-        if episodes.batch_dims < 1 or episodes.batch_size[-1] != self.max_steps:
+            raise KeyError(f"BehaviorSpace: episodes lack the key(s) {missing}; needed: {needed}")
+        if episodes.batch_dims < 1 or not 1 <= episodes.batch_size[-1] <= self.max_steps:
             raise ValueError(
-                f"BehaviorSpace: episodes must have batch dims (..., T) with T = max_steps = {self.max_steps}, "
+                f"BehaviorSpace: episodes must have batch dims (..., T) with 1 <= T <= max_steps = {self.max_steps}, "
                 f"got batch size {tuple(episodes.batch_size)}"
             )
         lead = episodes.batch_size[:-1]
-        n = lead.numel()
-        T = self.max_steps
-        expected = {
-            keys.OBSERVATION: self.obs_dim,
-            keys.ACTION: self.action_dim,
-            keys.NEXT_OBSERVATION: self.obs_dim,
-        }
+        n, T = lead.numel(), episodes.batch_size[-1]
         parts = []
-        for key, dim in expected.items():
+        for key, dim in zip(self.step_keys, (self.obs_dim, self.action_dim, self.obs_dim), strict=True):
             value = episodes.get(key)
             if value.shape != torch.Size((*lead, T, dim)):
                 raise ValueError(
                     f"BehaviorSpace: {key} must have shape {(*lead, T, dim)}, got {tuple(value.shape)}"
                 )
             parts.append(value.reshape(n, T, dim))
-        valid = episodes.get(keys.VALID).reshape(n, T).to(self.device, torch.bool)
+        valid = None if self.valid_key is None else episodes.get(self.valid_key).reshape(n, T)
+        return self._kept(torch.cat(parts, -1), valid)
+
+    def _kept(self, x: torch.Tensor, valid: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(n, T, step_dim) steps and (n, T) mask (None: all valid), T <= max_steps, padded to max_steps with
+        invalid steps, at the kept steps: x (n, kept, step_dim) float32, valid (n, kept) bool."""
+        n, T = x.shape[:2]
+        valid = torch.ones(n, T, dtype=torch.bool, device=x.device) if valid is None else valid
+        if T < self.max_steps:
+            x = torch.cat([x, x.new_zeros(n, self.max_steps - T, x.shape[2])], 1)
+            valid = torch.cat([valid.to(torch.bool), valid.new_zeros(n, self.max_steps - T, dtype=torch.bool)], 1)
         kept = self.kept_steps.to(self.device)
-        x = torch.cat(parts, -1).to(self.device, torch.float32)[:, kept]
-        valid = valid[:, kept]
+        x = x.to(self.device, torch.float32)[:, kept]
+        valid = valid.to(self.device, torch.bool)[:, kept]
         # Non-finite values are an error at valid kept steps only; pad and skipped steps may hold anything.
         bad = ~torch.isfinite(x).all(-1) & valid
         if bool(bad.any()):
@@ -325,7 +338,28 @@ class BehaviorSpace:
             FloatingPointError: the loss became NaN or inf; names the epoch and step. The space is restored to
                 its state before this call, so a failed refit leaves the previous projection usable.
         """
-        x, valid = self._raw(episodes)
+        return self._fit_checked(*self._raw(episodes))
+
+    def fit_steps(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> dict:
+        """:meth:`fit` on plain tensors: ``x`` (n, T, 2 * obs_dim + action_dim) steps ``(s_t, a_t, s_{t+1})``,
+        T <= max_steps, and ``mask`` (n, T) bool valid steps (None: all)."""
+        return self._fit_checked(*self._kept(self._check_steps(x, mask), mask))
+
+    @torch.no_grad()
+    def encode_steps(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """:meth:`encode` on plain tensors (as :meth:`fit_steps`): (n, latent_dim) descriptors."""
+        self._check_fitted("encode_steps")
+        return self.encoder(self._standardized(*self._kept(self._check_steps(x, mask), mask)))
+
+    def _check_steps(self, x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+        if not isinstance(x, torch.Tensor) or x.dim() != 3 or x.shape[2] != self.step_dim or not 1 <= x.shape[1] <= self.max_steps:
+            shape = tuple(x.shape) if isinstance(x, torch.Tensor) else type(x).__name__
+            raise ValueError(f"BehaviorSpace: x must have shape (n, T <= {self.max_steps}, {self.step_dim}), got {shape}")
+        if mask is not None and (not isinstance(mask, torch.Tensor) or mask.shape != x.shape[:2]):
+            raise ValueError(f"BehaviorSpace: mask must be a bool tensor of shape {tuple(x.shape[:2])}")
+        return x
+
+    def _fit_checked(self, x: torch.Tensor, valid: torch.Tensor) -> dict:
         n = x.shape[0]
         if n == 0:
             raise ValueError("BehaviorSpace.fit: the dataset is empty (0 episodes)")

@@ -353,8 +353,8 @@ def test_fit_rejects_empty_and_malformed_datasets():
         space.fit(synthetic_episodes(0))
     with pytest.raises(ValueError, match="valid step"):
         space.fit(synthetic_episodes(4, valid_steps=0))
-    with pytest.raises(ValueError, match="max_steps"):
-        space.fit(synthetic_episodes(4)[:, :40])
+    with pytest.raises(ValueError, match="max_steps"):  # longer than max_steps (shorter is padded, issue 12)
+        BehaviorSpace(OBS_DIM, ACTION_DIM, T - 10, SMALL).fit(synthetic_episodes(4))
     wrong = synthetic_episodes(4)
     wrong.set(keys.OBSERVATION, torch.zeros(4, T, OBS_DIM + 1))
     with pytest.raises(ValueError, match="observation"):
@@ -397,3 +397,37 @@ def test_cuda_fit_and_encode_match_shapes_and_device():
     cpu = small_space(seed=0)
     cpu.fit(episodes)
     assert torch.allclose(z.cpu(), cpu.encode(episodes), atol=1e-3)
+
+
+# ---------------------------------------------------------------------------------------------- issue 12: drop-in
+def _plain_steps(n=12, T=20, obs=4, act=2, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return torch.randn(n, T, 2 * obs + act, generator=g), torch.rand(n, T, generator=g) < 0.8
+
+
+def test_plain_tensor_fit_equals_the_tensordict_fit_with_other_keys():
+    """fit_steps on (n, T, 2 obs + act) equals fit on a TensorDict with caller-named keys and mask."""
+    from tensordict import TensorDict
+
+    from daim_torchrl.behavior import BehaviorConfig, BehaviorSpace
+
+    x, mask = _plain_steps()
+    td = TensorDict({"s": x[..., :4], "a": x[..., 4:6], "s2": x[..., 6:], "ok": mask}, batch_size=[12, 20])
+    cfg = BehaviorConfig(epochs=3, batch_size=4)
+    a = BehaviorSpace(4, 2, 20, cfg, seed=3, step_keys=("s", "a", "s2"), valid_key="ok")
+    b = BehaviorSpace(4, 2, 20, cfg, seed=3)
+    assert a.fit(td) == b.fit_steps(x, mask)
+    assert torch.equal(a.encode(td), b.encode_steps(x, mask))
+
+
+def test_shorter_episodes_are_padded_with_invalid_steps_and_no_mask_means_all_valid():
+    from daim_torchrl.behavior import BehaviorConfig, BehaviorSpace
+
+    x, _ = _plain_steps(T=13)
+    padded = torch.cat([x, torch.full((12, 7, x.shape[2]), 123.0)], 1)  # garbage at the padded steps
+    mask = torch.arange(20).expand(12, 20) < 13
+    a, b = (BehaviorSpace(4, 2, 20, BehaviorConfig(epochs=2, stride=3), seed=1) for _ in range(2))
+    assert a.fit_steps(x) == b.fit_steps(padded, mask)
+    assert torch.equal(a.encode_steps(x), b.encode_steps(padded, mask))
+    with pytest.raises(ValueError, match="T <= 20"):
+        a.fit_steps(torch.zeros(2, 21, x.shape[2]))
