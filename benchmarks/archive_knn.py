@@ -30,13 +30,7 @@ def python_novelty(queries: list[list[float]], points: list[list[float]], k: int
 
 def filled_archive(size: int, latent_dim: int, gen: torch.Generator) -> NoveltyArchive:
     archive = NoveltyArchive(num_params=1, latent_dim=latent_dim, capacity=size)
-    archive.add(
-        torch.zeros(size, 1),
-        TensorDict({"x": torch.zeros(size, 1)}, batch_size=[size]),
-        torch.randn(size, latent_dim, generator=gen),
-        torch.zeros(size),
-        torch.arange(size),
-    )
+    archive.add(torch.zeros(size, 1), torch.zeros(size), torch.randn(size, latent_dim, generator=gen), episodes=TensorDict({"x": torch.zeros(size, 1)}, batch_size=[size]), uids=torch.arange(size))
     return archive
 
 

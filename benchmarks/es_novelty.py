@@ -41,7 +41,7 @@ def trial(seed: int, es: ESConfig, es_steps: int) -> tuple[float, float, float]:
     pop = m.population
     flat0 = m.pools[0].get_flat(pop.policy_ids[pop.classes == 0].unique())
     phi, episodes = island.evaluate_policies(flat0, pop, m.pools)
-    island.novelty.add(flat0, episodes, island.behavior.encode(episodes), phi, torch.arange(len(flat0)) + 10_000)
+    island.novelty.add(flat0, phi, island.behavior.encode(episodes), episodes=episodes, uids=torch.arange(len(flat0)) + 10_000)
     theta0 = flat0[0]
     theta, _ = island.diversity_search(theta0, EliteContext(m.elites, m.pools))
     phi2, eps = island.evaluate_policies(torch.stack([theta0, theta]), pop, m.pools)
@@ -50,8 +50,7 @@ def trial(seed: int, es: ESConfig, es_steps: int) -> tuple[float, float, float]:
     spread = []
     for i in range(2):
         archive = copy.deepcopy(island.novelty)
-        archive.add(torch.stack([theta0, theta])[i : i + 1], eps[i : i + 1], desc[i : i + 1], phi2[i : i + 1],
-                    torch.tensor([99_999]))
+        archive.add(torch.stack([theta0, theta])[i : i + 1], phi2[i : i + 1], desc[i : i + 1], episodes=eps[i : i + 1], uids=torch.tensor([99_999]))
         spread.append(archive.mean_pairwise_distance())
     return float(psi[1] - psi[0]), spread[0], spread[1]
 

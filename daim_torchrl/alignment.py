@@ -342,8 +342,8 @@ class TeamComposition:
         >>> archives = []
         >>> for c in range(3):
         ...     a = EliteArchive(num_params=5, latent_dim=2, capacity=8)
-        ...     _ = a.add(torch.full((2, 5), float(c)), TensorDict({"x": torch.zeros(2, 1)}, [2]),
-        ...               torch.zeros(2, 2), phi=torch.tensor([0.2, 0.8]), uids=torch.tensor([10 * c, 10 * c + 1]))
+        ...     _ = a.add(torch.full((2, 5), float(c)), torch.tensor([0.2, 0.8]), torch.zeros(2, 2),
+        ...               uids=torch.tensor([10 * c, 10 * c + 1]))
         ...     archives.append(a)
         >>> new = comp.sample_teams(4, archives)
         >>> new.classes.shape, new.draws[1].flat.shape[1]

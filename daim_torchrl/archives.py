@@ -46,9 +46,6 @@ __all__ = [
     "knn_mean_distance",
 ]
 
-#: Slack allowed above 1 on ``phi`` for floating-point rounding of the normalized team fitness; values in
-#: ``(1, 1 + PHI_SLACK]`` are clamped to 1.
-PHI_SLACK = 1e-5
 
 #: Largest number of query-entry distances held at once by the kNN (queries are processed in chunks of
 #: ``_KNN_CHUNK_ELEMENTS // archive_size`` rows): 4M float32 distances = 16 MiB.
@@ -232,6 +229,10 @@ class Archive:
         self._parent_uids = torch.full((capacity,), -1, dtype=torch.long, device=self.device)
         self._last_seen = torch.zeros(capacity, dtype=torch.long, device=self.device)
         self._episodes: TensorDict | None = None
+        #: (capacity,) bool: the entry has a stored episode (re-encoded by update_projection).
+        self._has_episode = torch.zeros(capacity, dtype=torch.bool, device=self.device)
+        #: Ids handed out when ``add`` gets no uids: above every uid this archive has seen.
+        self._next_id = 0
         self._size = 0
         self._clock = 0
 
@@ -356,19 +357,14 @@ class Archive:
         return episodes
 
     def _validate_phi(self, phi: Any, n: int, visits: Any) -> tuple[torch.Tensor, torch.Tensor]:
-        phi = _tensor(phi, "phi", (n,)).to(device=self.device, dtype=torch.float64)
-        if bool((phi < 0).any()) or bool((phi > 1 + PHI_SLACK).any()):
-            raise ValueError(
-                f"phi must lie in [0, 1] (normalized team fitness, paper 4.4.3), got min {float(phi.min()):g} "
-                f"max {float(phi.max()):g}"
-            )
+        phi = _tensor(phi, "objective", (n,)).to(device=self.device, dtype=torch.float64)
         if visits is None:
             visits = torch.ones(n, dtype=torch.long, device=self.device)
         else:
             visits = _tensor(visits, "visits", (n,), integer=True).to(device=self.device, dtype=torch.long)
             if bool((visits < 0).any()):
                 raise ValueError("visits must be >= 0")
-        return phi.clamp(max=1.0), visits
+        return phi, visits
 
     def _merge(
         self, uids: torch.Tensor, phi: torch.Tensor, visits: torch.Tensor
@@ -396,51 +392,54 @@ class Archive:
 
     def add(
         self,
-        flat: torch.Tensor,
-        episodes: TensorDictBase,
-        descriptors: torch.Tensor,
-        phi: torch.Tensor,
-        uids: torch.Tensor,
-        parent_uids: torch.Tensor | None = None,
+        solution: torch.Tensor,
+        objective: torch.Tensor,
+        measures: torch.Tensor,
         *,
+        episodes: TensorDictBase | None = None,
+        uids: torch.Tensor | None = None,
+        parent_uids: torch.Tensor | None = None,
         visits: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """Add policies, or update the stored entries of known uids (``add_to_archives``, Algorithm 2 line 12,
-        Algorithm 4 line 7).
+        """Add solutions, or update the stored entries of known uids (as pyribs' ``ArchiveBase.add``;
+        ``add_to_archives``, Algorithm 2 line 12, Algorithm 4 line 7).
 
         A row whose uid is not stored becomes a new entry (subject to the eviction rule of the class when the
         archive is full). A row whose uid is stored updates that entry: its ``Phi`` running mean and ``visits``
-        (see the class docstring), its episode and its descriptor; its parameters and ``parent_uid`` are kept (a
-        uid names one parameter vector). Rows repeating a uid within one call are merged: their ``phi`` are
-        averaged with their visit weights, and the last row's parameters, episode and descriptor are used.
+        (see the class docstring), its episode and its measures; a uid names one parameter vector, so a known
+        uid with other parameters is refused. Rows repeating a uid within one call are merged: their objectives
+        are averaged with their visit weights, and the last row's episode and measures are used.
 
         Everything is validated before anything is written: on a ``ValueError`` the archive is unchanged.
 
         Args:
-            flat: ``(n, P)`` flat parameter vectors.
-            episodes: one representative episode per row, batch size ``(n, ...)`` (``(n,)`` as
-                :meth:`daim_torchrl.buffers.EpisodeStore.episodes` returns them, or ``(n, T)``); after the first
-                add, the same keys, per-episode shapes and dtypes.
-            descriptors: ``(n, latent_dim)`` behavior descriptors of the episodes under the current projection.
-            phi: ``(n,)`` team fitness in ``[0, 1]`` (normalized, paper 4.4.3), mean over ``visits`` teams.
-            uids: ``(n,)`` integer policy uids.
-            parent_uids: ``(n,)`` integer parent uids; default ``-1`` (none).
-            visits: ``(n,)`` integers >= 0, the number of teams each ``phi`` averages over; default 1. ``0``
-                marks ``phi`` as a prior (see the class docstring).
+            solution: ``(n, P)`` flat parameter vectors.
+            objective: ``(n,)`` any finite reals (DA-IM: the team fitness phi, mean over ``visits`` teams).
+            measures: ``(n, latent_dim)`` behavior descriptors under the current projection.
+            episodes: one representative episode per row, batch size ``(n, ...)``, the same keys, shapes and
+                dtypes every call; :meth:`update_projection` re-encodes them. None: the rows keep their
+                ``measures`` through re-projections.
+            uids: ``(n,)`` integer ids; default new ids, above every id this archive has seen.
+            parent_uids: ``(n,)`` integer parent ids; default ``-1`` (none).
+            visits: ``(n,)`` integers >= 0, the number of teams each objective averages over; default 1. ``0``
+                marks the objective as a prior (see the class docstring).
 
         Returns:
-            ``(n,)`` int64 slot of each row after the call, ``-1`` for a row that is not stored (rejected or
+            ``(n,)`` int64 uid of each row (``slots_of`` gives the slot, ``-1`` for a row not stored: rejected or
             evicted by the eviction rule).
 
         Raises:
-            ValueError: a shape, dtype or range is wrong or an input is not finite; the message names the
-                argument.
+            ValueError: a shape, dtype or range is wrong, an input is not finite, or a known uid comes with other
+                parameters; the message names the argument.
         """
-        flat = _tensor(flat, "flat", (None, self._num_params))
+        flat = _tensor(solution, "solution", (None, self._num_params))
         n = flat.shape[0]
-        episodes = self._validate_episodes(episodes, n)
-        descriptors = _tensor(descriptors, "descriptors", (n, self._latent_dim))
-        phi, visits = self._validate_phi(phi, n, visits)
+        if episodes is not None:
+            episodes = self._validate_episodes(episodes, n)
+        descriptors = _tensor(measures, "measures", (n, self._latent_dim))
+        phi, visits = self._validate_phi(objective, n, visits)
+        if uids is None:
+            uids = torch.arange(self._next_id, self._next_id + n, dtype=torch.long, device=self.device)
         uids = _tensor(uids, "uids", (n,), integer=True).to(device=self.device, dtype=torch.long)
         if parent_uids is None:
             parent_uids = torch.full((n,), -1, dtype=torch.long, device=self.device)
@@ -448,14 +447,17 @@ class Archive:
             parent_uids = _tensor(parent_uids, "parent_uids", (n,), integer=True)
             parent_uids = parent_uids.to(device=self.device, dtype=torch.long)
         if n == 0:
-            return torch.empty(0, dtype=torch.long, device=self.device)
+            return uids
         flat = flat.to(device=self.device, dtype=self.dtype)
         descriptors = descriptors.to(device=self.device, dtype=self.dtype)
-        episodes = episodes.to(self.device)
-        if self._episodes is None:
+        self._refuse_other_parameters(uids, flat)
+        self._next_id = max(self._next_id, int(uids.max()) + 1)
+        if episodes is not None:
+            episodes = episodes.to(self.device)
+        if self._episodes is None and episodes is not None:
             self._episodes = self._allocate_episodes(episodes)
 
-        unique, inverse, last, visit_sum, merged = self._merge(uids, phi, visits)
+        unique, _, last, visit_sum, merged = self._merge(uids, phi, visits)
         seen = self._clock + last
         slots = self.slots_of(unique)
         known = slots >= 0
@@ -464,7 +466,9 @@ class Archive:
         if bool(known.any()):
             ks, kr = slots[known], last[known]
             self._apply_fitness(ks, visit_sum[known], merged[known])
-            self._episodes[ks] = episodes[kr]
+            if episodes is not None:
+                self._episodes[ks] = episodes[kr]
+                self._has_episode[ks] = True
             self._descriptors[ks] = descriptors[kr]
             self._last_seen[ks] = seen[known]
 
@@ -490,7 +494,9 @@ class Archive:
         if enter.numel():
             rows = last[enter]
             self._flat[dest] = flat[rows]
-            self._episodes[dest] = episodes[rows]
+            if episodes is not None:
+                self._episodes[dest] = episodes[rows]
+            self._has_episode[dest] = episodes is not None
             self._descriptors[dest] = descriptors[rows]
             self._phi[dest] = merged[enter]
             self._visits[dest] = visit_sum[enter]
@@ -500,7 +506,22 @@ class Archive:
             slots[enter] = dest
         self._size = min(self._capacity, size + new.numel())
         self._clock += n
-        return slots[inverse]
+        return uids
+
+    def _refuse_other_parameters(self, uids: torch.Tensor, flat: torch.Tensor) -> None:
+        """ValueError when a uid (stored, or repeated in this call) comes with another parameter vector."""
+        order = torch.argsort(uids, stable=True)
+        su, sf = uids[order], flat[order]
+        same_uid = su[1:] == su[:-1]
+        clash = same_uid & (sf[1:] != sf[:-1]).any(1)
+        slots = self.slots_of(uids)
+        known = slots >= 0
+        stored_clash = known.clone()
+        stored_clash[known] = (self._flat[slots[known]] != flat[known]).any(1)
+        if bool(clash.any()) or bool(stored_clash.any()):
+            bad = su[1:][clash].tolist() + uids[stored_clash].tolist()
+            raise ValueError(f"uids {sorted(set(bad))[:5]} come with other parameters than stored: a uid names one "
+                             "parameter vector (give new solutions new uids, or none)")
 
     def update_fitness(
         self, uids: torch.Tensor, phi: torch.Tensor, *, visits: torch.Tensor | None = None
@@ -512,7 +533,7 @@ class Archive:
 
         Args:
             uids: ``(n,)`` integer uids.
-            phi: ``(n,)`` team fitness in ``[0, 1]``, each the mean over ``visits`` teams.
+            phi: ``(n,)`` objectives (any finite reals; DA-IM: team fitness), each the mean over ``visits`` teams.
             visits: ``(n,)`` integers >= 0; default 1.
 
         Returns:
@@ -546,12 +567,14 @@ class Archive:
         """
         if not isinstance(encoder, Encoder):
             raise TypeError(f"encoder must have an encode(episodes) method, got {type(encoder).__name__}")
-        if self._size == 0:
+        rows = self._has_episode[: self._size].nonzero().squeeze(1)
+        if rows.numel() == 0:
             return
+        every = rows.numel() == self._size
         with torch.no_grad():
-            out = encoder.encode(self.episodes)
-        out = _tensor(out, "encoder.encode(episodes)", (self._size, self._latent_dim))
-        self._descriptors[: self._size] = out.detach().to(device=self.device, dtype=self.dtype)
+            out = encoder.encode(self.episodes if every else self._episodes[rows])
+        out = _tensor(out, "encoder.encode(episodes)", (rows.numel(), self._latent_dim))
+        self._descriptors[rows] = out.detach().to(device=self.device, dtype=self.dtype)
 
     # ------------------------------------------------------------------ statistics
     def coverage(
@@ -642,6 +665,8 @@ class Archive:
             "parent_uids": self._parent_uids[:s].clone(),
             "last_seen": self._last_seen[:s].clone(),
             "episodes": None if self._episodes is None else self._episodes[:s].clone(),
+            "has_episode": self._has_episode[:s].clone(),
+            "next_id": self._next_id,
         }
 
     def compact_state_dict(self, shared: Archive | None = None) -> dict[str, Any]:
@@ -704,7 +729,7 @@ class Archive:
             if state[field].shape[0] != s:
                 raise ValueError(f"state_dict {field} must have {s} rows, got {state[field].shape[0]}")
         episodes = state["episodes"]
-        if (episodes is None) != (s == 0) or (episodes is not None and episodes.batch_size[0] != s):
+        if episodes is not None and episodes.batch_size[0] != s:
             raise ValueError(f"state_dict episodes must have {s} rows")
         for field in fields:
             getattr(self, f"_{field}")[:s] = state[field].to(self.device)
@@ -713,6 +738,12 @@ class Archive:
             self._episodes = self._allocate_episodes(episodes)
             self._episodes[:s] = episodes.to(self.device)
         self._size, self._clock = s, int(state["clock"])
+        # Checkpoints before issue 12: every entry had an episode; ids continue above the stored ones.
+        has = state.get("has_episode")
+        self._has_episode.zero_()
+        self._has_episode[:s] = (episodes is not None) if has is None else has.to(self.device)
+        top = int(self._uids[:s].max()) + 1 if s else 0
+        self._next_id = int(state.get("next_id", top))
 
     def __repr__(self) -> str:
         return (
@@ -745,15 +776,16 @@ class EliteArchive(Archive):
         >>> from tensordict import TensorDict
         >>> archive = EliteArchive(num_params=3, latent_dim=2, capacity=4)
         >>> episodes = TensorDict({"x": torch.zeros(2, 5, 1)}, batch_size=[2, 5])
-        >>> archive.add(torch.randn(2, 3), episodes, torch.randn(2, 2), phi=torch.tensor([0.0, 0.5]),
+        >>> first = torch.randn(2, 3)
+        >>> archive.add(first, torch.tensor([0.0, 0.5]), torch.randn(2, 2), episodes=episodes,
         ...             uids=torch.tensor([7, 8]))
-        tensor([0, 1])
+        tensor([7, 8])
         >>> indices, flat = archive.sample(1000, generator=torch.Generator().manual_seed(0))
         >>> indices.unique().tolist(), flat.shape   # Phi = 0 is never drawn while another entry has Phi > 0
         ([1], torch.Size([1000, 3]))
-        >>> archive.add(torch.randn(1, 3), episodes[:1], torch.randn(1, 2), phi=torch.tensor([1.0]),
+        >>> archive.add(first[:1], torch.tensor([1.0]), torch.randn(1, 2), episodes=episodes[:1],
         ...             uids=torch.tensor([7]))    # uid 7 played again: Phi running mean (0 + 1) / 2
-        tensor([0])
+        tensor([7])
         >>> archive.phi.tolist(), archive.visits.tolist()
         ([0.5, 0.5], [2, 1])
     """
@@ -770,7 +802,7 @@ class EliteArchive(Archive):
         Uses ``torch.multinomial`` (TorchRL's ``PrioritizedSampler`` does not work here, TORCHRL-NOTES). When
         every ``Phi`` is 0 (no stored policy has been in a team that scored yet) the draw is uniform, the limit
         of the paper's distribution with every ``Phi`` equal. Entries with ``Phi = 0`` are never drawn while
-        some ``Phi > 0``. Negative ``Phi`` cannot occur: :meth:`add` rejects ``phi`` outside ``[0, 1]``.
+        some ``Phi > 0``; a negative ``Phi`` (any real objective is accepted) weighs as 0.
 
         Args:
             n: number of draws (>= 1).
@@ -789,7 +821,7 @@ class EliteArchive(Archive):
             raise ValueError(
                 "EliteArchive.sample: the archive is empty; add policies first (Algorithm 2 line 12)"
             )
-        weights = self.phi
+        weights = self.phi.clamp(min=0.0)  # negative objectives weigh as 0
         if not bool((weights > 0).any()):
             weights = torch.ones_like(weights)
         indices = torch.multinomial(weights, n, replacement=True, generator=generator)
@@ -819,7 +851,7 @@ class NoveltyArchive(Archive):
         tensor([0.])
         >>> corners = torch.tensor([[0.0, 0.0], [3.0, 0.0], [0.0, 4.0]])
         >>> episodes = TensorDict({"x": torch.zeros(3, 5, 1)}, batch_size=[3, 5])
-        >>> archive.add(torch.zeros(3, 3), episodes, corners, phi=torch.zeros(3), uids=torch.arange(3))
+        >>> archive.add(torch.zeros(3, 3), torch.zeros(3), corners, episodes=episodes)   # ids assigned
         tensor([0, 1, 2])
         >>> archive.novelty(torch.tensor([[0.0, 0.0]]))    # (0 + 3) / 2
         tensor([1.5000])
@@ -827,8 +859,9 @@ class NoveltyArchive(Archive):
         tensor([2.3333])
         >>> archive.novelty(corners, exclude_self=True)    # each corner against the other two
         tensor([3.5000, 4.0000, 4.5000])
-        >>> archive.add(torch.zeros(1, 3), episodes[:1], torch.ones(1, 2), phi=torch.zeros(1),
-        ...             uids=torch.tensor([3]))            # full: the least recently seen (uid 0) is evicted
+        >>> archive.add(torch.zeros(1, 3), torch.zeros(1), torch.ones(1, 2), episodes=episodes[:1])
+        tensor([3])
+        >>> archive.slots_of(torch.tensor([3]))    # full: the least recently seen (uid 0) was evicted, uid 3 took slot 0
         tensor([0])
         >>> archive.uids.tolist()
         [3, 1, 2]

@@ -292,7 +292,7 @@ class Island:
             uids = self.lineage.new_uids(2).to(self.device)
             parents = torch.tensor([pg_parent, parent_uid], device=self.device)
             for archive in (self.elite, self.novelty):
-                archive.add(products, episodes, descriptors, phi, uids, parents)
+                archive.add(products, phi, descriptors, episodes=episodes, uids=uids, parent_uids=parents)
             for k, origin in enumerate(("island_pg", "island_es")):
                 self.lineage.record(uids[k : k + 1], parents[k : k + 1], cls=self.cls, generation=context.generation,
                                     origin=origin)
@@ -463,7 +463,7 @@ class Island:
         descriptors = self.behavior.encode(episodes)
         archives = (self.elite, self.novelty) if elite else (self.novelty,)
         for archive in archives:
-            archive.add(flat, episodes, descriptors, phi, uids, parent_uids)
+            archive.add(flat, phi, descriptors, episodes=episodes, uids=uids, parent_uids=parent_uids)
 
     # ------------------------------------------------------------------ checkpointing
     def state_dict(self) -> dict:

@@ -68,9 +68,7 @@ def make_archive(phi: list[float], *, num_params: int = 4, uid_offset: int = 0) 
     if n:
         flat = torch.arange(n, dtype=torch.float32)[:, None].expand(n, num_params).clone()
         episodes = TensorDict({"x": torch.zeros(n, 3, 1)}, batch_size=[n, 3])
-        archive.add(
-            flat, episodes, torch.zeros(n, 2), phi=torch.tensor(phi), uids=torch.arange(n) + uid_offset
-        )
+        archive.add(flat, torch.tensor(phi), torch.zeros(n, 2), episodes=episodes, uids=torch.arange(n) + uid_offset)
     return archive
 
 

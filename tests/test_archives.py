@@ -42,13 +42,15 @@ def make_episodes(n: int, seed: int = 0) -> TensorDict:
 
 
 def make_rows(n: int, *, first_uid: int = 0, seed: int = 0, phi: torch.Tensor | None = None) -> dict:
-    """Keyword arguments of one valid ``add`` call of ``n`` rows."""
+    """Keyword arguments of one valid ``add`` call of ``n`` rows. A uid's parameters depend on the uid alone (a
+    uid names one parameter vector); the other fields on ``seed``."""
     gen = torch.Generator().manual_seed(seed)
+    solution = [torch.randn(P, generator=torch.Generator().manual_seed(10_000 + u)) for u in range(first_uid, first_uid + n)]
     return {
-        "flat": torch.randn(n, P, generator=gen),
+        "solution": torch.stack(solution) if n else torch.zeros(0, P),
         "episodes": make_episodes(n, seed),
-        "descriptors": torch.randn(n, D, generator=gen),
-        "phi": torch.rand(n, generator=gen, dtype=torch.float64) if phi is None else phi,
+        "measures": torch.randn(n, D, generator=gen),
+        "objective": torch.rand(n, generator=gen, dtype=torch.float64) if phi is None else phi,
         "uids": torch.arange(first_uid, first_uid + n),
         "parent_uids": torch.arange(first_uid, first_uid + n) + 1000,
     }
@@ -120,13 +122,7 @@ def test_novelty_matches_bruteforce_reference(case):
     archive = NoveltyArchive(P, d, capacity=max(1, len(points)))
     if points:
         n = len(points)
-        archive.add(
-            torch.zeros(n, P),
-            make_episodes(n),
-            torch.tensor(points),
-            torch.zeros(n, dtype=torch.float64),
-            torch.arange(n),
-        )
+        archive.add(torch.zeros(n, P), torch.zeros(n, dtype=torch.float64), torch.tensor(points), episodes=make_episodes(n), uids=torch.arange(n))
     got = archive.novelty(torch.tensor(queries), k, exclude_self=exclude_self)
     want = [reference_novelty(q, points, k, exclude_self) for q in queries]
     assert got.shape == (len(queries),)
@@ -260,21 +256,21 @@ def test_empty_archive(archive_cls):
 def test_add_stores_every_field(archive_cls):
     archive = archive_cls(P, D, capacity=10)
     rows = make_rows(6, first_uid=20)
-    slots = archive.add(**rows)
+    slots = archive.slots_of(archive.add(**rows))
     assert len(archive) == 6 and sorted(slots.tolist()) == list(range(6))
-    torch.testing.assert_close(archive.flat[slots], rows["flat"])
-    torch.testing.assert_close(archive.descriptors[slots], rows["descriptors"])
-    torch.testing.assert_close(archive.phi[slots], rows["phi"])
+    torch.testing.assert_close(archive.flat[slots], rows["solution"])
+    torch.testing.assert_close(archive.descriptors[slots], rows["measures"])
+    torch.testing.assert_close(archive.phi[slots], rows["objective"])
     assert torch.equal(archive.uids[slots], rows["uids"])
     assert torch.equal(archive.parent_uids[slots], rows["parent_uids"])
     assert archive.visits.tolist() == [1] * 6
     assert (archive.episodes[slots] == rows["episodes"]).all()
     assert torch.equal(archive.slots_of(rows["uids"]), slots)
-    more = archive.add(**make_rows(3, first_uid=40, seed=1))
+    more = archive.slots_of(archive.add(**make_rows(3, first_uid=40, seed=1)))
     assert len(archive) == 9 and sorted(more.tolist()) == [6, 7, 8]
     default_parent = make_rows(1, first_uid=60)
     del default_parent["parent_uids"]
-    slot = archive.add(**default_parent)
+    slot = archive.slots_of(archive.add(**default_parent))
     assert archive.parent_uids[slot].tolist() == [-1]
 
 
@@ -283,14 +279,15 @@ def test_known_uid_updates_running_mean_instead_of_duplicating(archive_cls):
     first = make_rows(3, phi=torch.tensor([0.2, 0.4, 0.6], dtype=torch.float64))
     archive.add(**first)
     again = make_rows(1, first_uid=1, seed=5, phi=torch.tensor([0.9], dtype=torch.float64))
-    slot = archive.add(**again, visits=torch.tensor([2]))
+    again["solution"] = first["solution"][1:2]  # the same policy again (a uid names one parameter vector)
+    slot = archive.slots_of(archive.add(**again, visits=torch.tensor([2])))
     assert len(archive) == 3 and slot.tolist() == archive.slots_of(torch.tensor([1])).tolist()
     s = int(slot)
     assert archive.phi[s].item() == pytest.approx((0.4 * 1 + 0.9 * 2) / 3)
     assert archive.visits[s].item() == 3
-    torch.testing.assert_close(archive.descriptors[s], again["descriptors"][0])  # newest behavior
+    torch.testing.assert_close(archive.descriptors[s], again["measures"][0])  # newest behavior
     assert (archive.episodes[s] == again["episodes"][0]).all()
-    torch.testing.assert_close(archive.flat[s], first["flat"][1])  # a uid names one parameter vector
+    torch.testing.assert_close(archive.flat[s], first["solution"][1])  # a uid names one parameter vector
     assert archive.parent_uids[s].item() == first["parent_uids"][1].item()
 
 
@@ -298,11 +295,12 @@ def test_repeated_uids_in_one_call_are_merged(archive_cls):
     archive = archive_cls(P, D, capacity=10)
     rows = make_rows(3, phi=torch.tensor([0.1, 0.2, 0.6], dtype=torch.float64))
     rows["uids"] = torch.tensor([5, 5, 5])
-    slots = archive.add(**rows)
+    rows["solution"] = rows["solution"][2:].expand(3, -1).clone()  # one policy, three evaluations
+    slots = archive.slots_of(archive.add(**rows))
     assert len(archive) == 1 and slots.tolist() == [0, 0, 0]
     assert archive.phi.tolist() == pytest.approx([0.3]) and archive.visits.tolist() == [3]
-    torch.testing.assert_close(archive.flat[0], rows["flat"][2])  # the last row's payload
-    torch.testing.assert_close(archive.descriptors[0], rows["descriptors"][2])
+    torch.testing.assert_close(archive.flat[0], rows["solution"][2])  # the last row's payload
+    torch.testing.assert_close(archive.descriptors[0], rows["measures"][2])
 
 
 def test_prior_phi_with_zero_visits(archive_cls):
@@ -324,10 +322,65 @@ def test_update_fitness_counts_repeats_and_ignores_unknown(archive_cls):
     assert archive.visits.tolist() == [1, 3] and len(archive) == 2
 
 
-def test_phi_rounding_slack_is_clamped(archive_cls):
+def test_any_real_objective_is_stored_as_given(archive_cls):
     archive = archive_cls(P, D, capacity=4)
-    archive.add(**make_rows(1, phi=torch.tensor([1 + 1e-7], dtype=torch.float64)))
-    assert archive.phi.tolist() == [1.0]
+    archive.add(**make_rows(3, phi=torch.tensor([-3.5, 1 + 1e-7, 250.0], dtype=torch.float64)))
+    assert archive.phi.tolist() == [-3.5, 1 + 1e-7, 250.0]
+
+
+def test_elite_sampling_weighs_negative_objectives_as_zero():
+    archive = EliteArchive(P, D, capacity=4)
+    archive.add(**make_rows(3, phi=torch.tensor([-5.0, 0.0, 2.0], dtype=torch.float64)))
+    idx, _ = archive.sample(200, generator=torch.Generator().manual_seed(0))
+    assert set(idx.tolist()) == {2}
+    only_negative = EliteArchive(P, D, capacity=4)
+    only_negative.add(**make_rows(2, phi=torch.tensor([-1.0, -2.0], dtype=torch.float64)))
+    idx, _ = only_negative.sample(400, generator=torch.Generator().manual_seed(0))
+    assert set(idx.tolist()) == {0, 1}  # none above 0: uniform
+
+
+def test_a_known_uid_with_other_parameters_is_refused_and_nothing_is_written(archive_cls):
+    archive = archive_cls(P, D, capacity=10)
+    archive.add(**make_rows(2))
+    before = archive.state_dict()
+    clash = make_rows(1, first_uid=1, seed=9)
+    clash["solution"] = clash["solution"] + 1.0  # uid 1 again, other parameters
+    with pytest.raises(ValueError, match=r"uids \[1\] come with other parameters"):
+        archive.add(**clash)
+    twice = make_rows(2, first_uid=7, seed=3)
+    twice["uids"] = torch.tensor([7, 7])  # one uid, two parameter vectors in one call (rows of uids 7 and 8)
+    with pytest.raises(ValueError, match=r"uids \[7\]"):
+        archive.add(**twice)
+    after = archive.state_dict()
+    assert all(torch.equal(v, after[k]) for k, v in before.items() if isinstance(v, torch.Tensor))
+
+
+def test_add_without_uids_assigns_new_ids_above_every_seen_one(archive_cls):
+    archive = archive_cls(P, D, capacity=10)
+    archive.add(**make_rows(2, first_uid=40))
+    rows = make_rows(3, seed=2)
+    del rows["uids"], rows["parent_uids"]
+    uids = archive.add(**rows)
+    assert uids.tolist() == [42, 43, 44] and torch.equal(archive.slots_of(uids), torch.tensor([2, 3, 4]))
+    restored = archive_cls(P, D, capacity=10)
+    restored.load_state_dict(archive.state_dict())
+    assert restored.add(**{k: v[:1] for k, v in rows.items()} | {"solution": torch.zeros(1, P)}).tolist() == [45]
+
+
+def test_rows_without_episodes_keep_their_measures_through_a_reprojection(archive_cls):
+    archive = archive_cls(P, D, capacity=10)
+    archive.add(**make_rows(2))  # with episodes
+    plain = make_rows(2, first_uid=10, seed=4)
+    del plain["episodes"]
+    archive.add(**plain)
+    encoder = FakeEncoder(scale=3.0)
+    archive.update_projection(encoder)
+    assert encoder.calls[0].batch_size[0] == 2  # only the entries that have an episode are re-encoded
+    torch.testing.assert_close(archive.descriptors[2:], plain["measures"])
+    only_plain = archive_cls(P, D, capacity=4)
+    only_plain.add(**plain)
+    only_plain.update_projection(encoder)  # nothing to re-encode, no episode storage at all
+    assert only_plain.episodes is None and len(encoder.calls) == 1
 
 
 def test_overfilling_keeps_capacity_and_consistent_rows(archive_cls):
@@ -335,9 +388,9 @@ def test_overfilling_keeps_capacity_and_consistent_rows(archive_cls):
     by_uid = {}
     for batch in range(4):
         rows = make_rows(5, first_uid=10 * batch, seed=batch)
-        slots = archive.add(**rows)
+        slots = archive.slots_of(archive.add(**rows))
         for i, uid in enumerate(rows["uids"].tolist()):
-            by_uid[uid] = rows["flat"][i]
+            by_uid[uid] = rows["solution"][i]
             if slots[i] >= 0:
                 assert archive.uids[slots[i]].item() == uid
         assert len(archive) == min(8, 5 * (batch + 1))
@@ -345,14 +398,14 @@ def test_overfilling_keeps_capacity_and_consistent_rows(archive_cls):
     for slot, uid in enumerate(archive.uids.tolist()):
         torch.testing.assert_close(archive.flat[slot], by_uid[uid])
     one_call = archive_cls(P, D, capacity=3)
-    slots = one_call.add(**make_rows(7))
+    slots = one_call.slots_of(one_call.add(**make_rows(7)))
     assert len(one_call) == 3 and (slots >= 0).sum() == 3
 
 
 def test_elite_eviction_lowest_phi_then_oldest():
     archive = EliteArchive(P, D, capacity=3)
     archive.add(**make_rows(3, phi=torch.tensor([0.2, 0.0, 0.0], dtype=torch.float64)))  # uids 0, 1, 2
-    slots = archive.add(**make_rows(1, first_uid=3, phi=torch.tensor([0.0], dtype=torch.float64)))
+    slots = archive.slots_of(archive.add(**make_rows(1, first_uid=3, phi=torch.tensor([0.0], dtype=torch.float64))))
     assert slots.tolist() == [1] and sorted(archive.uids.tolist()) == [0, 2, 3]  # tie at 0: oldest (1) goes
     archive.update_fitness(torch.tensor([0]), torch.tensor([0.6]))  # uid 0: Phi 0.4
     archive.add(**make_rows(1, first_uid=4, phi=torch.tensor([0.7], dtype=torch.float64)))
@@ -360,9 +413,10 @@ def test_elite_eviction_lowest_phi_then_oldest():
     archive.update_fitness(torch.tensor([3]), torch.tensor([0.1]))  # nothing stored is at Phi 0 any more
     before = snapshot(archive)
     rows = make_rows(1, first_uid=5, phi=torch.tensor([0.0], dtype=torch.float64))
-    assert archive.add(**rows).tolist() == [-1]  # below every stored Phi: rejected
+    assert archive.slots_of(archive.add(**rows)).tolist() == [-1]  # below every stored Phi: rejected
     after = snapshot(archive)
-    after["clock"] = before["clock"]
+    assert after["next_id"] == 6  # the rejected uid was seen: new ids go above it
+    after["clock"], after["next_id"] = before["clock"], before["next_id"]
     assert_same_state(before, after)
 
 
@@ -415,7 +469,7 @@ class ReferenceArchive:
                     "phi": merged,
                     "visits": vsum,
                     "seen": self.clock + last,
-                    "flat_tag": tags[last],
+                    "flat_tag": float(uid),
                     "descriptor_tag": tags[last],
                 }
         everything = {**self.entries, **incoming}
@@ -453,14 +507,7 @@ def test_bookkeeping_matches_reference_model(name, capacity, ops):
             continue
         tags = [float(tag + i) for i in range(n)]
         tag += n
-        slots = archive.add(
-            torch.tensor(tags)[:, None].expand(n, P),
-            make_episodes(n),
-            torch.tensor(tags)[:, None].expand(n, D),
-            torch.tensor(phis, dtype=torch.float64),
-            torch.tensor(uids),
-            visits=torch.tensor(visits),
-        )
+        slots = archive.slots_of(archive.add(torch.tensor(uids, dtype=torch.float32)[:, None].expand(n, P), torch.tensor(phis, dtype=torch.float64), torch.tensor(tags)[:, None].expand(n, D), episodes=make_episodes(n), uids=torch.tensor(uids), visits=torch.tensor(visits)))
         reference.add(uids, phis, visits, tags)
         for uid, slot in zip(uids, slots.tolist(), strict=True):
             assert (slot >= 0) == (uid in reference.entries)
@@ -521,7 +568,7 @@ def test_state_dict_round_trip(archive_cls):
     restored.load_state_dict(torch.load(buffer, weights_only=False))
     assert_same_state(archive.state_dict(), restored.state_dict())
     rows = make_rows(3, first_uid=5, seed=2)
-    assert torch.equal(archive.add(**rows), restored.add(**rows))  # same clock, same eviction
+    assert torch.equal(archive.slots_of(archive.add(**rows)), restored.slots_of(restored.add(**rows)))  # same clock, same eviction
     assert_same_state(archive.state_dict(), restored.state_dict())
     with pytest.raises(ValueError, match="capacity"):
         archive_cls(P, D, capacity=7).load_state_dict(archive.state_dict())
@@ -543,14 +590,12 @@ def _other_length(rows):
 
 
 BAD_INPUTS = {
-    "flat-nan": (lambda r: r["flat"].__setitem__((0, 1), math.nan), "flat"),
-    "flat-shape": (lambda r: r.update(flat=torch.zeros(3, P + 1)), "flat"),
-    "descriptors-inf": (lambda r: r["descriptors"].__setitem__((2, 0), math.inf), "descriptors"),
-    "descriptors-shape": (lambda r: r.update(descriptors=torch.zeros(3, D + 1)), "descriptors"),
-    "phi-nan": (lambda r: r["phi"].__setitem__(0, math.nan), "phi"),
-    "phi-negative": (lambda r: r["phi"].__setitem__(0, -0.1), "phi"),
-    "phi-above-one": (lambda r: r["phi"].__setitem__(0, 1.5), "phi"),
-    "phi-shape": (lambda r: r.update(phi=torch.zeros(4)), "phi"),
+    "solution-nan": (lambda r: r["solution"].__setitem__((0, 1), math.nan), "solution"),
+    "solution-shape": (lambda r: r.update(solution=torch.zeros(3, P + 1)), "solution"),
+    "measures-inf": (lambda r: r["measures"].__setitem__((2, 0), math.inf), "measures"),
+    "measures-shape": (lambda r: r.update(measures=torch.zeros(3, D + 1)), "measures"),
+    "objective-nan": (lambda r: r["objective"].__setitem__(0, math.nan), "objective"),
+    "objective-shape": (lambda r: r.update(objective=torch.zeros(4)), "objective"),
     "uids-float": (lambda r: r.update(uids=r["uids"].double()), "uids"),
     "parent-uids-float": (lambda r: r.update(parent_uids=r["parent_uids"].double()), "parent_uids"),
     "visits-negative": (lambda r: r.update(visits=torch.tensor([1, -1, 1])), "visits"),
@@ -573,7 +618,7 @@ def test_bad_input_raises_and_writes_nothing(archive_cls, case):
     with pytest.raises(ValueError, match=name):
         archive.add(**rows)
     assert_same_state(before, snapshot(archive))
-    with pytest.raises(ValueError, match="phi"):
+    with pytest.raises(ValueError, match="objective"):
         archive.update_fitness(torch.tensor([0]), torch.tensor([math.nan]))
     assert_same_state(before, snapshot(archive))
 
@@ -582,7 +627,7 @@ def test_coverage_and_mean_pairwise_distance(archive_cls):
     archive = archive_cls(P, D, capacity=8)
     points = torch.tensor([[0.1, 0.1], [0.2, 0.3], [0.9, 0.1], [0.6, 0.9], [5.0, 5.0]])
     rows = make_rows(5)
-    rows["descriptors"] = points
+    rows["measures"] = points
     archive.add(**rows)
     # 2 x 2 cells over [0, 1]^2: three quadrants occupied; (5, 5) lies outside and is not counted.
     assert archive.coverage(bounds=(0.0, 1.0), cells=2) == pytest.approx(3 / 4)

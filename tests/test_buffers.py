@@ -239,10 +239,10 @@ def archive_rows(n: int, first_uid: int, parent: torch.Tensor, seed: int) -> dic
         batch_size=[n, T],
     )
     return {
-        "flat": flat,
+        "solution": flat,
         "episodes": episodes,
-        "descriptors": torch.randn(n, 2, generator=gen),
-        "phi": torch.rand(n, generator=gen, dtype=torch.float64),
+        "measures": torch.randn(n, 2, generator=gen),
+        "objective": torch.rand(n, generator=gen, dtype=torch.float64),
         "uids": torch.arange(first_uid, first_uid + n),
         "parent_uids": torch.full((n,), -1),
     }

@@ -92,7 +92,7 @@ def test_diversity_search_increases_novelty():
         teams = m.population
         flat0 = m.pools[0].get_flat(teams.policy_ids[teams.classes == 0].unique())
         phi, episodes = island.evaluate_policies(flat0, teams, m.pools)
-        island.novelty.add(flat0, episodes, island.behavior.encode(episodes), phi, torch.arange(len(flat0)) + 10_000)
+        island.novelty.add(flat0, phi, island.behavior.encode(episodes), episodes=episodes, uids=torch.arange(len(flat0)) + 10_000)
         theta0 = flat0[0]
         theta, _ = island.diversity_search(theta0, context)
         _, eps = island.evaluate_policies(torch.stack([theta0, theta]), teams, m.pools)
@@ -241,7 +241,7 @@ def test_parent_product_keeps_its_elite_parent_s_fire_output():
     firing = island.elite.flat[0].clone()
     firing[-1] = 3.0  # the fire bias: this elite fires everywhere
     episodes = island.elite.episodes[:1]
-    island.elite.add(firing[None], episodes, island.behavior.encode(episodes), torch.ones(1), torch.tensor([10**6]))
+    island.elite.add(firing[None], torch.ones(1), island.behavior.encode(episodes), episodes=episodes, uids=torch.tensor([10**6]))
     island.elite._phi[: len(island.elite)][island.elite.uids != 10**6] = 0.0  # the only Phi > 0: line 3 draws it
     island.config.fire = "parent"
     before = len(island.lineage)
@@ -341,6 +341,7 @@ def test_pg_rollouts_step_trains_on_both_buffers_and_resumes_exactly():
     state, replay = island.state_dict(), buffer_state_dict(island.replay)  # R_i is the caller's (DA-IM saves it)
     _, other = setup(pg_rollouts=2, pg_random_frames=60)
     other.load_state_dict(state)
+    other.lineage.load_state_dict(island.lineage.state_dict())  # the lineage too is the caller's (DA-IM's)
     load_buffer_state_dict(other.replay, replay)
     for isl in (island, other):
         isl.step(context)

@@ -486,7 +486,7 @@ def test_eav_per_class():
     for archive, flat in zip(archives, (copies, never, copies[:1], copies), strict=True):
         n = flat.shape[0]
         episodes = TensorDict({"x": torch.zeros(n, 3)}, batch_size=[n, 3])
-        archive.add(flat, episodes, torch.zeros(n, 2), phi=torch.full((n,), 0.5), uids=torch.arange(n))
+        archive.add(flat, torch.full((n,), 0.5), torch.zeros(n, 2), episodes=episodes, uids=torch.arange(n))
     states = [torch.randn(20, 4)] * 3 + [torch.zeros(0, 4)]
     out = eav_per_class(archives, ACTOR, states, cfg=cfg)
     assert out.shape == (4,) and out.dtype == torch.float64
