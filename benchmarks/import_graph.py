@@ -19,6 +19,8 @@ from collections.abc import Mapping
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+#: Files longer than this are listed (one idea each is the rule; docs/architecture.md says which).
+LONG_FILE = 400
 PACKAGE = ROOT / "daim_torchrl"
 
 
@@ -132,12 +134,13 @@ def render(edges: Mapping[str, set[str]]) -> str:
     by_layer: dict[int, list[str]] = {}
     for node, layer in layers(edges).items():
         by_layer.setdefault(layer, []).append(node)
-    lines += ["| layer | module | lines | imports (package modules) |", "|---|---|---|---|"]
+    lines += ["| layer | module | imports (package modules) |", "|---|---|---|"]
     for layer in sorted(by_layer):
         for node in sorted(by_layer[layer]):
-            size = len(names[node].read_text().splitlines())
             deps = ", ".join(sorted(map(short, edges[node]))) or "-"
-            lines.append(f"| {layer} | `{short(node)}` | {size} | {deps} |")
+            lines.append(f"| {layer} | `{short(node)}` | {deps} |")
+    big = sorted(short(n) for n, path in names.items() if len(path.read_text().splitlines()) > LONG_FILE)
+    lines += ["", f"Files over {LONG_FILE} lines: " + ", ".join(f"`{m}`" for m in big) + " (the idea each holds: below)."]
     return "\n".join(lines) + "\n"
 
 
