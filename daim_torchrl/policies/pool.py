@@ -65,8 +65,8 @@ class PolicyPool:
     """All policies of one agent class, as one stacked parameter TensorDict with a vectorized forward.
 
     Entries are addressed by int64 ids ``0 .. len(pool) - 1`` in order of addition; they are never removed, so an
-    id stays valid (archives and teams refer to policies by id). Each entry records the id of its ``parent``
-    (-1 for none), the lineage mutation creates. When an addition does not fit, the storage grows to
+    id stays valid (archives and teams refer to policies by id; where a policy came from is the run's
+    :class:`~daim_torchrl.lineage.Lineage`, by uid). When an addition does not fit, the storage grows to
     ``max(2 * capacity, needed)``: ``capacity`` is only the initial allocation.
 
     Args:
@@ -87,9 +87,9 @@ class PolicyPool:
         >>> from daim_torchrl.policies import ActorConfig, PolicyPool, module_to_flat
         >>> pool = PolicyPool(ActorConfig(obs_dim=24), 8, generator=torch.Generator().manual_seed(0))
         >>> ids = pool.init_random(5)
-        >>> child = pool.add(pool.get_flat(ids[:1]) + 0.01, parent=ids[:1])
-        >>> len(pool), pool.parent.tolist()
-        (6, [-1, -1, -1, -1, -1, 0])
+        >>> child = pool.add(pool.get_flat(ids[:1]) + 0.01)
+        >>> len(pool), child.tolist()
+        (6, [5])
         >>> policy_ids = torch.randint(len(pool), (100, 12))  # 100 teams, 12 slots
         >>> policies = pool.gather(policy_ids)  # once per episode
         >>> policies(torch.randn(100, 12, 24)).shape  # every step
@@ -118,7 +118,6 @@ class PolicyPool:
         self._template = params_template(cfg, device=self.device)
         self._layer_keys = layer_keys(cfg)
         self._flat, self._params = self._alloc(capacity)
-        self._parent = torch.full((capacity,), -1, dtype=torch.int64, device=self.device)
         self._size = 0
 
     # ------------------------------------------------------------------ storage
@@ -142,10 +141,6 @@ class PolicyPool:
         """Stacked parameters of all entries, ``batch_size=(len(self),)``: a live view, valid until the next growth."""
         return self._params[: self._size]
 
-    @property
-    def parent(self) -> torch.Tensor:
-        """``(len(self),)`` int64 id of each entry's parent, -1 for none (a live view)."""
-        return self._parent[: self._size]
 
     def _reserve(self, n: int) -> None:
         needed = self._size + n
@@ -154,9 +149,7 @@ class PolicyPool:
         new_capacity = max(2 * self.capacity, needed)
         flat, params = self._alloc(new_capacity)
         flat[: self._size] = self._flat[: self._size]
-        parent = torch.full((new_capacity,), -1, dtype=torch.int64, device=self.device)
-        parent[: self._size] = self._parent[: self._size]
-        self._flat, self._params, self._parent = flat, params, parent
+        self._flat, self._params = flat, params
 
     def _check_ids(self, ids: torch.Tensor, name: str) -> torch.Tensor:
         ids = _check_index_tensor(ids, name).to(device=self.device, dtype=torch.int64)
@@ -216,38 +209,24 @@ class PolicyPool:
             raise ValueError(f"{name} holds non-finite parameters")
         return params
 
-    def add(
-        self, params_or_flat: TensorDictBase | torch.Tensor, *, parent: IdsLike | None = None
-    ) -> torch.Tensor:
+    def add(self, params_or_flat: TensorDictBase | torch.Tensor) -> torch.Tensor:
         """Append one or many policies.
 
         Args:
             params_or_flat: stacked parameters, a TensorDict with ``batch_size`` ``(n,)`` (or ``()`` for one)
                 keyed like :attr:`params`, or flat vectors ``(n, P)`` (or ``(P,)``). Copied.
-            parent: id(s) of the parents in this pool, an int or ``(n,)``; -1 or ``None`` for none.
 
         Returns:
             ``(n,)`` int64 ids of the new entries.
 
         Raises:
-            ValueError: wrong shape or keys, non-finite values, or parents that are not entries of the pool.
+            ValueError: wrong shape or keys, or non-finite values.
         """
         value = self._validated(params_or_flat, "params_or_flat")
         n = value.shape[0]
-        parents = torch.full((n,), -1, dtype=torch.int64, device=self.device)
-        if parent is not None:
-            given = torch.as_tensor(parent, device=self.device)
-            if not _is_integer(given) or given.numel() not in (1, n) or given.dim() > 1:
-                raise ValueError(
-                    f"parent must be an int or an integer tensor of shape ({n},), got {parent!r}"
-                )
-            if bool(((given < -1) | (given >= self._size)).any()):
-                raise ValueError(f"parent must be -1 or an id in [0, {self._size}), got {given.tolist()}")
-            parents[:] = given.to(torch.int64)
         self._reserve(n)
         start = self._size
         self._store(slice(start, start + n), value)
-        self._parent[start : start + n] = parents
         self._size += n
         return torch.arange(start, start + n, device=self.device)
 
@@ -313,12 +292,12 @@ class PolicyPool:
         """Copy policy ``id``'s weights into ``module`` (an actor of this architecture) in place; returns it."""
         return flat_to_module(self.get_flat(id)[0], module)
 
-    def from_module(self, module: torch.nn.Module, *, parent: int = -1) -> int:
+    def from_module(self, module: torch.nn.Module) -> int:
         """Append a copy of ``module``'s weights (an actor of this architecture); returns the new id."""
         flat = module_to_flat(module)
         if flat.numel() != self.num_params:
             raise ValueError(f"module has {flat.numel()} parameters, this pool's actor has {self.num_params}")
-        return int(self.add(flat, parent=parent)[0])
+        return int(self.add(flat)[0])
 
     def as_module(self, id: int) -> TensorDictModule:
         """A new actor (:func:`~daim_torchrl.policies.actor.make_actor`) holding a copy of policy ``id``."""
@@ -369,8 +348,7 @@ class PolicyPool:
     def subset(self, ids: IdsLike, *, capacity: int | None = None) -> PolicyPool:
         """A new pool holding copies of entries ``ids`` (in that order) as entries ``0 .. len(ids) - 1``.
 
-        Used to compact a pool to the policies still in use. Parents are remapped to positions in ``ids``
-        where the parent is kept, else -1. The generator is shared with this pool.
+        Used to compact a pool to the policies still in use. The generator is shared with this pool.
 
         Args:
             ids: entries to keep.
@@ -384,22 +362,18 @@ class PolicyPool:
         out = PolicyPool(self.cfg, max(1, size), device=self.device, generator=self.generator)
         if index.numel():
             torch.index_select(self._flat, 0, index, out=out._flat[: index.numel()])
-            remap = torch.full((self._size,), -1, dtype=torch.int64, device=self.device)
-            remap[index] = torch.arange(index.numel(), device=self.device)
-            parent = self._parent[index]
-            out._parent[: index.numel()] = torch.where(parent >= 0, remap[parent.clamp(min=0)], -1)
             out._size = index.numel()
         return out
 
     def derive(self, keep: IdsLike, copies: IdsLike) -> PolicyPool:
         """A new pool holding copies of entries ``keep`` (distinct, as :meth:`subset`), then one copy of each
-        entry of ``copies`` (repeats allowed), whose parent is its source's position in ``keep`` (-1 if not kept).
+        entry of ``copies`` (repeats allowed).
 
         The mainland makes a generation with it: the kept policies, and a copy of each mutated slot's parent that
         the mutation then perturbs in place through :attr:`flat` (one copy per policy, no intermediate buffer).
 
         Args:
-            keep: entries kept, in that order (:meth:`subset`; ascending for the parent look-up of the copies).
+            keep: entries kept, in that order (:meth:`subset`).
             copies: entries copied after them.
 
         Returns:
@@ -411,9 +385,6 @@ class PolicyPool:
         out = self.subset(keep, capacity=k + n)
         if n:
             torch.index_select(self._flat, 0, copies, out=out._flat[k : k + n])
-            pos = torch.searchsorted(keep, copies).clamp_(max=max(k - 1, 0))
-            found = keep[pos] == copies if k else torch.zeros(n, dtype=torch.bool, device=self.device)
-            out._parent[k : k + n] = torch.where(found, pos, -1)
             out._size = k + n
         return out
 
@@ -431,13 +402,12 @@ class PolicyPool:
         """A copy of the entries as plain tensors (``torch.load(..., weights_only=True)`` reads it back).
 
         Returns:
-            ``{"cfg": dict of the ActorConfig fields, "flat": (n, P), "parent": (n,) int64,
-            "generator": generator state (uint8 tensor) or None}``.
+            ``{"cfg": dict of the ActorConfig fields, "flat": (n, P), "generator": generator state (uint8
+            tensor) or None}``.
         """
         return {
             "cfg": dataclasses.asdict(self.cfg),
             "flat": self.flat.clone(),
-            "parent": self.parent.clone(),
             "generator": None if self.generator is None else self.generator.get_state(),
         }
 
@@ -449,20 +419,14 @@ class PolicyPool:
         """
         if state["cfg"] != dataclasses.asdict(self.cfg):
             raise ValueError(f"state holds a pool of {state['cfg']}, this pool has {self.cfg}")
-        flat, parent = state["flat"], state["parent"].to(device=self.device, dtype=torch.int64)
-        if flat.shape != (parent.numel(), self.num_params):
-            raise ValueError(
-                f"state['flat'] must have shape ({parent.numel()}, {self.num_params}), got {tuple(flat.shape)}"
-            )
-        if bool(((parent < -1) | (parent >= torch.arange(parent.numel(), device=self.device))).any()):
-            raise ValueError("state['parent'] must hold -1 or ids of earlier entries")
+        flat = state["flat"]  # a "parent" entry (checkpoints before issue 12) is ignored: the Lineage holds it
+        if flat.dim() != 2 or flat.shape[1] != self.num_params:
+            raise ValueError(f"state['flat'] must have shape (n, {self.num_params}), got {tuple(flat.shape)}")
         value = self._validated(flat, "state['flat']")
-        n = parent.numel()
+        n = flat.shape[0]
         self._size = 0
         self._reserve(n)
         self._store(slice(0, n), value)
-        self._parent[:n] = parent
-        self._parent[n:] = -1
         self._size = n
         if self.generator is not None and state["generator"] is not None:
             self.generator.set_state(state["generator"])

@@ -266,8 +266,8 @@ def test_params_round_trip_and_to_module():
 def test_module_round_trip_through_pool():
     pool = make_pool(1)
     actor = make_actor(pool.cfg)
-    new = pool.from_module(actor, parent=0)
-    assert new == 1 and pool.parent.tolist() == [-1, 0]
+    new = pool.from_module(actor)
+    assert new == 1 and len(pool) == 2
     copy = pool.as_module(new)
     assert torch.equal(module_to_flat(copy), module_to_flat(actor))
     target = make_actor(pool.cfg)
@@ -287,29 +287,15 @@ def test_capacity_doubles_and_keeps_entries():
     assert torch.equal(pool.get_flat([0, 1]), before)
 
 
-def test_parents_are_recorded_and_checked():
-    pool = make_pool(3)
-    pool.add(torch.randn(2, pool.num_params), parent=torch.tensor([2, 0]))
-    pool.add(torch.randn(pool.num_params), parent=4)
-    assert pool.parent.tolist() == [-1, -1, -1, 2, 0, 4]
-    assert pool.parent.dtype == torch.int64
-    with pytest.raises(ValueError, match="parent"):
-        pool.add(torch.randn(pool.num_params), parent=6)
-    with pytest.raises(ValueError, match="parent"):
-        pool.add(torch.randn(2, pool.num_params), parent=[0, 1, 2])
-    assert len(pool) == 6
-
-
 def test_state_dict_round_trip(tmp_path):
     pool = make_pool(5)
-    pool.add(torch.randn(pool.num_params), parent=1)
+    pool.add(torch.randn(pool.num_params))
     torch.save(pool.state_dict(), tmp_path / "pool.pt")
     state = torch.load(tmp_path / "pool.pt", weights_only=True)
     other = PolicyPool(pool.cfg, 1, generator=torch.Generator())
     other.load_state_dict(state)
     assert len(other) == 6
     assert torch.equal(other.get_flat(range(6)), pool.get_flat(range(6)))
-    assert torch.equal(other.parent, pool.parent)
     assert torch.equal(other.init_random(1), pool.init_random(1))
     assert torch.equal(other.get_flat(6), pool.get_flat(6))
     with pytest.raises(ValueError, match="state"):
@@ -433,19 +419,18 @@ def test_subset_preallocates_capacity_and_copies():
         pool.subset(ids[:3], capacity=2)
 
 
-def test_derive_keeps_entries_then_copies_with_parents():
+def test_derive_keeps_entries_then_copies():
     pool = PolicyPool(ActorConfig(obs_dim=24), 4, generator=torch.Generator().manual_seed(0))
     ids = pool.init_random(6)
     keep, copies = ids[[1, 3, 4]], ids[[3, 0, 3, 5]]  # repeats allowed; 0 and 5 are not kept
     new = pool.derive(keep, copies)
     assert len(new) == 7 and new.capacity == 7 and new.generator is pool.generator
     assert torch.equal(new.flat, pool.get_flat(torch.cat([keep, copies])))
-    assert new.parent[3:].tolist() == [1, -1, 1, -1]  # position of the source in keep, -1 if not kept
     new.flat[3:] += 1.0  # the mutation writes through the live view
     assert torch.equal(new.get_flat([3, 4, 5, 6]), pool.get_flat(copies) + 1.0)
     assert torch.equal(pool.get_flat(copies), pool.get_flat(ids[[3, 0, 3, 5]]))  # the source is untouched
     only_copies = pool.derive(torch.zeros(0, dtype=torch.long), ids[[2]])
-    assert len(only_copies) == 1 and only_copies.parent.tolist() == [-1]
+    assert len(only_copies) == 1 and torch.equal(only_copies.flat, pool.get_flat(ids[[2]]))
     assert len(pool.derive(keep, [])) == 3
     with pytest.raises(ValueError, match="copies"):
         pool.derive(keep, [6])
