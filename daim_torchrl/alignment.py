@@ -22,11 +22,10 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, Protocol
 
 import torch
 
-from daim_torchrl.archives import EliteArchive
 from daim_torchrl.envs.config import NUM_CLASSES, MiningConfig, mining_rules
 from daim_torchrl.teams import TeamBatch
 
@@ -237,6 +236,26 @@ class ClassDraw:
 
     def __len__(self) -> int:
         return self.archive_indices.shape[0]
+
+
+class EliteSource(Protocol):
+    """What :meth:`TeamComposition.sample_teams` reads of a class's elite archive (``archives.EliteArchive``
+    has it; any store of policies that can draw by fitness can stand in)."""
+
+    device: torch.device
+
+    def __len__(self) -> int: ...
+
+    @property
+    def flat(self) -> torch.Tensor:
+        """(len, P) parameter vectors."""
+
+    @property
+    def uids(self) -> torch.Tensor:
+        """(len,) int64 ids."""
+
+    def sample(self, n: int, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(n,) indices and their (n, P) vectors, drawn with replacement."""
 
 
 @dataclass(frozen=True)
@@ -545,7 +564,7 @@ class TeamComposition:
         classes = repair_compositions(classes, self.minimum, self.generator)
         return classes.sort(dim=1).values
 
-    def sample_teams(self, n: int, elite_archives: Sequence[EliteArchive], per_team: bool = False) -> SampledTeams:
+    def sample_teams(self, n: int, elite_archives: Sequence[EliteSource], per_team: bool = False) -> SampledTeams:
         """Draw ``n`` new teams from the elite archives (Algorithm 2 line 14, ``T' ~ Categorical^S_{A^E_I}(mu)``).
 
         The compositions come from :meth:`sample_compositions`; then, for each class ``c`` with ``m_c`` slots

@@ -487,3 +487,28 @@ def test_sample_teams_per_team_gives_every_slot_of_a_class_its_team_s_one_draw()
         p = p / p.sum()
         observed = torch.bincount(torch.tensor(team_draws), minlength=len(phi[c])).double()
         assert bool(((observed - 400 * p).abs() <= z * torch.sqrt(400 * p * (1 - p))).all()), (c, observed, p)
+
+
+def test_sample_teams_takes_any_elite_source():
+    """Issue 12: not only the library's archives: anything with device, len, flat, uids and sample (EliteSource)."""
+
+    class Best:
+        """Draws its best entry every time."""
+
+        def __init__(self, flat, uids):
+            self.flat, self.uids, self.device = flat, uids, flat.device
+
+        def __len__(self):
+            return self.flat.shape[0]
+
+        def sample(self, n, generator=None):
+            idx = torch.full((n,), self.flat.shape[0] - 1, dtype=torch.long)
+            return idx, self.flat[idx]
+
+    comp = TeamComposition(2, 4, generator=torch.Generator().manual_seed(0))
+    sources = [Best(torch.full((3, 5), float(c)), torch.arange(3) + 10 * c) for c in range(2)]
+    new = comp.sample_teams(6, sources)
+    for c in range(2):
+        draw = new.draws[c]
+        assert torch.equal(draw.uids, torch.full_like(draw.uids, 10 * c + 2))
+        assert bool((draw.flat == float(c)).all()) and draw.flat.shape[0] == int((new.classes == c).sum())
