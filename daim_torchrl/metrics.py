@@ -513,14 +513,11 @@ def eav_per_class(
 
     Examples:
         >>> import torch
-        >>> from tensordict import TensorDict
         >>> from daim_torchrl.archives import EliteArchive
         >>> from daim_torchrl.policies import ActorConfig, num_params
         >>> actor_cfg = ActorConfig(obs_dim=4, hidden_dim=8)
         >>> archives = [EliteArchive(num_params(actor_cfg), 2, capacity=4) for _ in range(2)]
-        >>> episodes = TensorDict({"x": torch.zeros(2, 3)}, batch_size=[2, 3])
-        >>> _ = archives[0].add(torch.zeros(2, num_params(actor_cfg)), episodes, torch.zeros(2, 2),
-        ...                     phi=torch.zeros(2), uids=torch.arange(2))
+        >>> _ = archives[0].add(torch.zeros(2, num_params(actor_cfg)), torch.zeros(2), torch.zeros(2, 2))
         >>> eav_per_class(archives, actor_cfg, [torch.randn(5, 4)] * 2)   # class 1 has no policy
         tensor([0., nan], dtype=torch.float64)
     """
