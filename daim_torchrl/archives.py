@@ -450,17 +450,16 @@ class Archive:
             return uids
         flat = flat.to(device=self.device, dtype=self.dtype)
         descriptors = descriptors.to(device=self.device, dtype=self.dtype)
-        self._refuse_other_parameters(uids, flat)
+        unique, _, last, visit_sum, merged = self._merge(uids, phi, visits)
+        slots = self.slots_of(unique)
+        known = slots >= 0
+        self._refuse_other_parameters(uids, flat, slots, last)
         self._next_id = max(self._next_id, int(uids.max()) + 1)
         if episodes is not None:
             episodes = episodes.to(self.device)
         if self._episodes is None and episodes is not None:
             self._episodes = self._allocate_episodes(episodes)
-
-        unique, _, last, visit_sum, merged = self._merge(uids, phi, visits)
         seen = self._clock + last
-        slots = self.slots_of(unique)
-        known = slots >= 0
 
         # Stored uids: running mean of Phi, newest episode and descriptor.
         if bool(known.any()):
@@ -508,18 +507,22 @@ class Archive:
         self._clock += n
         return uids
 
-    def _refuse_other_parameters(self, uids: torch.Tensor, flat: torch.Tensor) -> None:
-        """ValueError when a uid (stored, or repeated in this call) comes with another parameter vector."""
+    def _refuse_other_parameters(
+        self, uids: torch.Tensor, flat: torch.Tensor, slots: torch.Tensor, last: torch.Tensor
+    ) -> None:
+        """ValueError when a uid (stored, or repeated in this call) comes with another parameter vector.
+
+        ``slots`` (u,) and ``last`` (u,): each distinct uid's stored slot (-1: none) and its last row (``_merge``).
+        Rows of one uid are first checked equal among themselves, so its last row stands for all of them."""
         order = torch.argsort(uids, stable=True)
         su, sf = uids[order], flat[order]
         same_uid = su[1:] == su[:-1]
         clash = same_uid & (sf[1:] != sf[:-1]).any(1)
-        slots = self.slots_of(uids)
         known = slots >= 0
         stored_clash = known.clone()
-        stored_clash[known] = (self._flat[slots[known]] != flat[known]).any(1)
+        stored_clash[known] = (self._flat[slots[known]] != flat[last[known]]).any(1)
         if bool(clash.any()) or bool(stored_clash.any()):
-            bad = su[1:][clash].tolist() + uids[stored_clash].tolist()
+            bad = su[1:][clash].tolist() + uids[last[stored_clash]].tolist()
             raise ValueError(f"uids {sorted(set(bad))[:5]} come with other parameters than stored: a uid names one "
                              "parameter vector (give new solutions new uids, or none)")
 
