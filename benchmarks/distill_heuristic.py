@@ -45,6 +45,7 @@ from daim_torchrl.behavior import EPISODE_KEYS
 from daim_torchrl.envs import MiningConfig, MiningEnv
 from daim_torchrl.envs.config import NUM_CLASSES
 from daim_torchrl.envs.heuristics import HeuristicTeam
+from daim_torchrl.metrics import mean_pairwise_distance
 from daim_torchrl.policies import (
     ActorConfig,
     PolicyPool,
@@ -506,7 +507,7 @@ def probe_run(algo, flat: torch.Tensor, *, episodes: int = 4, max_products: int 
                 "noise": noise,
                 "elite_to_distilled": float(paired[0].median()),
                 "nearest_elite": nearest,
-                "archive_spread": archive.mean_pairwise_distance(),
+                "archive_spread": mean_pairwise_distance(archive.descriptors),
                 "pg_to_distilled": float(to_distilled[0]),
                 "products": int(products.shape[0]),
                 "product_to_distilled": float(to_distilled[1:].min()) if products.shape[0] else float("nan"),

@@ -22,6 +22,7 @@ from daim_torchrl.buffers import ClassReplayBuffers, EpisodeStore, ReplayConfig
 from daim_torchrl.es import ESConfig
 from daim_torchrl.island import EliteContext, Island, IslandConfig
 from daim_torchrl.mainland import MainlandConfig
+from daim_torchrl.metrics import mean_pairwise_distance
 from daim_torchrl.rollout import evaluate_teams
 
 
@@ -51,7 +52,7 @@ def trial(seed: int, es: ESConfig, es_steps: int) -> tuple[float, float, float]:
     for i in range(2):
         archive = copy.deepcopy(island.novelty)
         archive.add(torch.stack([theta0, theta])[i : i + 1], phi2[i : i + 1], desc[i : i + 1], episodes=eps[i : i + 1], uids=torch.tensor([99_999]))
-        spread.append(archive.mean_pairwise_distance())
+        spread.append(mean_pairwise_distance(archive.descriptors))
     return float(psi[1] - psi[0]), spread[0], spread[1]
 
 

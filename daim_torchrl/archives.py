@@ -221,16 +221,21 @@ class Archive:
             raise ValueError(f"{type(self).__name__}.dtype must be a floating dtype, got {dtype}")
         self._capacity, self._num_params, self._latent_dim = capacity, num_params, latent_dim
         self.device, self.dtype = torch.device(device), dtype
-        self._flat = torch.zeros(capacity, num_params, dtype=dtype, device=self.device)
-        self._descriptors = torch.zeros(capacity, latent_dim, dtype=dtype, device=self.device)
-        self._phi = torch.zeros(capacity, dtype=torch.float64, device=self.device)
-        self._visits = torch.zeros(capacity, dtype=torch.long, device=self.device)
-        self._uids = torch.full((capacity,), -1, dtype=torch.long, device=self.device)
-        self._parent_uids = torch.full((capacity,), -1, dtype=torch.long, device=self.device)
-        self._last_seen = torch.zeros(capacity, dtype=torch.long, device=self.device)
-        self._episodes: TensorDict | None = None
-        #: (capacity,) bool: the entry has a stored episode (re-encoded by update_projection).
-        self._has_episode = torch.zeros(capacity, dtype=torch.bool, device=self.device)
+        #: One row per slot (pyribs' ``ArrayStore``): every field of every entry; ``"episodes"`` joins it at the
+        #: first add with episodes (their shapes come from the caller).
+        self._store = TensorDict(
+            {
+                "flat": torch.zeros(capacity, num_params, dtype=dtype),
+                "descriptors": torch.zeros(capacity, latent_dim, dtype=dtype),
+                "phi": torch.zeros(capacity, dtype=torch.float64),
+                "visits": torch.zeros(capacity, dtype=torch.long),
+                "uids": torch.full((capacity,), -1, dtype=torch.long),
+                "parent_uids": torch.full((capacity,), -1, dtype=torch.long),
+                "last_seen": torch.zeros(capacity, dtype=torch.long),
+                "has_episode": torch.zeros(capacity, dtype=torch.bool),
+            },
+            batch_size=[capacity],
+        ).to(self.device)
         #: Ids handed out when ``add`` gets no uids: above every uid this archive has seen.
         self._next_id = 0
         self._size = 0
@@ -256,44 +261,27 @@ class Archive:
         return self._latent_dim
 
     @property
-    def flat(self) -> torch.Tensor:
-        """``(len, P)`` flat parameter vectors."""
-        return self._flat[: self._size]
+    def data(self) -> TensorDict:
+        """The occupied slots as one TensorDict, batch size ``(len,)``: the fields below (and ``"episodes"``),
+        views in slot order. Do not write into them."""
+        return self._store[: self._size]
 
-    @property
-    def descriptors(self) -> torch.Tensor:
-        """``(len, latent_dim)`` behavior descriptors under the current projection."""
-        return self._descriptors[: self._size]
+    def _field(name: str, doc: str) -> property:
+        return property(lambda self: self._store.get(name)[: self._size], doc=doc)
 
-    @property
-    def phi(self) -> torch.Tensor:
-        """``(len,)`` float64 fitness ``Phi``: mean team fitness of the teams each entry took part in."""
-        return self._phi[: self._size]
-
-    @property
-    def visits(self) -> torch.Tensor:
-        """``(len,)`` number of team evaluations ``Phi`` averages over."""
-        return self._visits[: self._size]
-
-    @property
-    def uids(self) -> torch.Tensor:
-        """``(len,)`` int64 policy uids (unique within the archive)."""
-        return self._uids[: self._size]
-
-    @property
-    def parent_uids(self) -> torch.Tensor:
-        """``(len,)`` int64 uid of each entry's parent, ``-1`` for none."""
-        return self._parent_uids[: self._size]
-
-    @property
-    def last_seen(self) -> torch.Tensor:
-        """``(len,)`` int64 logical time of each entry's last add or fitness update (larger = more recent)."""
-        return self._last_seen[: self._size]
+    flat = _field("flat", "``(len, P)`` flat parameter vectors.")
+    descriptors = _field("descriptors", "``(len, latent_dim)`` behavior descriptors under the current projection.")
+    phi = _field("phi", "``(len,)`` float64 fitness ``Phi``: mean team fitness of the teams each entry took part in.")
+    visits = _field("visits", "``(len,)`` number of team evaluations ``Phi`` averages over.")
+    uids = _field("uids", "``(len,)`` int64 policy uids (unique within the archive).")
+    parent_uids = _field("parent_uids", "``(len,)`` int64 uid of each entry's parent, ``-1`` for none.")
+    last_seen = _field("last_seen", "``(len,)`` int64 logical time of each entry's last add or fitness update.")
+    del _field
 
     @property
     def episodes(self) -> TensorDict | None:
-        """Representative episodes, batch size ``(len, ...)``; ``None`` before the first :meth:`add`."""
-        return None if self._episodes is None else self._episodes[: self._size]
+        """Representative episodes, batch size ``(len, ...)``; ``None`` before the first add with episodes."""
+        return self._store.get("episodes")[: self._size] if "episodes" in self._store.keys() else None
 
     def slots_of(self, uids: torch.Tensor) -> torch.Tensor:
         """Slot of each uid, ``-1`` where the uid is not stored.
@@ -307,7 +295,7 @@ class Archive:
         uids = _tensor(uids, "uids", (None,), integer=True).to(device=self.device, dtype=torch.long)
         if self._size == 0:
             return torch.full_like(uids, -1)
-        stored, order = torch.sort(self._uids[: self._size])
+        stored, order = torch.sort(self._store["uids"][: self._size])
         pos = torch.searchsorted(stored, uids).clamp(max=self._size - 1)
         return torch.where(stored[pos] == uids, order[pos], -1)
 
@@ -337,13 +325,14 @@ class Archive:
                 raise ValueError(f"episodes[{key!r}] must be a tensor, got {type(leaf).__name__}")
             if leaf.dtype.is_floating_point and not bool(torch.isfinite(leaf).all()):
                 raise ValueError(f"episodes[{key!r}] contains NaN or inf")
-        if self._episodes is not None:
-            if episodes.batch_size[1:] != self._episodes.batch_size[1:]:
+        stored_episodes = self._store.get("episodes", None)
+        if stored_episodes is not None:
+            if episodes.batch_size[1:] != stored_episodes.batch_size[1:]:
                 raise ValueError(
-                    f"episodes must have batch size (n, {', '.join(map(str, self._episodes.batch_size[1:]))}) "
+                    f"episodes must have batch size (n, {', '.join(map(str, stored_episodes.batch_size[1:]))}) "
                     f"like the stored episodes, got {tuple(episodes.batch_size)}"
                 )
-            stored = dict(self._episodes.items(include_nested=True, leaves_only=True))
+            stored = dict(stored_episodes.items(include_nested=True, leaves_only=True))
             if set(stored) != set(leaves):
                 raise ValueError(
                     f"episodes must have the stored keys {sorted(map(str, stored))}, got {sorted(map(str, leaves))}"
@@ -384,11 +373,11 @@ class Archive:
         return unique, inverse, last, visit_sum, merged
 
     def _apply_fitness(self, slots: torch.Tensor, visit_sum: torch.Tensor, merged: torch.Tensor) -> None:
-        old_visits = self._visits[slots]
+        old_visits = self._store["visits"][slots]
         total = old_visits + visit_sum
-        mean = (self._phi[slots] * old_visits + merged * visit_sum) / total.clamp(min=1)
-        self._phi[slots] = torch.where(total > 0, mean, merged)
-        self._visits[slots] = total
+        mean = (self._store["phi"][slots] * old_visits + merged * visit_sum) / total.clamp(min=1)
+        self._store["phi"][slots] = torch.where(total > 0, mean, merged)
+        self._store["visits"][slots] = total
 
     def add(
         self,
@@ -457,8 +446,8 @@ class Archive:
         self._next_id = max(self._next_id, int(uids.max()) + 1)
         if episodes is not None:
             episodes = episodes.to(self.device)
-        if self._episodes is None and episodes is not None:
-            self._episodes = self._allocate_episodes(episodes)
+        if episodes is not None and "episodes" not in self._store.keys():
+            self._store["episodes"] = self._allocate_episodes(episodes)
         seen = self._clock + last
 
         # Stored uids: running mean of Phi, newest episode and descriptor.
@@ -466,10 +455,10 @@ class Archive:
             ks, kr = slots[known], last[known]
             self._apply_fitness(ks, visit_sum[known], merged[known])
             if episodes is not None:
-                self._episodes[ks] = episodes[kr]
-                self._has_episode[ks] = True
-            self._descriptors[ks] = descriptors[kr]
-            self._last_seen[ks] = seen[known]
+                self._store["episodes"][ks] = episodes[kr]
+                self._store["has_episode"][ks] = True
+            self._store["descriptors"][ks] = descriptors[kr]
+            self._store["last_seen"][ks] = seen[known]
 
         # New uids: append, or compete with the stored entries when the archive would overflow.
         new = (~known).nonzero().squeeze(1)
@@ -478,8 +467,8 @@ class Archive:
             dest = torch.arange(size, size + new.numel(), device=self.device)
             enter = new
         else:
-            priority = torch.cat([self._keep_priority(self._phi[:size]), self._keep_priority(merged[new])])
-            recency = torch.cat([self._last_seen[:size], seen[new]])
+            priority = torch.cat([self._keep_priority(self._store["phi"][:size]), self._keep_priority(merged[new])])
+            recency = torch.cat([self._store["last_seen"][:size], seen[new]])
             # Lexicographic (priority desc, recency desc): sort by the secondary key, then stably by the primary.
             order = torch.argsort(recency, descending=True, stable=True)
             order = order[torch.argsort(priority[order], descending=True, stable=True)]
@@ -492,16 +481,14 @@ class Archive:
                 slots = torch.where(known & ~kept[:size][slots.clamp(min=0)], -1, slots)
         if enter.numel():
             rows = last[enter]
-            self._flat[dest] = flat[rows]
+            entries = {
+                "flat": flat[rows], "descriptors": descriptors[rows], "phi": merged[enter],
+                "visits": visit_sum[enter], "uids": unique[enter], "parent_uids": parent_uids[rows],
+                "last_seen": seen[enter], "has_episode": torch.full_like(rows, episodes is not None, dtype=torch.bool),
+            }
             if episodes is not None:
-                self._episodes[dest] = episodes[rows]
-            self._has_episode[dest] = episodes is not None
-            self._descriptors[dest] = descriptors[rows]
-            self._phi[dest] = merged[enter]
-            self._visits[dest] = visit_sum[enter]
-            self._uids[dest] = unique[enter]
-            self._parent_uids[dest] = parent_uids[rows]
-            self._last_seen[dest] = seen[enter]
+                entries["episodes"] = episodes[rows]
+            self._store.update_at_(TensorDict(entries, batch_size=[rows.numel()], device=self.device), dest)
             slots[enter] = dest
         self._size = min(self._capacity, size + new.numel())
         self._clock += n
@@ -520,7 +507,7 @@ class Archive:
         clash = same_uid & (sf[1:] != sf[:-1]).any(1)
         known = slots >= 0
         stored_clash = known.clone()
-        stored_clash[known] = (self._flat[slots[known]] != flat[last[known]]).any(1)
+        stored_clash[known] = (self._store["flat"][slots[known]] != flat[last[known]]).any(1)
         if bool(clash.any()) or bool(stored_clash.any()):
             bad = su[1:][clash].tolist() + uids[last[stored_clash]].tolist()
             raise ValueError(f"uids {sorted(set(bad))[:5]} come with other parameters than stored: a uid names one "
@@ -550,7 +537,7 @@ class Archive:
         slots = self.slots_of(unique)
         known = slots >= 0
         self._apply_fitness(slots[known], visit_sum[known], merged[known])
-        self._last_seen[slots[known]] = self._clock + last[known]
+        self._store["last_seen"][slots[known]] = self._clock + last[known]
         self._clock += uids.numel()
         return known[inverse]
 
@@ -570,105 +557,33 @@ class Archive:
         """
         if not isinstance(encoder, Encoder):
             raise TypeError(f"encoder must have an encode(episodes) method, got {type(encoder).__name__}")
-        rows = self._has_episode[: self._size].nonzero().squeeze(1)
+        rows = self._store["has_episode"][: self._size].nonzero().squeeze(1)
         if rows.numel() == 0:
             return
         every = rows.numel() == self._size
         with torch.no_grad():
-            out = encoder.encode(self.episodes if every else self._episodes[rows])
+            out = encoder.encode(self.episodes if every else self._store["episodes"][rows])
         out = _tensor(out, "encoder.encode(episodes)", (rows.numel(), self._latent_dim))
-        self._descriptors[rows] = out.detach().to(device=self.device, dtype=self.dtype)
-
-    # ------------------------------------------------------------------ statistics
-    def coverage(
-        self,
-        *,
-        bounds: tuple[Any, Any] | None = None,
-        cells: int = 10,
-        descriptors: torch.Tensor | None = None,
-    ) -> float:
-        """Fraction of occupied cells of a uniform grid over the behavior space.
-
-        The box ``[low, high]`` is cut into ``cells`` equal intervals per dimension (``cells ** latent_dim``
-        cells, the upper edge belonging to the last cell); coverage is the number of cells holding at least one
-        descriptor divided by the number of cells. Descriptors outside the box are not counted. With fixed
-        ``bounds`` and no eviction, coverage never decreases as entries are added: pass the same ``bounds`` to
-        compare an archive over time (e.g. before and after ES on novelty). The default bounds, the bounding box
-        of the descriptors themselves, make the value scale-free but not comparable across times.
-
-        Args:
-            bounds: ``(low, high)``, each a float or a ``(latent_dim,)`` tensor; default the descriptors'
-                bounding box. A zero-width dimension puts every descriptor in its first cell.
-            cells: intervals per dimension (>= 1).
-            descriptors: ``(m, latent_dim)`` to measure instead of the stored ones.
-
-        Returns:
-            coverage in ``[0, 1]``; 0 for no descriptors.
-        """
-        if isinstance(cells, bool) or not isinstance(cells, int) or cells < 1:
-            raise ValueError(f"cells must be an integer >= 1, got {cells!r}")
-        points = (
-            self.descriptors
-            if descriptors is None
-            else _tensor(descriptors, "descriptors", (None, self._latent_dim)).to(self.device, self.dtype)
-        )
-        if points.shape[0] == 0:
-            return 0.0
-        if bounds is None:
-            low, high = points.min(0).values, points.max(0).values
-        else:
-            low, high = (
-                torch.as_tensor(b, dtype=self.dtype, device=self.device).expand(self._latent_dim)
-                for b in bounds
-            )
-            if not bool((high >= low).all()) or not bool(
-                torch.isfinite(low).all() & torch.isfinite(high).all()
-            ):
-                raise ValueError(f"bounds must be finite with high >= low, got {bounds!r}")
-        inside = ((points >= low) & (points <= high)).all(1)
-        width = (high - low).clamp(min=torch.finfo(self.dtype).tiny)
-        index = ((points[inside] - low) / width * cells).floor().long().clamp(0, cells - 1)
-        occupied = torch.unique(index, dim=0).shape[0] if index.shape[0] else 0
-        return occupied / float(cells) ** self._latent_dim
-
-    def mean_pairwise_distance(self) -> float:
-        """Mean Euclidean distance between the descriptors of distinct entries (a bound-free spread statistic).
-
-        ``O(len^2)`` distances, computed in chunks of rows. 0 with fewer than two entries.
-        """
-        n = self._size
-        if n < 2:
-            return 0.0
-        points = self.descriptors.double()
-        chunk = max(1, _KNN_CHUNK_ELEMENTS // n)
-        total = sum(
-            float(
-                torch.cdist(points[s : s + chunk], points, compute_mode="donot_use_mm_for_euclid_dist").sum()
-            )
-            for s in range(0, n, chunk)
-        )
-        return total / (n * (n - 1))
+        self._store["descriptors"][rows] = out.detach().to(device=self.device, dtype=self.dtype)
 
     # ------------------------------------------------------------------ checkpointing
+    #: The store's fields as :meth:`state_dict` writes them (``"episodes"`` apart: it may be absent).
+    FIELDS: ClassVar[tuple[str, ...]] = (
+        "flat", "descriptors", "phi", "visits", "uids", "parent_uids", "last_seen", "has_episode"
+    )
+
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to restore the archive (copies of the occupied slots)."""
-        s = self._size
+        data = self.data.clone()
         return {
             "name": self.name,
             "capacity": self._capacity,
             "num_params": self._num_params,
             "latent_dim": self._latent_dim,
-            "size": s,
+            "size": self._size,
             "clock": self._clock,
-            "flat": self._flat[:s].clone(),
-            "descriptors": self._descriptors[:s].clone(),
-            "phi": self._phi[:s].clone(),
-            "visits": self._visits[:s].clone(),
-            "uids": self._uids[:s].clone(),
-            "parent_uids": self._parent_uids[:s].clone(),
-            "last_seen": self._last_seen[:s].clone(),
-            "episodes": None if self._episodes is None else self._episodes[:s].clone(),
-            "has_episode": self._has_episode[:s].clone(),
+            **{field: data.get(field) for field in self.FIELDS},
+            "episodes": data.get("episodes", None),
             "next_id": self._next_id,
         }
 
@@ -688,12 +603,12 @@ class Archive:
         flat, s = state.pop("flat"), self._size
         rows = torch.full((s,), -1, dtype=torch.long, device=self.device)
         if shared is not None and s and shared._size:
-            order = shared._uids[: shared._size].argsort()
-            sorted_uids = shared._uids[: shared._size][order]
+            order = shared._store["uids"][: shared._size].argsort()
+            sorted_uids = shared._store["uids"][: shared._size][order]
             at = torch.searchsorted(sorted_uids, state["uids"]).clamp(max=shared._size - 1)
             found = sorted_uids[at] == state["uids"]
             rows = torch.where(found, order[at], rows)
-            same = (bit_view(shared._flat[rows.clamp(min=0)]) == bit_view(flat)).all(1)
+            same = (bit_view(shared._store["flat"][rows.clamp(min=0)]) == bit_view(flat)).all(1)
             rows = torch.where(found & same, rows, -1)
         state["shared_rows"] = rows
         state["flat_packed"] = _pack_flat(flat[rows < 0])
@@ -712,9 +627,9 @@ class Archive:
             if (rows >= 0).any():
                 if shared is None or int(rows.max()) >= shared._size:
                     raise ValueError("compact state_dict refers to a shared archive: pass it (restored first)")
-                if not torch.equal(shared._uids[rows[rows >= 0]], state["uids"].to(self.device)[rows >= 0]):
+                if not torch.equal(shared._store["uids"][rows[rows >= 0]], state["uids"].to(self.device)[rows >= 0]):
                     raise ValueError("compact state_dict: the shared archive holds other uids than when saved")
-                flat[rows >= 0] = shared._flat[rows[rows >= 0]]
+                flat[rows >= 0] = shared._store["flat"][rows[rows >= 0]]
             state["flat"] = flat
             packed = state.pop("episodes_packed")
             state["episodes"] = None if packed is None else unpack_rows(packed, device=self.device)
@@ -727,25 +642,28 @@ class Archive:
             if state.get(field) != mine:
                 raise ValueError(f"state_dict has {field}={state.get(field)!r}, this archive has {mine!r}")
         s = int(state["size"])
-        fields = ("flat", "descriptors", "phi", "visits", "uids", "parent_uids", "last_seen")
+        fields = self.FIELDS[:-1]  # has_episode: absent before issue 12
         for field in fields:
             if state[field].shape[0] != s:
                 raise ValueError(f"state_dict {field} must have {s} rows, got {state[field].shape[0]}")
         episodes = state["episodes"]
         if episodes is not None and episodes.batch_size[0] != s:
             raise ValueError(f"state_dict episodes must have {s} rows")
-        for field in fields:
-            getattr(self, f"_{field}")[:s] = state[field].to(self.device)
-        self._episodes = None
+        if "episodes" in self._store.keys():
+            del self._store["episodes"]
         if episodes is not None:
-            self._episodes = self._allocate_episodes(episodes)
-            self._episodes[:s] = episodes.to(self.device)
-        self._size, self._clock = s, int(state["clock"])
-        # Checkpoints before issue 12: every entry had an episode; ids continue above the stored ones.
+            self._store["episodes"] = self._allocate_episodes(episodes)
+        # Checkpoints before issue 12: every entry had an episode.
         has = state.get("has_episode")
-        self._has_episode.zero_()
-        self._has_episode[:s] = (episodes is not None) if has is None else has.to(self.device)
-        top = int(self._uids[:s].max()) + 1 if s else 0
+        has = torch.full((s,), episodes is not None) if has is None else has
+        self._store["has_episode"].zero_()
+        rows = TensorDict({f: state[f] for f in fields}, batch_size=[s]).to(self.device)
+        rows["has_episode"] = has.to(self.device)
+        if episodes is not None:
+            rows["episodes"] = episodes.to(self.device)
+        self._store[:s] = rows
+        self._size, self._clock = s, int(state["clock"])
+        top = int(self._store["uids"][:s].max()) + 1 if s else 0
         self._next_id = int(state.get("next_id", top))
 
     def __repr__(self) -> str:
@@ -828,7 +746,7 @@ class EliteArchive(Archive):
         if not bool((weights > 0).any()):
             weights = torch.ones_like(weights)
         indices = torch.multinomial(weights, n, replacement=True, generator=generator)
-        return indices, self._flat[indices]
+        return indices, self._store["flat"][indices]
 
 
 class NoveltyArchive(Archive):

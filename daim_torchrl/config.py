@@ -21,6 +21,9 @@ import typing
 from collections.abc import Mapping
 from typing import Any, TypeVar
 
+#: A decimal float literal (``1e-3``, ``-2.5E+4``, ``.5``): hydra and YAML 1.1 pass exponents without a dot as strings.
+_FLOAT_LITERAL = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?")
+
 T = TypeVar("T")
 
 
@@ -315,6 +318,8 @@ def _convert(hint: Any, value: Any, path: str) -> Any:
             return value
     elif hint is float:
         if isinstance(value, int | float) and not isinstance(value, bool):
+            return float(value)
+        if isinstance(value, str) and _FLOAT_LITERAL.fullmatch(value.strip()):  # YAML 1.1 reads `1e-3` as a string
             return float(value)
     elif hint is str:
         if isinstance(value, str):

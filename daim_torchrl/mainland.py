@@ -31,7 +31,7 @@ from daim_torchrl.operators import (
     rank_teams,
     select_parents,
 )
-from daim_torchrl.policies import ActorConfig, PolicyPool
+from daim_torchrl.policies import ActorConfig, ModulePool, PolicyPool
 from daim_torchrl.teams import TeamBatch
 
 
@@ -214,7 +214,7 @@ class Mainland:
     def random(
         cls,
         config: MainlandConfig,
-        actor: ActorConfig,
+        actor: ActorConfig | torch.nn.Module,
         composition: Sequence[int] | torch.Tensor,
         *,
         num_classes: int = 3,
@@ -227,7 +227,9 @@ class Mainland:
 
         Args:
             config: mainland settings.
-            actor: architecture of every policy.
+            actor: architecture of every policy: an :class:`ActorConfig` (the paper's MLP, :class:`PolicyPool`) or
+                any ``nn.Module`` mapping ``(..., obs_dim)`` to ``(..., action_dim)`` (:class:`ModulePool`, its own
+                ``reset_parameters`` init).
             composition: (team_size,) class of each slot shared by all teams, or (population_size, team_size).
             num_classes: number of classes (pools).
             shared_init: False: every slot of every team gets its own random policy. True: within a team, all
@@ -250,7 +252,10 @@ class Mainland:
         P = classes.shape[0]
         for c in range(num_classes):
             slots = (flat_cls == c).nonzero().squeeze(1)
-            pool = PolicyPool(actor, max(1, slots.numel()), device=device, generator=generator)
+            if isinstance(actor, torch.nn.Module):  # any architecture (ModulePool); ActorConfig: the paper's MLP
+                pool = ModulePool(actor, max(1, slots.numel()), device=device, generator=generator)
+            else:
+                pool = PolicyPool(actor, max(1, slots.numel()), device=device, generator=generator)
             if shared_init:
                 teams_with_c = torch.unique(slots // classes.shape[1])
                 new_ids = pool.init_random(teams_with_c.numel()) if teams_with_c.numel() else None
@@ -497,7 +502,7 @@ class Mainland:
     def load_state_dict(self, state: dict) -> None:
         pools = []
         for p, s in zip(self.pools, state["pools"], strict=True):
-            fresh = PolicyPool(p.cfg, 1, device=self.device, generator=p.generator)
+            fresh = p.empty(1)
             fresh.load_state_dict(s)
             pools.append(fresh)
         self.pools = pools

@@ -9,8 +9,8 @@
   state is then one-hot and the TV distance of two policies is 1 where their bins differ and 0 where they agree.
   Optional Gaussian action noise (:attr:`EAVConfig.noise_std`) turns each policy into a stochastic one whose
   bin distribution is estimated by Monte Carlo.
-* **Coverage** (:func:`coverage`): fraction of occupied cells of a uniform grid over the behavior space, the
-  definition of :meth:`daim_torchrl.archives.Archive.coverage`, which it calls.
+* **Coverage** (:func:`coverage`): fraction of occupied cells of a uniform grid over the behavior space, and
+  :func:`mean_pairwise_distance`, a bound-free spread; both of any descriptors (an archive's ``descriptors``).
 
 Formulas, bins and the reasons for each choice: ``docs/metrics.md``.
 """
@@ -535,17 +535,27 @@ def eav_per_class(
     return out
 
 
+def _descriptors(descriptors: Any) -> torch.Tensor:
+    if not isinstance(descriptors, torch.Tensor) or descriptors.dim() != 2 or descriptors.shape[1] < 1:
+        shape = tuple(descriptors.shape) if isinstance(descriptors, torch.Tensor) else type(descriptors).__name__
+        raise ValueError(f"descriptors must have shape (n, d) with d >= 1, got {shape}")
+    if not bool(torch.isfinite(descriptors).all()):
+        raise ValueError("descriptors contains NaN or inf")
+    return descriptors if descriptors.dtype.is_floating_point else descriptors.float()
+
+
 def coverage(descriptors: torch.Tensor, *, bounds: tuple[Any, Any] | None = None, cells: int = 10) -> float:
     """Fraction of occupied cells of a uniform grid over the behavior space (paper Figure 6, section 5.3).
 
-    The same definition as :meth:`daim_torchrl.archives.Archive.coverage`, which this calls (there is one
-    implementation): the box ``[low, high]`` is cut into ``cells`` intervals per dimension and coverage is the
-    number of cells holding at least one descriptor over ``cells ** d``.
+    The box ``[low, high]`` is cut into ``cells`` equal intervals per dimension (the upper edge belongs to the
+    last cell); coverage is the number of cells holding at least one descriptor over ``cells ** d``.
+    Descriptors outside the box do not count. With fixed ``bounds`` coverage never decreases as points are
+    added; the default bounds (the descriptors' bounding box) are scale-free but not comparable across times.
 
     Args:
-        descriptors: ``(n, d)`` behavior descriptors, ``d >= 1``.
-        bounds: ``(low, high)``, each a float or a ``(d,)`` tensor; default the descriptors' bounding box (not
-            comparable across times: pass fixed bounds to compare).
+        descriptors: ``(n, d)`` behavior descriptors, ``d >= 1`` (an archive's: ``archive.descriptors``).
+        bounds: ``(low, high)``, each a float or a ``(d,)`` tensor. A zero-width dimension puts every
+            descriptor in its first cell.
         cells: intervals per dimension (>= 1).
 
     Returns:
@@ -556,12 +566,46 @@ def coverage(descriptors: torch.Tensor, *, bounds: tuple[Any, Any] | None = None
         >>> coverage(torch.tensor([[0.1, 0.1], [0.9, 0.1], [0.9, 0.9]]), bounds=(0.0, 1.0), cells=2)
         0.75
     """
-    if not isinstance(descriptors, torch.Tensor) or descriptors.dim() != 2 or descriptors.shape[1] < 1:
-        shape = (
-            tuple(descriptors.shape) if isinstance(descriptors, torch.Tensor) else type(descriptors).__name__
-        )
-        raise ValueError(f"descriptors must have shape (n, d) with d >= 1, got {shape}")
-    dtype = descriptors.dtype if descriptors.dtype.is_floating_point else torch.float32
-    # An empty one-slot archive only supplies latent_dim, device and dtype to Archive.coverage.
-    measure = EliteArchive(1, descriptors.shape[1], capacity=1, device=descriptors.device, dtype=dtype)
-    return measure.coverage(bounds=bounds, cells=cells, descriptors=descriptors)
+    points = _descriptors(descriptors)
+    if isinstance(cells, bool) or not isinstance(cells, int) or cells < 1:
+        raise ValueError(f"cells must be an integer >= 1, got {cells!r}")
+    d = points.shape[1]
+    if points.shape[0] == 0:
+        return 0.0
+    if bounds is None:
+        low, high = points.min(0).values, points.max(0).values
+    else:
+        low, high = (torch.as_tensor(b, dtype=points.dtype, device=points.device).expand(d) for b in bounds)
+        if not bool((high >= low).all()) or not bool(torch.isfinite(low).all() & torch.isfinite(high).all()):
+            raise ValueError(f"bounds must be finite with high >= low, got {bounds!r}")
+    inside = ((points >= low) & (points <= high)).all(1)
+    width = (high - low).clamp(min=torch.finfo(points.dtype).tiny)
+    index = ((points[inside] - low) / width * cells).floor().long().clamp(0, cells - 1)
+    occupied = torch.unique(index, dim=0).shape[0] if index.shape[0] else 0
+    return occupied / float(cells) ** d
+
+
+#: Rows of distances held at once by :func:`mean_pairwise_distance`: ``2**22 // n`` rows of n.
+_PAIR_CHUNK_ELEMENTS = 1 << 22
+
+
+def mean_pairwise_distance(descriptors: torch.Tensor) -> float:
+    """Mean Euclidean distance between distinct rows of ``descriptors`` ``(n, d)`` (a bound-free spread).
+
+    ``O(n^2)`` distances in float64, in chunks of rows. 0 with fewer than two rows.
+
+    Examples:
+        >>> import torch
+        >>> mean_pairwise_distance(torch.tensor([[0.0, 0.0], [3.0, 4.0]]))
+        5.0
+    """
+    points = _descriptors(descriptors).double()
+    n = points.shape[0]
+    if n < 2:
+        return 0.0
+    chunk = max(1, _PAIR_CHUNK_ELEMENTS // n)
+    total = sum(
+        float(torch.cdist(points[s : s + chunk], points, compute_mode="donot_use_mm_for_euclid_dist").sum())
+        for s in range(0, n, chunk)
+    )
+    return total / (n * (n - 1))

@@ -247,7 +247,6 @@ def test_empty_archive(archive_cls):
     encoder = FakeEncoder()
     archive.update_projection(encoder)
     assert encoder.calls == []
-    assert archive.coverage() == 0.0 and archive.mean_pairwise_distance() == 0.0
     assert archive.slots_of(torch.tensor([1, 2])).tolist() == [-1, -1]
     assert not archive.update_fitness(torch.tensor([1]), torch.tensor([0.5])).any()
     assert archive.add(**make_rows(0)).shape == (0,) and len(archive) == 0
@@ -623,20 +622,11 @@ def test_bad_input_raises_and_writes_nothing(archive_cls, case):
     assert_same_state(before, snapshot(archive))
 
 
-def test_coverage_and_mean_pairwise_distance(archive_cls):
+def test_data_is_one_store_of_every_field(archive_cls):
     archive = archive_cls(P, D, capacity=8)
-    points = torch.tensor([[0.1, 0.1], [0.2, 0.3], [0.9, 0.1], [0.6, 0.9], [5.0, 5.0]])
     rows = make_rows(5)
-    rows["measures"] = points
-    archive.add(**rows)
-    # 2 x 2 cells over [0, 1]^2: three quadrants occupied; (5, 5) lies outside and is not counted.
-    assert archive.coverage(bounds=(0.0, 1.0), cells=2) == pytest.approx(3 / 4)
-    assert archive.coverage(bounds=(torch.zeros(D), torch.ones(D)), cells=1) == 1.0
-    assert archive.coverage(descriptors=points[:1], bounds=(0.0, 1.0), cells=2) == pytest.approx(1 / 4)
-    assert archive.coverage(cells=2) == pytest.approx(2 / 4)  # own bounding box [0.1, 5]^2
-    with pytest.raises(ValueError, match="bounds"):
-        archive.coverage(bounds=(1.0, 0.0))
-    with pytest.raises(ValueError, match="cells"):
-        archive.coverage(cells=0)
-    pairs = [math.dist(a, b) for i, a in enumerate(points.tolist()) for b in points.tolist()[i + 1 :]]
-    assert archive.mean_pairwise_distance() == pytest.approx(sum(pairs) / len(pairs), rel=1e-6)
+    uids = archive.add(**rows)
+    data = archive.data
+    assert data.batch_size == (5,) and set(Archive.FIELDS) <= set(data.keys())
+    assert torch.equal(data["flat"], archive.flat) and torch.equal(data["uids"], uids)
+    assert torch.equal(data["descriptors"], rows["measures"]) and data["episodes"].batch_size[0] == 5

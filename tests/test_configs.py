@@ -50,6 +50,13 @@ BAD = [
 ]
 
 
+@pytest.mark.parametrize("text,value", [("1e-3", 1e-3), ("+2.5E+2", 250.0), (".5", 0.5), ("3", 3.0)])
+def test_a_float_written_as_yaml_reads_a_string_is_a_float(text, value):
+    """`alignment.alpha=1e-3` on the command line: YAML 1.1 (hydra) hands `1e-3` over as a string."""
+    _, config, _ = parse("daim", {"alignment": {"alpha": text}})
+    assert config.alignment.alpha == value and isinstance(config.alignment.alpha, float)
+
+
 @pytest.mark.parametrize("algorithm,data,field,text", BAD, ids=[f"{a}-{f}-{i}" for i, (a, _, f, _) in enumerate(BAD)])
 def test_bad_field_is_one_line_naming_it(algorithm, data, field, text):
     with pytest.raises(ConfigError) as info:

@@ -242,7 +242,7 @@ def test_parent_product_keeps_its_elite_parent_s_fire_output():
     firing[-1] = 3.0  # the fire bias: this elite fires everywhere
     episodes = island.elite.episodes[:1]
     island.elite.add(firing[None], torch.ones(1), island.behavior.encode(episodes), episodes=episodes, uids=torch.tensor([10**6]))
-    island.elite._phi[: len(island.elite)][island.elite.uids != 10**6] = 0.0  # the only Phi > 0: line 3 draws it
+    island.elite.phi[island.elite.uids != 10**6] = 0.0  # the only Phi > 0: line 3 draws it
     island.config.fire = "parent"
     before = len(island.lineage)
     island.step(context)

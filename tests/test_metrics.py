@@ -21,6 +21,7 @@ from daim_torchrl.metrics import (
     coverage,
     eav_per_class,
     expected_action_variance,
+    mean_pairwise_distance,
     mean_pairwise_tv,
     states_from_trajectories,
     tv_distance,
@@ -506,6 +507,15 @@ def test_coverage_by_hand():
         coverage(torch.zeros(4))
     with pytest.raises(ValueError, match="cells"):
         coverage(points, cells=0)
+
+
+def test_mean_pairwise_distance_against_pairs_by_hand():
+    points = torch.tensor([[0.1, 0.1], [0.2, 0.3], [0.9, 0.1], [0.6, 0.9], [5.0, 5.0]])
+    pairs = [math.dist(a, b) for i, a in enumerate(points.tolist()) for b in points.tolist()[i + 1 :]]
+    assert mean_pairwise_distance(points) == pytest.approx(sum(pairs) / len(pairs), rel=1e-12)
+    assert mean_pairwise_distance(points[:1]) == 0.0
+    with pytest.raises(ValueError, match="descriptors"):
+        mean_pairwise_distance(torch.zeros(3))
 
 
 def coverage_reference(points: list[list[float]], low: list[float], high: list[float], cells: int) -> float:

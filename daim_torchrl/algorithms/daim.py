@@ -34,7 +34,7 @@ from daim_torchrl.lineage import Lineage
 from daim_torchrl.mainland import Generation, Mainland, MainlandConfig
 from daim_torchrl.metrics import eav_per_class, states_from_trajectories
 from daim_torchrl.operators import rank_teams, tie_break_keys
-from daim_torchrl.policies import ActorConfig, PolicyPool
+from daim_torchrl.policies import ActorConfig
 from daim_torchrl.rollout import evaluate_teams
 from daim_torchrl.seeding import split_seeds
 from daim_torchrl.teams import TeamBatch
@@ -410,7 +410,7 @@ class DAIM(MainlandAlgorithm):
         if cut is not None:
             pools = []
             for current, saved in zip(self.mainland.pools, cut["pools"], strict=True):
-                pool = PolicyPool(current.cfg, 1, device=self.env.device)
+                pool = current.empty(1)
                 pool.load_state_dict(saved)
                 pools.append(pool)
             self._generations_done = cut["generations_done"]

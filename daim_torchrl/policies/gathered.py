@@ -159,6 +159,48 @@ class GatheredPolicies:
         return y.reshape(*prefix, *self.slot_shape, self.action_dim)
 
 
+def slot_prefix(obs: torch.Tensor, slot_shape: torch.Size) -> torch.Size:
+    """The leading ``prefix`` of ``obs`` ``(*prefix, *slot_shape, obs_dim)``; ValueError naming ``obs`` otherwise."""
+    n = len(slot_shape)
+    if not isinstance(obs, torch.Tensor) or obs.dim() < n + 1 or obs.shape[obs.dim() - 1 - n : -1] != slot_shape:
+        got = tuple(obs.shape) if isinstance(obs, torch.Tensor) else type(obs).__name__
+        raise ValueError(f"obs must have shape (..., {', '.join(map(str, slot_shape))}, obs_dim), got {got}")
+    return obs.shape[: obs.dim() - 1 - n]
+
+
+class GroupedSlots:
+    """Slots grouped by class, each group run by its own pool's gathered forward (:func:`gather_slots` for pools
+    other than the MLP :class:`PolicyPool`, e.g. :class:`~daim_torchrl.policies.module_pool.ModulePool`).
+
+    Args:
+        groups: one callable per class present, mapping ``(K, count_c, obs_dim)`` to ``(K, count_c, action_dim)``.
+        counts: slots per group; ``sum(counts) == M``.
+        order: ``(M,)`` int64: row r of the concatenated groups belongs to flattened slot ``order[r]``.
+        slot_shape: shape of the slot assignment.
+    """
+
+    def __init__(self, groups: list, counts: list[int], order: torch.Tensor, slot_shape: Sequence[int]) -> None:
+        self.groups, self.counts, self.order = groups, counts, order
+        self.slot_shape = torch.Size(slot_shape)
+
+    @property
+    def compile(self) -> bool:
+        return any(getattr(g, "compile", False) for g in self.groups)
+
+    @compile.setter
+    def compile(self, value: bool) -> None:
+        for g in self.groups:
+            g.compile = value
+
+    def __call__(self, obs: torch.Tensor) -> torch.Tensor:
+        """``obs`` ``(*prefix, *slot_shape, obs_dim)`` -> ``(*prefix, *slot_shape, action_dim)``."""
+        prefix = slot_prefix(obs, self.slot_shape)
+        x = obs.reshape(math.prod(prefix), -1, obs.shape[-1]).index_select(1, self.order)  # (K, M, obs_dim)
+        y = torch.cat([g(part) for g, part in zip(self.groups, x.split(self.counts, 1), strict=True)], 1)
+        y = torch.empty_like(y).index_copy_(1, self.order, y)
+        return y.reshape(*prefix, *self.slot_shape, y.shape[-1])
+
+
 def _buffers(
     m: int, dims: list[tuple[int, int]], device: torch.device, out: GatheredPolicies | None
 ) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
@@ -193,4 +235,4 @@ def _finish(
     return out
 
 
-__all__ = ["GatheredPolicies"]
+__all__ = ["GatheredPolicies", "GroupedSlots"]

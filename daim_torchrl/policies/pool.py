@@ -24,10 +24,9 @@ from daim_torchrl.policies.flat import (
     flat_to_module,
     flat_to_params,
     module_to_flat,
-    num_params,
     params_template,
 )
-from daim_torchrl.policies.gathered import GatheredPolicies, _buffers, _finish
+from daim_torchrl.policies.gathered import GatheredPolicies, GroupedSlots, _buffers, _finish
 
 IdsLike = int | Sequence[int] | torch.Tensor
 
@@ -109,16 +108,30 @@ class PolicyPool:
     ) -> None:
         if not isinstance(cfg, ActorConfig):
             raise TypeError(f"cfg must be an ActorConfig, got {type(cfg).__name__}")
+        self.cfg = cfg
+        self._layer_keys = layer_keys(cfg)
+        self._setup(params_template(cfg, device=device), capacity, device, generator)
+
+    def _setup(
+        self, template: TensorDict, capacity: int, device: torch.device | str, generator: torch.Generator | None
+    ) -> None:
+        """The storage of any architecture: ``template`` is one policy's zero parameter TensorDict (``batch_size=[]``)."""
         if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
             raise ValueError(f"capacity must be an integer >= 1, got {capacity!r}")
-        self.cfg = cfg
         self.device = torch.device(device)
         self.generator = generator
-        self.num_params = num_params(cfg)
-        self._template = params_template(cfg, device=self.device)
-        self._layer_keys = layer_keys(cfg)
+        self._template = template.to(self.device)
+        self.num_params = sum(leaf.numel() for leaf in self._template.values(True, True))
         self._flat, self._params = self._alloc(capacity)
         self._size = 0
+
+    def empty(self, capacity: int = 1) -> PolicyPool:
+        """A new empty pool of this architecture, sharing this pool's generator (``capacity`` entries allocated)."""
+        return PolicyPool(self.cfg, capacity, device=self.device, generator=self.generator)
+
+    def architecture(self) -> dict[str, Any]:
+        """What a checkpoint records of the architecture (:meth:`state_dict` ``"cfg"``): the ActorConfig's fields."""
+        return dataclasses.asdict(self.cfg)
 
     # ------------------------------------------------------------------ storage
     def _alloc(self, n: int) -> tuple[torch.Tensor, TensorDict]:
@@ -359,7 +372,7 @@ class PolicyPool:
         if capacity is not None and (isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < index.numel()):
             raise ValueError(f"capacity must be an integer >= len(ids) = {index.numel()}, got {capacity!r}")
         size = index.numel() if capacity is None else capacity
-        out = PolicyPool(self.cfg, max(1, size), device=self.device, generator=self.generator)
+        out = self.empty(max(1, size))
         if index.numel():
             torch.index_select(self._flat, 0, index, out=out._flat[: index.numel()])
             out._size = index.numel()
@@ -406,7 +419,7 @@ class PolicyPool:
             tensor) or None}``.
         """
         return {
-            "cfg": dataclasses.asdict(self.cfg),
+            "cfg": self.architecture(),
             "flat": self.flat.clone(),
             "generator": None if self.generator is None else self.generator.get_state(),
         }
@@ -417,8 +430,8 @@ class PolicyPool:
         Raises:
             ValueError: ``state`` comes from a pool of another architecture, or its entries are inconsistent.
         """
-        if state["cfg"] != dataclasses.asdict(self.cfg):
-            raise ValueError(f"state holds a pool of {state['cfg']}, this pool has {self.cfg}")
+        if state["cfg"] != self.architecture():
+            raise ValueError(f"state holds a pool of {state['cfg']}, this pool has {self.architecture()}")
         flat = state["flat"]  # a "parent" entry (checkpoints before issue 12) is ignored: the Lineage holds it
         if flat.dim() != 2 or flat.shape[1] != self.num_params:
             raise ValueError(f"state['flat'] must have shape (n, {self.num_params}), got {tuple(flat.shape)}")
@@ -482,7 +495,8 @@ def gather_slots(
         raise ValueError("pools must hold at least one PolicyPool")
     for c in available:
         if not isinstance(pools[c], PolicyPool):
-            raise TypeError(f"pools[{c}] must be a PolicyPool or None, got {type(pools[c]).__name__}")
+            raise TypeError(f"pools[{c}] must be a PolicyPool (or a subclass such as ModulePool) or None, "
+                            f"got {type(pools[c]).__name__}")
     device = pools[available[0]].device  # type: ignore[union-attr]
     classes = class_ids.reshape(-1).to(device=device, dtype=torch.int64)
     ids = policy_ids.reshape(-1).to(device=device, dtype=torch.int64)
@@ -495,6 +509,8 @@ def gather_slots(
     missing = [c for c in used if pools[c] is None]
     if missing:
         raise ValueError(f"class_ids refers to classes {missing}, which have no pool")
+    if any(pools[c].cfg is None for c in (used or available)):  # pools of other architectures: each class its own forward
+        return _gather_groups(pools, classes, ids, used, counts, class_ids.shape)
     ref: PolicyPool = pools[used[0] if used else available[0]]  # type: ignore[assignment]
     for c in used:
         pool: PolicyPool = pools[c]  # type: ignore[assignment]
@@ -517,6 +533,17 @@ def gather_slots(
     return _finish(out, weights, biases, class_ids.shape, None if in_order else order)
 
 
+def _gather_groups(pools, classes, ids, used, counts, slot_shape) -> GroupedSlots:
+    """:func:`gather_slots` for pools without the MLP kernel: one ``pool.gather`` per class present."""
+    order = torch.argsort(classes, stable=True)
+    groups, start = [], 0
+    for c in used:
+        rows = ids[order[start : start + counts[c]]]
+        groups.append(pools[c].gather(pools[c]._check_ids(rows, f"policy_ids (class {c})")))
+        start += counts[c]
+    return GroupedSlots(groups, [counts[c] for c in used], order, slot_shape)
+
+
 def forward_slots(
     pools: Sequence[PolicyPool | None], obs: torch.Tensor, class_ids: torch.Tensor, policy_ids: torch.Tensor
 ) -> torch.Tensor:
@@ -532,6 +559,6 @@ def forward_slots(
         ``(..., *slot_shape, action_dim)`` actions in [-1, 1].
     """
     first = next((p for p in pools if p is not None), None)
-    if first is not None:
+    if first is not None and first.cfg is not None:
         _check_obs_dim(obs, first.cfg.obs_dim)
     return gather_slots(pools, class_ids, policy_ids)(obs)
