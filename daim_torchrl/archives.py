@@ -574,7 +574,7 @@ class Archive:
 
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to restore the archive (copies of the occupied slots)."""
-        data = self.data.clone()
+        data = self.data  # leaves cloned one by one: a TensorDict clone of the store lost the sign of -0.0 here
         return {
             "name": self.name,
             "capacity": self._capacity,
@@ -582,8 +582,8 @@ class Archive:
             "latent_dim": self._latent_dim,
             "size": self._size,
             "clock": self._clock,
-            **{field: data.get(field) for field in self.FIELDS},
-            "episodes": data.get("episodes", None),
+            **{field: data.get(field).clone() for field in self.FIELDS},
+            "episodes": data.get("episodes").clone() if "episodes" in data.keys() else None,
             "next_id": self._next_id,
         }
 
