@@ -6,6 +6,7 @@ hidden width 64, common interest observation size 24, 2 CPU threads. Compares
 * ``gather_slots`` once per episode, then one ``GatheredPolicies`` call per step (what a rollout does), with fresh
   buffers and with ``out=`` reusing the previous episode's buffers;
 * ``forward_slots`` per step (gathering the weights at every step);
+* the same policies in ``ModulePool``s (the any-``nn.Module`` path: one ``vmap`` of ``functional_call`` per class);
 * a Python loop over slots, each slot's own ``nn.Sequential`` on its own observation (the baseline).
 
 Prints a table; asserts nothing. Run: ``python benchmarks/policy_pool.py [--teams 100 --team-size 12 ...]``.
@@ -19,7 +20,7 @@ from collections.abc import Callable
 import torch
 from _timing import timeit  # benchmarks/_timing.py (scripts run from benchmarks/)
 
-from daim_torchrl.policies import ActorConfig, PolicyPool, forward_slots, gather_slots
+from daim_torchrl.policies import ActorConfig, ModulePool, PolicyPool, forward_slots, gather_slots, make_actor
 
 
 def main() -> None:
@@ -81,6 +82,17 @@ def main() -> None:
     )
     f_min, f_med = timed(lambda: forward_slots(pools, obs, class_ids, policy_ids), max(3, args.repeats // 3))
     rows.append(("forward_slots (gathers every step), per step", f_min, f_med, f_med))
+
+    # The same policies in ModulePools (any nn.Module: one vmap of functional_call per class).
+    generic = [ModulePool(make_actor(cfg).module, per_pool, device=args.device) for _ in range(args.classes)]
+    for g, pool in zip(generic, pools, strict=True):
+        g.add(pool.flat)
+    grouped = gather_slots(generic, class_ids, policy_ids)
+    torch.testing.assert_close(grouped(obs), gathered(obs), atol=1e-5, rtol=0)
+    m_min, m_med = timed(lambda: gather_slots(generic, class_ids, policy_ids), args.repeats)
+    ms_min, ms_med = timed(lambda: grouped(obs), args.repeats)
+    rows.append(("ModulePool: gather_slots, once per episode", m_min, m_med, float("nan")))
+    rows.append(("ModulePool: vmap(functional_call)(obs), per step", ms_min, ms_med, ms_med + m_med / args.steps))
 
     modules = [[pools[c].as_module(p).module for p in range(per_pool)] for c in range(args.classes)]
     cls_list, pid_list = class_ids.reshape(-1).tolist(), policy_ids.reshape(-1).tolist()
