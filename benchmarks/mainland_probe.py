@@ -54,6 +54,14 @@ class NormalizedObservations:
         return out._replace(observation=(out.observation - self._loc) / self._scale)
 
 
+def observation_stats(env, pools, teams) -> tuple[torch.Tensor, torch.Tensor, int]:
+    """Per-feature mean and std (floored at 0.01) of the valid states of one rollout of ``teams``, and its frames."""
+    first = evaluate_teams(env, pools, teams)
+    traj = first[keys.TRAJECTORIES]
+    states = traj[keys.OBSERVATION][traj[keys.VALID]]
+    return states.mean(0), states.std(0).clamp(min=1e-2), int(first[keys.FRAMES].sum())
+
+
 def frames_arg(text: str) -> int:
     text = text.strip().lower()
     scale = {"k": 1_000, "m": 1_000_000}.get(text[-1:], 1)
@@ -105,11 +113,8 @@ def main(argv: list[str] | None = None) -> dict:
                                shared_init=True, generator=torch.Generator().manual_seed(seeds["mainland"]))
     frames = 0
     if args.obs_norm == "std":
-        first = evaluate_teams(env, mainland.pools, mainland.population)
-        traj = first[keys.TRAJECTORIES]
-        states = traj[keys.OBSERVATION][traj[keys.VALID]]
-        frames = int(first[keys.FRAMES].sum())
-        env = NormalizedObservations(env, states.mean(0), states.std(0).clamp(min=1e-2))
+        loc, scale, frames = observation_stats(env, mainland.pools, mainland.population)
+        env = NormalizedObservations(env, loc, scale)
     best = 0.0
     while frames < args.frames:
         result = evaluate_teams(env, mainland.pools, mainland.ask(), record_trajectories=False)

@@ -20,7 +20,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from mainland_probe import PROBLEMS, frames_arg
+from mainland_probe import PROBLEMS, frames_arg, observation_stats
 
 from daim_torchrl import keys
 from daim_torchrl.algorithms import PRESETS
@@ -30,20 +30,18 @@ from daim_torchrl.logging import METRICS_CSV, read_metrics
 from daim_torchrl.mainland import Mainland, MainlandConfig
 from daim_torchrl.policies import ActorConfig
 from daim_torchrl.recipe import run_recipe
-from daim_torchrl.rollout import evaluate_teams
 from daim_torchrl.seeding import split_seeds
 
 
-def observation_stats(problem: str, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+def random_population_stats(problem: str, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-feature mean and std (floored at 0.01) of one rollout of 50 random teams (one policy per class)."""
     seeds = split_seeds(seed, ("env", "mainland", "stats"))
     env = make_env(PROBLEMS[problem], num_envs=50, seed=seeds["env"], coupling=3)
     mainland = Mainland.random(MainlandConfig(population_size=50, num_elites=5), ActorConfig(obs_dim=env.config.obs_dim),
                                [s % 3 for s in range(env.team_size)], shared_init=True,
                                generator=torch.Generator().manual_seed(seeds["stats"]))
-    traj = evaluate_teams(env, mainland.pools, mainland.population)[keys.TRAJECTORIES]
-    states = traj[keys.OBSERVATION][traj[keys.VALID]]
-    return states.mean(0), states.std(0).clamp(min=1e-2)
+    loc, scale, _ = observation_stats(env, mainland.pools, mainland.population)
+    return loc, scale
 
 
 def normalise_observations(loc: torch.Tensor, scale: torch.Tensor) -> None:
@@ -71,7 +69,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--out", default="runs/obs_norm_daim")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
-    normalise_observations(*observation_stats(args.problem, args.seed))
+    normalise_observations(*random_population_stats(args.problem, args.seed))
     data = merge(PRESETS["laptop_fixes"], {
         "env": {"name": PROBLEMS[args.problem]}, "mainland": {"mutation_std": args.mutation_std},
         "seed": args.seed, "max_frames": args.frames, "threads": 1, "progress": False, "plots": False,

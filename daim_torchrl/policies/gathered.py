@@ -60,6 +60,25 @@ def _compiled_mlp():
     return torch.compile(_mlp_mulsum, dynamic=False)
 
 
+def slot_prefix(obs: torch.Tensor, slot_shape: torch.Size, obs_dim: int | None = None) -> torch.Size:
+    """The leading ``prefix`` of ``obs`` ``(*prefix, *slot_shape, obs_dim)`` (``obs_dim`` checked when given);
+    ValueError naming ``obs`` otherwise."""
+    if not isinstance(obs, torch.Tensor):
+        raise ValueError(f"obs must be a tensor, got {type(obs).__name__}")
+    n = len(slot_shape)
+    if (
+        obs.dim() < n + 1
+        or (obs_dim is not None and obs.shape[-1] != obs_dim)
+        or obs.shape[obs.dim() - 1 - n : -1] != slot_shape
+    ):
+        last = "obs_dim" if obs_dim is None else str(obs_dim)
+        raise ValueError(
+            f"obs must have shape (..., {', '.join(map(str, slot_shape))}{', ' if n else ''}{last}), "
+            f"got {tuple(obs.shape)}"
+        )
+    return obs.shape[: obs.dim() - 1 - n]
+
+
 class GatheredPolicies:
     """The weights of one policy per slot, gathered once and evaluated on many observations.
 
@@ -129,19 +148,7 @@ class GatheredPolicies:
         Returns:
             ``(*prefix, *slot_shape, action_dim)`` actions in [-1, 1].
         """
-        if not isinstance(obs, torch.Tensor):
-            raise ValueError(f"obs must be a tensor, got {type(obs).__name__}")
-        n = len(self.slot_shape)
-        if (
-            obs.dim() < n + 1
-            or obs.shape[-1] != self.obs_dim
-            or obs.shape[obs.dim() - 1 - n : -1] != self.slot_shape
-        ):
-            raise ValueError(
-                f"obs must have shape (..., {', '.join(map(str, self.slot_shape))}{', ' if n else ''}"
-                f"{self.obs_dim}), got {tuple(obs.shape)}"
-            )
-        prefix = obs.shape[: obs.dim() - 1 - n]
+        prefix = slot_prefix(obs, self.slot_shape, self.obs_dim)
         x = obs.reshape(math.prod(prefix), self.num_slots, self.obs_dim)  # (K, M, obs_dim)
         if self.order is not None:
             x = x.index_select(1, self.order)
@@ -157,15 +164,6 @@ class GatheredPolicies:
         if self.order is not None:
             y = torch.empty_like(y).index_copy_(1, self.order, y)
         return y.reshape(*prefix, *self.slot_shape, self.action_dim)
-
-
-def slot_prefix(obs: torch.Tensor, slot_shape: torch.Size) -> torch.Size:
-    """The leading ``prefix`` of ``obs`` ``(*prefix, *slot_shape, obs_dim)``; ValueError naming ``obs`` otherwise."""
-    n = len(slot_shape)
-    if not isinstance(obs, torch.Tensor) or obs.dim() < n + 1 or obs.shape[obs.dim() - 1 - n : -1] != slot_shape:
-        got = tuple(obs.shape) if isinstance(obs, torch.Tensor) else type(obs).__name__
-        raise ValueError(f"obs must have shape (..., {', '.join(map(str, slot_shape))}, obs_dim), got {got}")
-    return obs.shape[: obs.dim() - 1 - n]
 
 
 class GroupedSlots:

@@ -34,7 +34,8 @@ class ModuleSlots:
         self.module = module
         self.params = params
         self.slot_shape = torch.Size(slot_shape)
-        self._names = {key: ".".join(key) for key in params.keys(True, True)}
+        #: ``functional_call``'s name -> (M, ...) stacked parameter, built once per gather (not per step).
+        self._by_name = {".".join(key): value for key, value in params.items(True, True)}
 
     @property
     def num_slots(self) -> int:
@@ -56,8 +57,7 @@ class ModuleSlots:
         """``obs`` ``(*prefix, *slot_shape, obs_dim)`` -> ``(*prefix, *slot_shape, action_dim)``."""
         prefix = slot_prefix(obs, self.slot_shape)
         x = obs.reshape(-1, self.num_slots, obs.shape[-1]).transpose(0, 1)  # (M, K, obs_dim)
-        params = {self._names[k]: v for k, v in self.params.items(True, True)}
-        y = torch.vmap(self._one)(params, x)  # (M, K, action_dim)
+        y = torch.vmap(self._one)(self._by_name, x)  # (M, K, action_dim)
         return y.transpose(0, 1).reshape(*prefix, *self.slot_shape, y.shape[-1])
 
 

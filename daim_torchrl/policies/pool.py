@@ -509,8 +509,10 @@ def gather_slots(
     missing = [c for c in used if pools[c] is None]
     if missing:
         raise ValueError(f"class_ids refers to classes {missing}, which have no pool")
+    # Rows are grouped by class: each pool copies into one contiguous block (or runs its own block of slots).
+    order = torch.argsort(classes, stable=True)
     if any(pools[c].cfg is None for c in (used or available)):  # pools of other architectures: each class its own forward
-        return _gather_groups(pools, classes, ids, used, counts, class_ids.shape)
+        return _gather_groups(pools, ids, order, used, counts, class_ids.shape)
     ref: PolicyPool = pools[used[0] if used else available[0]]  # type: ignore[assignment]
     for c in used:
         pool: PolicyPool = pools[c]  # type: ignore[assignment]
@@ -519,8 +521,6 @@ def gather_slots(
                 f"pools must share one architecture and device: pools[{c}] has {pool.cfg} on {pool.device}, "
                 f"pools[{used[0]}] has {ref.cfg} on {ref.device}"
             )
-    # Rows are grouped by class so that each pool copies into one contiguous block of the buffers.
-    order = torch.argsort(classes, stable=True)
     weights, biases = _buffers(classes.numel(), layer_dims(ref.cfg), device, out)
     start = 0
     for c in used:
@@ -533,9 +533,9 @@ def gather_slots(
     return _finish(out, weights, biases, class_ids.shape, None if in_order else order)
 
 
-def _gather_groups(pools, classes, ids, used, counts, slot_shape) -> GroupedSlots:
-    """:func:`gather_slots` for pools without the MLP kernel: one ``pool.gather`` per class present."""
-    order = torch.argsort(classes, stable=True)
+def _gather_groups(pools, ids, order, used, counts, slot_shape) -> GroupedSlots:
+    """:func:`gather_slots` for pools without the MLP kernel: one ``pool.gather`` per class present, on the slots
+    ``order`` groups by class."""
     groups, start = [], 0
     for c in used:
         rows = ids[order[start : start + counts[c]]]
