@@ -35,6 +35,7 @@ TRANSITION_KEYS = (
     keys.NEXT_AGENT_REWARD,
     keys.NEXT_DONE,
     keys.NEXT_TERMINATED,
+    keys.NEXT_TRANSITIONS,
 )
 
 

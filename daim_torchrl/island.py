@@ -112,8 +112,23 @@ class IslandConfig:
     fire_bonus: float = 2.0
     """Weight of the firing term of ``fire="shaped"`` (ours, chosen by measurement, docs/islands.md); r_d lies in
     [0, 1]."""
+    transition_bonus: float = 0.0
+    """Added to the learner's reward per ore transition its class took part in at the step
+    (``("next", "agents", "transitions")``); not in the paper (issue 11). 0: r_d alone, which falls when the class
+    acts (the acted-on ore stops being its target), so a learner on r_d learns not to complete a transition."""
+    pg_teammates: Literal["elites", "learners"] = "elites"
+    """Who plays beside theta^pg in its ``pg_rollouts``: "elites", the mainland's elite teams (the candidate
+    slots as for the ES); "learners", a team of learners: every slot of class c is played by island c's
+    theta^pg (``EliteContext.learners``, the compositions of the drawn elite teams), so that a later stage's
+    learner sees targets when the first stage's learner acts. Not in the paper (issue 11)."""
 
     def __post_init__(self) -> None:
+        for name in ("fire_bonus", "transition_bonus"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 <= value < float("inf"):
+                raise ValueError(f"IslandConfig.{name} must be a finite number >= 0, got {value!r}")
+        if self.pg_teammates not in ("elites", "learners"):
+            raise ValueError(f"IslandConfig.pg_teammates must be 'elites' or 'learners', got {self.pg_teammates!r}")
         for name in ("num_updates", "novelty_k", "elite_capacity", "novelty_capacity", "product_episodes", "pg_rollouts",
                      "pg_random_frames", "pg_buffer_capacity"):
             value = getattr(self, name)
@@ -130,9 +145,6 @@ class IslandConfig:
             raise ValueError(f"IslandConfig.candidate_slots must be 'one' or 'team_policy', got {self.candidate_slots!r}")
         if self.fire not in ("learned", "parent", "shaped"):
             raise ValueError(f"IslandConfig.fire must be 'learned', 'parent' or 'shaped', got {self.fire!r}")
-        bonus = self.fire_bonus
-        if isinstance(bonus, bool) or not isinstance(bonus, int | float) or not 0.0 <= bonus < float("inf"):
-            raise ValueError(f"IslandConfig.fire_bonus must be a finite number >= 0, got {bonus!r}")
 
     @property
     def num_es_steps(self) -> int:
@@ -147,6 +159,9 @@ class EliteContext:
     pools: Sequence[PolicyPool]
     generation: int = 0
     """The mainland generation the elites come from (the birth generation recorded for the island's products)."""
+    learners: Sequence[torch.Tensor] | None = None
+    """Every island's theta^pg (P,), in class order, at the start of the island phase: the team-mates of
+    ``IslandConfig.pg_teammates="learners"``."""
 
 
 class IslandError(RuntimeError):
@@ -210,9 +225,11 @@ class Island:
         self.explore_frames = 0
         self.iterations = 0
         self.ddpg_uid = int(lineage.new_uids(1)[0])  # the DDPG actor is one lineage; each archived copy gets a new uid
-        #: (2, P) parameters and (2,) Phi of the last step's theta^pg and theta^n (archived or not), or None.
+        #: (2, P) parameters and (2,) Phi of the last step's theta^pg and theta^n (archived or not), or None;
+        #: (2,) their uids when they were archived, else None.
         self.last_product_params: torch.Tensor | None = None
         self.last_product_phi: torch.Tensor | None = None
+        self.last_product_uids: torch.Tensor | None = None
         #: (3, num_kinds) bool: the ore kinds each class acts on (the reach test of ``fire="shaped"``).
         self.actable = actable_kinds(self.es_env.rules)
         self.ore_values = torch.tensor(env_config.ore_values, dtype=torch.float32, device=self.device)
@@ -235,7 +252,7 @@ class Island:
         teams = self._teams_with_class(context.teams)
         metrics: dict[str, float] = {}
         frames_before = self.frames
-        self.last_product_params = self.last_product_phi = None
+        self.last_product_params = self.last_product_phi = self.last_product_uids = None
         clock = time.perf_counter()
         # Line 2: update_projection.
         if len(self.episode_store[self.cls]) > 0:
@@ -267,11 +284,13 @@ class Island:
                     self.learner.load_actor_flat(start)
                     pg_parent = start_uid
                 options["frozen_outputs"] = (2,)
-            elif cfg.fire == "shaped":
+            if cfg.fire == "shaped" or cfg.transition_bonus > 0:
                 options["reward_fn"] = self.shaped_reward
             replay = self.replay
             if cfg.pg_rollouts:
-                metrics["pg_rollout_frames"] = float(self.explore(EliteContext(teams, context.pools)))
+                metrics["pg_rollout_frames"] = float(
+                    self.explore(EliteContext(teams, context.pools, context.generation, context.learners))
+                )
                 replay = MixedReplay(self.replay, self.own_replay, batch_size=self.replay.batch_size)
             try:
                 stats = self.learner.update(replay, cfg.num_updates, **options)
@@ -290,6 +309,7 @@ class Island:
             if not bool(torch.isfinite(descriptors).all()):
                 raise IslandError(f"island {self.cls}, iteration {self.iterations}: non-finite descriptors")
             uids = self.lineage.new_uids(2).to(self.device)
+            self.last_product_uids = uids
             parents = torch.tensor([pg_parent, parent_uid], device=self.device)
             for archive in (self.elite, self.novelty):
                 archive.add(products, phi, descriptors, episodes=episodes, uids=uids, parent_uids=parents)
@@ -306,7 +326,8 @@ class Island:
         return metrics
 
     def shaped_reward(self, batch: TensorDict) -> torch.Tensor:
-        """The learner's reward under ``fire="shaped"``: r_d + fire_bonus * reach(s_t) * clip(a_fire, -1, 1).
+        """The learner's reward: r_d, + fire_bonus * reach(s_t) * clip(a_fire, -1, 1) under ``fire="shaped"``,
+        + transition_bonus * (ore transitions of the class at the step).
 
         Args:
             batch: replay rows (N,) of this class (``buffers.TRANSITION_KEYS``).
@@ -314,13 +335,18 @@ class Island:
         Returns:
             (N, 1) rewards, the shape of ``("next", "agents", "reward")``.
         """
-        if self.config.fire_reach == "view":
-            reach = ore_in_reach(batch.get(keys.OBSERVATION), self.cls, self.actable)  # (N,)
-        else:
-            reach = ore_within(batch.get(keys.OBSERVATION), self.cls, self.actable, self.ore_values, self.interaction_radius)
-        fire = batch.get(keys.ACTION)[..., 2].clamp(-1.0, 1.0)
-        bonus = self.config.fire_bonus * reach.to(fire.dtype) * fire
-        return batch.get(keys.NEXT_AGENT_REWARD) + bonus.unsqueeze(-1)
+        cfg = self.config
+        reward = batch.get(keys.NEXT_AGENT_REWARD)
+        if cfg.fire == "shaped":
+            if cfg.fire_reach == "view":
+                reach = ore_in_reach(batch.get(keys.OBSERVATION), self.cls, self.actable)  # (N,)
+            else:
+                reach = ore_within(batch.get(keys.OBSERVATION), self.cls, self.actable, self.ore_values, self.interaction_radius)
+            fire = batch.get(keys.ACTION)[..., 2].clamp(-1.0, 1.0)
+            reward = reward + (cfg.fire_bonus * reach.to(fire.dtype) * fire).unsqueeze(-1)
+        if cfg.transition_bonus > 0:
+            reward = reward + cfg.transition_bonus * batch.get(keys.NEXT_TRANSITIONS)
+        return reward
 
     def _teams_with_class(self, teams: TeamBatch) -> TeamBatch:
         has = (teams.classes == self.cls).any(1)
@@ -405,9 +431,12 @@ class Island:
 
         Returns the frames used (added to :attr:`frames`)."""
         n = self.config.pg_rollouts
-        es_teams, local_pools, _, first, played = self._candidate_teams(n, context.teams, context.pools)
-        ids = torch.arange(first, first + n, device=self.device)
-        local_pools[self.cls].set_flat(ids, self.learner.actor_flat().expand(n, -1))
+        if self.config.pg_teammates == "learners":
+            es_teams, local_pools, played = self._learner_teams(n, context)
+        else:
+            es_teams, local_pools, _, first, played = self._candidate_teams(n, context.teams, context.pools)
+            ids = torch.arange(first, first + n, device=self.device)
+            local_pools[self.cls].set_flat(ids, self.learner.actor_flat().expand(n, -1))
         result = evaluate_teams(
             self.es_env, local_pools, es_teams, workspace=self._workspace,
             action_noise=self.config.pg_noise, noise_slots=played, generator=self.generator,
@@ -420,6 +449,21 @@ class Island:
         rows = trajectories.get(keys.VALID) & played.unsqueeze(-1)
         self.own_replay.extend(trajectories.select(*TRANSITION_KEYS)[rows])
         return frames
+
+    def _learner_teams(self, n: int, context: EliteContext):
+        """``n`` teams with the compositions of elite teams drawn from ``context``, every class-c slot played by
+        ``context.learners[c]`` (this island's own theta^pg for its class). Returns the teams, one-entry pools
+        per class and the (n, S) bool slots of this class."""
+        if context.learners is None:
+            raise ValueError(f"island {self.cls}: pg_teammates='learners' needs EliteContext.learners")
+        pick = torch.randint(context.teams.num_teams, (n,), generator=self.generator, device=self.device)
+        classes = context.teams.classes.to(self.device)[pick]
+        pools = []
+        for c, pool in enumerate(context.pools):
+            local = pool.empty(1)
+            local.add((self.learner.actor_flat() if c == self.cls else context.learners[c].to(self.device)).unsqueeze(0))
+            pools.append(local)
+        return TeamBatch(classes, torch.zeros_like(classes)), pools, classes == self.cls
 
     def evaluate_policies(self, products: torch.Tensor, teams: TeamBatch, pools: Sequence[PolicyPool]):
         """Phi (n,) and one episode (n, T) of policies ``products`` (n, P) of this class, each played in

@@ -56,6 +56,10 @@ NEXT_OBSERVATION = (NEXT, AGENTS, "observation")
 NEXT_AGENT_REWARD = (NEXT, AGENTS, "reward")
 NEXT_DONE = (NEXT, DONE)
 NEXT_TERMINATED = (NEXT, TERMINATED)
+#: (..., 1) float: the ore transitions the agent's class took part in at a step (the step's increase of
+#: ``("team", "class_fitness")`` at the agent's class), recorded by ``rollout.evaluate_teams`` under "next".
+AGENT_TRANSITIONS = (AGENTS, "transitions")
+NEXT_TRANSITIONS = (NEXT, *AGENT_TRANSITIONS)
 VALID = "valid"
 POLICY_UID = (AGENTS, "policy_uid")
 #: Q(s, a) written by the DDPG critic, (N, 1).

@@ -66,7 +66,8 @@ def evaluate_teams(
         * ``("agents", "class")``, ``("agents", "policy_id")`` (num_teams, team_size);
         * ``"trajectories"`` (if recorded), batch dims (num_teams, E, team_size, T) with ``T = max_steps``:
           ``("agents", "observation")``, ``("agents", "action")``, ``("next", "agents", "observation")``,
-          ``("next", "agents", "reward")`` (dense r_d), ``("next", "done")``, ``("next", "terminated")``,
+          ``("next", "agents", "reward")`` (dense r_d), ``("next", "agents", "transitions")`` (the ore transitions
+          of the slot's class at that step), ``("next", "done")``, ``("next", "terminated")``,
           ``"valid"``, ``("agents", "class")``, ``("agents", "policy_id")``.
 
     Raises:
@@ -177,7 +178,8 @@ def _run_episode(
     class_fitness = torch.zeros(B, env.config.num_classes, device=env.device)
     frames = torch.zeros(B, dtype=torch.long, device=env.device)
     dense_return = torch.zeros(B, device=env.device)
-    obs_seq, act_seq, next_obs_seq, reward_seq, done_seq, term_seq, valid_seq = [], [], [], [], [], [], []
+    obs_seq, act_seq, next_obs_seq, reward_seq, done_seq, term_seq, valid_seq, trans_seq = [], [], [], [], [], [], [], []
+    slot_class = teams.classes.to(env.device)
     obs = td.get(keys.OBSERVATION)
     # Compiled policies in a compiled env: the policy forward and the rules run as one fused graph per step.
     fused = policies.functional() if compile_policies and env.compile_rules else None
@@ -193,6 +195,8 @@ def _run_episode(
         done = terminated | nxt.truncated.squeeze(-1)
         frames += alive.long()
         phi = torch.where(alive, nxt.fitness, phi)
+        if record:  # (B, S, 1): transitions of each slot's class at this step
+            trans_seq.append((nxt.class_fitness - class_fitness).gather(1, slot_class).unsqueeze(-1))
         class_fitness = torch.where(alive.unsqueeze(-1), nxt.class_fitness, class_fitness)
         dense_return += alive * nxt.agent_reward.squeeze(-1).mean(-1)
         if record:
@@ -234,6 +238,7 @@ def _run_episode(
                 keys.NEXT_AGENT_REWARD: seq(reward_seq, True),
                 keys.NEXT_DONE: done_t,
                 keys.NEXT_TERMINATED: seq(term_seq, False).unsqueeze(-1),
+                keys.NEXT_TRANSITIONS: seq(trans_seq, True),
                 keys.VALID: seq(valid_seq, False),
                 keys.AGENT_CLASS: teams.classes.unsqueeze(-1).expand(B, S, T),
                 keys.POLICY_ID: teams.policy_ids.unsqueeze(-1).expand(B, S, T),

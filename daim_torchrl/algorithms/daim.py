@@ -67,6 +67,10 @@ class DAIMConfig:
     of ores marked, excavated or refined by the respective classes"): the sum of ``("team", "class_fitness")`` over
     all teams of all N mainland generations of the iteration. "last_elites": the mean over the last generation's
     elite teams, the code before issue 11; with alpha = 1e-5 it leaves mu at its start (docs/alignment.md)."""
+    migrate_learners: bool = False
+    """Each iteration, the first team of T' (line 14) is a team of the islands' learners: every class-c slot
+    plays island c's theta^pg of this iteration (its archived uid). Not in the paper, whose products reach the
+    mainland only through the archives; MERL migrates its learners every generation (issue 11)."""
     shared_init: bool = True
     """Initial teams start with one random policy per class and team (``Mainland.random``)."""
     eav_states: int = 256
@@ -214,6 +218,8 @@ class DAIM(MainlandAlgorithm):
         #: The (num_classes,) float64 sum of ("team", "class_fitness") over every team of the iteration's generations so
         #: far (line 13's f_i).
         self._class_fitness_sum = torch.zeros(num_classes, dtype=torch.float64, device=device)
+        #: phi of the migrated learner team in this iteration's first generation (``migrate_learners``), or None.
+        self._learner_team_phi: float | None = None
 
     # ------------------------------------------------------------------ Algorithm 2
     def _step(self) -> dict[str, float]:
@@ -230,7 +236,8 @@ class DAIM(MainlandAlgorithm):
         class_fitness_sum = self._class_fitness_sum
         self._class_fitness_sum = torch.zeros_like(class_fitness_sum)
         elites = self.mainland.elites
-        context = EliteContext(elites, self.mainland.pools, self.mainland.generation)
+        learners = [island.learner.actor_flat() for island in self.islands]
+        context = EliteContext(elites, self.mainland.pools, self.mainland.generation, learners)
         metrics: dict[str, float] = {}
         names = self.env.config.class_names
         for island in self.islands:  # line 11
@@ -269,6 +276,9 @@ class DAIM(MainlandAlgorithm):
             names, self.env.rules, self.islands, self.lineage, last, last_pools, elite_rows
         ))
         metrics.update(timings)
+        if self._learner_team_phi is not None:  # phi of the learner team migrated at the end of the last iteration
+            metrics["diag/learner_team_phi"] = self._learner_team_phi
+            self._learner_team_phi = None
         metrics["mainland/best_phi"] = float(last[keys.PHI].max())
         metrics["mainland/best_phi_so_far"] = self.best_phi
         return metrics
@@ -291,6 +301,8 @@ class DAIM(MainlandAlgorithm):
             result = evaluate_teams(
                 self.env, self.mainland.pools, teams, workspace=self._workspace, compile_policies=self.config.compile
             )
+            if self._generations_done == 0 and self._learners_migrated():
+                self._learner_team_phi = float(result[keys.PHI][self.config.mainland.num_elites])
             trajectories = result[keys.TRAJECTORIES]
             self.buffers.extend(trajectories)
             uids = self.mainland.team_uids(teams)
@@ -313,6 +325,12 @@ class DAIM(MainlandAlgorithm):
                 hook(self, gen_metrics)
             if self.should_stop() and self._generations_done < self.config.generations:
                 raise StopRequested
+
+    def _learners_migrated(self) -> bool:
+        """Whether the population's first non-elite team is the islands' learner team (``migrate_learners``): at
+        the first generation of an iteration after one whose line 14 ran (every elite archive non-empty; nothing
+        adds to them between line 14 and the next generation)."""
+        return self.config.migrate_learners and all(len(i.elite) > 0 for i in self.islands)
 
     def _archive_mainland(self, last: TensorDict, pools: list, elite_rows: torch.Tensor) -> None:
         """Line 12: elite teams' policies to A^E and A^N; every policy of the last generation to A^N."""
@@ -343,7 +361,29 @@ class DAIM(MainlandAlgorithm):
         per_team = self.config.mainland.mutation_unit == "team_policy"  # keep one policy per class and team
         sampled = self.composition.sample_teams(n, archives, per_team=per_team)
         policies = [None if d is None or d.flat.shape[0] == 0 else (d.flat, d.uids) for d in sampled.draws]
+        if self.config.migrate_learners:
+            policies = self._learner_team(sampled.classes, policies)
         self.mainland.replace_non_elites(sampled.classes, policies)
+
+    def _learner_team(self, classes: torch.Tensor, policies: list) -> list:
+        """``policies`` with every class-c slot of the first new team (row 0 of ``classes``) set to island c's
+        theta^pg (``migrate_learners``); policies are listed in row-major slot order, so row 0's come first."""
+        out = list(policies)
+        for island in self.islands:
+            c = island.cls
+            k = int((classes[0] == c).sum())
+            if k == 0 or out[c] is None:
+                continue
+            uid = island.last_product_uids
+            if uid is None:  # not archived (behavior space not fitted yet): a lineage entry of its own
+                uid = self.lineage.new_uids(1).to(island.device)
+                self.lineage.record(uid, torch.tensor([island.ddpg_uid]), cls=c, generation=self.mainland.generation,
+                                    origin="island_pg")
+            flat, uids = out[c][0].clone(), out[c][1].clone()
+            flat[:k] = island.learner.actor_flat().to(flat.device)
+            uids[:k] = uid[0].to(uids.device)
+            out[c] = (flat, uids)
+        return out
 
     def _eav(self, last: TensorDict, elite_rows: torch.Tensor) -> dict[str, float]:
         """Per-class EAV of the elite archives on states from the elite teams' trajectories (Table 1)."""
@@ -385,6 +425,7 @@ class DAIM(MainlandAlgorithm):
             "order": told.order.clone(),
             "mutated": told.mutated,
             "class_fitness_sum": self._class_fitness_sum.clone(),
+            "learner_team_phi": self._learner_team_phi,
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -405,7 +446,7 @@ class DAIM(MainlandAlgorithm):
         self.metrics_generator.set_state(state["metrics_generator"])
         self.best_phi = state["best_phi"]
         cut = state.get("cut_iteration")
-        self._generations_done, self._last = 0, None
+        self._generations_done, self._last, self._learner_team_phi = 0, None, None
         self._class_fitness_sum = torch.zeros_like(self._class_fitness_sum)
         if cut is not None:
             pools = []
@@ -425,3 +466,4 @@ class DAIM(MainlandAlgorithm):
                               self.mainland.generation)
             self._last = (result, told)
             self._class_fitness_sum = cut["class_fitness_sum"].to(self.env.device)
+            self._learner_team_phi = cut.get("learner_team_phi")
