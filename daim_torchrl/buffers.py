@@ -185,25 +185,38 @@ class MixedReplay:
     Args:
         buffers: TorchRL replay buffers holding rows with the same keys.
         batch_size: rows per :meth:`sample`.
+        shares: the share of each minibatch drawn from each buffer (positive, summing to 1); ``None``: equal
+            parts. A member that is still empty passes its share to the others in proportion.
     """
 
-    def __init__(self, *buffers, batch_size: int) -> None:
+    def __init__(self, *buffers, batch_size: int, shares: tuple[float, ...] | None = None) -> None:
         if not buffers:
             raise ValueError("MixedReplay needs at least one buffer")
         if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < len(buffers):
             raise ValueError(f"batch_size must be an integer >= {len(buffers)} (one row per buffer), got {batch_size!r}")
+        if shares is not None and (len(shares) != len(buffers) or any(not 0 < x <= 1 for x in shares)
+                                   or abs(sum(shares) - 1) > 1e-9):
+            raise ValueError(f"shares must be {len(buffers)} numbers in (0, 1] summing to 1, got {shares!r}")
         self.buffers = buffers
         self.batch_size = batch_size
+        self.shares = shares
 
     def __len__(self) -> int:
         return sum(len(b) for b in self.buffers)
 
     def sample(self) -> TensorDictBase:
-        ready = [b for b in self.buffers if len(b)]
+        ready = [k for k, b in enumerate(self.buffers) if len(b)]
         if not ready:
             raise ValueError("MixedReplay.sample: every buffer is empty")
-        n = self.batch_size // len(ready)
-        sizes = [n + (1 if k < self.batch_size - n * len(ready) else 0) for k in range(len(ready))]
+        if self.shares is None:
+            n = self.batch_size // len(ready)
+            sizes = [n + (1 if k < self.batch_size - n * len(ready) else 0) for k in range(len(ready))]
+        else:  # floor of each share, the remainder to the first members
+            total = sum(self.shares[k] for k in ready)
+            sizes = [int(self.batch_size * self.shares[k] / total) for k in ready]
+            for k in range(self.batch_size - sum(sizes)):
+                sizes[k % len(sizes)] += 1
+        ready = [self.buffers[k] for k in ready]
         with warnings.catch_warnings():  # sample(m) overrides the members' own batch_size on purpose
             warnings.filterwarnings("ignore", message="Got conflicting batch_sizes")
             return torch.cat([b.sample(m) for b, m in zip(ready, sizes, strict=True)])

@@ -84,6 +84,9 @@ class IslandConfig:
     """Rows of theta^pg's own replay buffer (its ``pg_rollouts`` transitions). Each DDPG minibatch is half from
     R_i, half from it (:class:`~daim_torchrl.buffers.MixedReplay`, symmetric sampling as in RLPD, Ball et al.
     2023): the mainland adds about 30x more rows per iteration to R_i than the rollouts do."""
+    pg_own_share: float = 0.5
+    """Share of each DDPG minibatch drawn from theta^pg's own buffer when ``pg_rollouts`` > 0, the rest from R_i
+    (0.5: RLPD's symmetric sampling; 1.0: its own episodes only, R_i unused by DDPG). Not in the paper (issue 11)."""
     pg_random_frames: int = 0
     """The ``pg_rollouts`` take uniform random actions on theta^pg's slots until they have used this many
     frames (SpinningUp TD3's ``start_steps``): action coverage for the critic before the actor acts."""
@@ -127,6 +130,9 @@ class IslandConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 <= value < float("inf"):
                 raise ValueError(f"IslandConfig.{name} must be a finite number >= 0, got {value!r}")
+        share = self.pg_own_share
+        if isinstance(share, bool) or not isinstance(share, int | float) or not 0.0 < share <= 1.0:
+            raise ValueError(f"IslandConfig.pg_own_share must be a number in (0, 1], got {share!r}")
         if self.pg_teammates not in ("elites", "learners"):
             raise ValueError(f"IslandConfig.pg_teammates must be 'elites' or 'learners', got {self.pg_teammates!r}")
         for name in ("num_updates", "novelty_k", "elite_capacity", "novelty_capacity", "product_episodes", "pg_rollouts",
@@ -291,7 +297,11 @@ class Island:
                 metrics["pg_rollout_frames"] = float(
                     self.explore(EliteContext(teams, context.pools, context.generation, context.learners))
                 )
-                replay = MixedReplay(self.replay, self.own_replay, batch_size=self.replay.batch_size)
+                if cfg.pg_own_share >= 1.0:
+                    replay = self.own_replay
+                else:
+                    replay = MixedReplay(self.replay, self.own_replay, batch_size=self.replay.batch_size,
+                                         shares=(1.0 - cfg.pg_own_share, cfg.pg_own_share))
             try:
                 stats = self.learner.update(replay, cfg.num_updates, **options)
             except (FloatingPointError, RuntimeError) as err:
