@@ -67,6 +67,11 @@ class DAIMConfig:
     of ores marked, excavated or refined by the respective classes"): the sum of ``("team", "class_fitness")`` over
     all teams of all N mainland generations of the iteration. "last_elites": the mean over the last generation's
     elite teams, the code before issue 11; with alpha = 1e-5 it leaves mu at its start (docs/alignment.md)."""
+    island_map: Literal["own", "mainland"] = "own"
+    """The ore map of the islands' rollouts (``randomize_layout=False``: one map per env). "own": each island's env
+    draws its own map from its seed (the code before issue 11's third round: the islands play another problem
+    instance than the mainland's, where the elite teams' map-specific behaviour fails). "mainland": every island
+    plays on the mainland env's map, with its own spawns and radii. The paper has one problem (our fix)."""
     migrate_learners: bool = False
     """Each iteration, the first team of T' (line 14) is a team of the islands' learners: every class-c slot
     plays island c's theta^pg of this iteration (its archived uid). Not in the paper, whose products reach the
@@ -92,6 +97,8 @@ class DAIMConfig:
             raise ConfigError("tie_break", f"must be 'none', 'transitions' or 'transitions_dense', got {self.tie_break!r}")
         if self.elite_ranking not in ("mainland", "phi"):
             raise ConfigError("elite_ranking", f"must be 'mainland' or 'phi', got {self.elite_ranking!r}")
+        if self.island_map not in ("own", "mainland"):
+            raise ConfigError("island_map", f"must be 'own' or 'mainland', got {self.island_map!r}")
         if self.class_fitness not in ("cumulative", "last_elites"):
             raise ConfigError("class_fitness", f"must be 'cumulative' or 'last_elites', got {self.class_fitness!r}")
         if self.mainland.num_elites < 1:
@@ -209,6 +216,9 @@ class DAIM(MainlandAlgorithm):
             )
             for c in range(num_classes)
         ]
+        if config.island_map == "mainland":
+            for island in self.islands:
+                island.es_env.set_layout(self.env.layout)
         self.metrics_generator = torch.Generator(device=device).manual_seed(seeds["metrics"])
         self._workspace: dict = {}
         #: Generations of the current iteration already run, and the last one's ``evaluate_teams`` result with the

@@ -220,6 +220,24 @@ class MiningEnv(EnvBase):
         self._generator.manual_seed(int(seed))
         self._layout = self._draw_layouts(1)
 
+    @property
+    def layout(self) -> dict[str, torch.Tensor]:
+        """The shared ore map (a copy): ``"position"`` (1, K, 2), ``"kind"`` (1, K), ``"value"`` (1, K)."""
+        return {k: v.clone() for k, v in self._layout.items()}
+
+    def set_layout(self, layout: dict[str, torch.Tensor]) -> None:
+        """Use another env's shared ore map (:attr:`layout` of an env of the same problem): the same problem
+        instance, with this env's own spawns and observation radii. Raises ``ValueError`` on another shape or
+        ore kinds that do not match ``ore_counts``."""
+        want = {k: tuple(v.shape) for k, v in self._layout.items()}
+        got = {k: tuple(layout[k].shape) for k in want if k in layout}
+        if got != want:
+            raise ValueError(f"set_layout: expected a layout with shapes {want}, got {got}")
+        kinds = torch.bincount(layout["kind"].reshape(-1).long(), minlength=len(self.config.ore_counts))
+        if kinds.tolist() != list(self.config.ore_counts):
+            raise ValueError(f"set_layout: the layout's ore kinds {kinds.tolist()} differ from ore_counts {self.config.ore_counts}")
+        self._layout = {k: layout[k].to(self.device).clone() for k in want}
+
     def _rand(self, *shape: int) -> torch.Tensor:
         return torch.rand(*shape, generator=self._generator, device=self.device)
 

@@ -149,3 +149,32 @@ def test_a_cut_iteration_resumes_with_the_learner_team_s_phi():
 
     assert kept(got) == kept(expected)
     assert "diag/learner_team_phi" in got
+
+
+def test_island_map_mainland_puts_every_island_on_the_mainland_s_map():
+    """``island_map="mainland"``: every island's env holds the mainland env's ore map (the same problem instance);
+    "own" (the default) leaves each island its own map, drawn from its seed. The map survives a checkpoint."""
+    own = DAIM(tiny(island_map="own"))
+    assert not torch.equal(own.islands[0].es_env.layout["position"], own.env.layout["position"])
+    same = DAIM(tiny(island_map="mainland"))
+    for island in same.islands:
+        for k, v in same.env.layout.items():
+            assert torch.equal(island.es_env.layout[k], v)
+    same.step()
+    state = same.state_dict()
+    fresh = DAIM(tiny(island_map="own"))
+    fresh.load_state_dict(state)
+    assert torch.equal(fresh.islands[2].es_env.layout["position"], same.env.layout["position"])
+    with pytest.raises(ValueError, match="island_map"):
+        tiny(island_map="shared")
+
+
+def test_set_layout_refuses_a_map_of_another_problem():
+    cim = make_env("common_interest_mining", num_envs=2, seed=0)
+    cm = make_env("cooperative_mining", num_envs=2, seed=0)
+    with pytest.raises(ValueError, match="set_layout"):
+        cim.set_layout(cm.layout)
+    other = make_env("common_interest_mining", num_envs=4, seed=3)
+    other.set_layout(cim.layout)
+    td = other.reset()
+    assert torch.equal(td.get(keys.ORE_POSITION)[0], cim.layout["position"][0])
