@@ -27,16 +27,18 @@ from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffe
 
 from daim_torchrl import keys
 
-#: The keys of one replay row, as DDPG consumes them.
-TRANSITION_KEYS = (
+#: The keys of one replay row that DDPG needs.
+LEARNER_KEYS = (
     keys.OBSERVATION,
     keys.ACTION,
     keys.NEXT_OBSERVATION,
     keys.NEXT_AGENT_REWARD,
     keys.NEXT_DONE,
     keys.NEXT_TERMINATED,
-    keys.NEXT_TRANSITIONS,
 )
+#: The keys of one replay row: the learner's, and the ore transitions of the row's class at the step (for
+#: ``IslandConfig.transition_bonus``).
+TRANSITION_KEYS = (*LEARNER_KEYS, keys.NEXT_TRANSITIONS)
 
 
 @dataclass

@@ -3,7 +3,7 @@
 :class:`DDPGLearner` trains one actor of the paper's architecture (:func:`~daim_torchrl.policies.make_actor`) on
 the dense class reward r_d, off-policy, from the class's replay buffer R_i that the mainland fills. It is
 TorchRL's :class:`~torchrl.objectives.DDPGLoss` with its keys remapped to the replay row layout of
-:data:`daim_torchrl.buffers.TRANSITION_KEYS`, a TD(0) value estimator, :class:`~torchrl.objectives.SoftUpdate`
+:data:`daim_torchrl.buffers.LEARNER_KEYS`, a TD(0) value estimator, :class:`~torchrl.objectives.SoftUpdate`
 target networks and two Adam optimizers. No exploration noise is added: the learner never acts, it only
 replays experience collected by the mainland's populations.
 
@@ -37,14 +37,14 @@ from torchrl.modules import ValueOperator
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
 from daim_torchrl import keys
-from daim_torchrl.buffers import TRANSITION_KEYS
+from daim_torchrl.buffers import LEARNER_KEYS
 from daim_torchrl.policies import ActorConfig, flat_to_module, make_actor, module_to_flat
 
 #: Key the critic writes: Q(s, a) per row, (N, 1).
 STATE_ACTION_VALUE = keys.STATE_ACTION_VALUE
 
 #: Keys a sampled replay batch must hold: the replay row layout of ``daim_torchrl.buffers``.
-REQUIRED_KEYS = TRANSITION_KEYS
+REQUIRED_KEYS = LEARNER_KEYS
 
 LossFunction = Literal["l2", "l1", "smooth_l1"]
 

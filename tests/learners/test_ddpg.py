@@ -15,7 +15,7 @@ from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
 
 from daim_torchrl import keys
-from daim_torchrl.buffers import TRANSITION_KEYS
+from daim_torchrl.buffers import LEARNER_KEYS
 from daim_torchrl.envs import make_env
 from daim_torchrl.envs.heuristics import HeuristicTeam
 from daim_torchrl.learners import DDPGConfig, DDPGLearner
@@ -102,7 +102,7 @@ def run_episode(env, others: HeuristicTeam, rover_action, *, record: bool):
     """One episode of every env row. ``rover_action(obs (B, S, obs_dim)) -> (B, S, 3)`` acts for class 0.
 
     Returns the mean dense reward of the class-0 slots over the valid steps (before the row's episode ended)
-    and, if ``record``, their transitions as replay rows (batch ``(N,)``, keys of ``TRANSITION_KEYS``).
+    and, if ``record``, their transitions as replay rows (batch ``(N,)``, keys of ``LEARNER_KEYS``).
     """
     td = env.reset()
     B, S = env.num_envs, env.team_size
@@ -179,7 +179,7 @@ def train(seed: int) -> tuple[float, float]:
     initial = evaluate(learner, env_seed=seed)
     for _ in range(ROUNDS):
         _, rows = run_episode(env, others, behaviour(learner, gen), record=True)
-        assert set(rows.keys(True, True)) == set(TRANSITION_KEYS)
+        assert set(rows.keys(True, True)) == set(LEARNER_KEYS)
         buffer.extend(rows)
         stats = learner.update(buffer, UPDATES_PER_ROUND)
         assert all(torch.isfinite(torch.tensor([stats["loss_actor"], stats["loss_value"]])))
