@@ -129,11 +129,9 @@ def test_migrate_learners_places_the_learner_team_first_in_t_prime_and_logs_its_
 def test_a_cut_iteration_resumes_with_the_learner_team_s_phi():
     cfg = tiny(generations=3)
     whole = DAIM(cfg)
-    whole.step()
-    whole.step()
+    whole.step()  # its line 14 migrates the first learners' team (the archives fill in the first iteration)
     expected = whole.step()
     cut = DAIM(cfg)
-    cut.step()
     cut.step()
     cut.should_stop = lambda: cut._generations_done == 2
     with pytest.raises(StopRequested):
