@@ -28,8 +28,9 @@ import torch
 from daim_torchrl import keys
 from daim_torchrl.buffers import ClassReplayBuffers, ReplayConfig
 from daim_torchrl.compare.plan import frame_count
-from daim_torchrl.diagnostics import actable_kinds, ore_in_reach, ore_within
+from daim_torchrl.diagnostics import actable_kinds
 from daim_torchrl.envs import make_env
+from daim_torchrl.island import IslandConfig, learner_reward
 from daim_torchrl.learners import DDPGConfig, DDPGLearner
 from daim_torchrl.policies import ActorConfig, PolicyPool
 from daim_torchrl.rollout import evaluate_teams
@@ -40,22 +41,12 @@ PROBLEMS = {"cm": "cooperative_mining", "cim": "common_interest_mining"}
 
 
 def shaped(cls: int, env, bonus: float, reach: str, transition_bonus: float):
-    """The ``fire="shaped"`` reward of class ``cls``, r_d + bonus * reach(s_t) * clip(a_fire, -1, 1), plus
-    ``transition_bonus`` per ore transition the class took part in at the step (``IslandConfig.transition_bonus``)."""
+    """Class ``cls``'s reward under ``IslandConfig(fire="shaped")`` with these bonuses (``island.learner_reward``)."""
+    config = IslandConfig(fire="shaped", fire_reach=reach, fire_bonus=bonus, transition_bonus=transition_bonus)
     actable = actable_kinds(env.rules)
     values = torch.tensor(env.config.ore_values, dtype=torch.float32)
-
-    def reward(batch):
-        obs = batch.get(keys.OBSERVATION)
-        if reach == "view":
-            near = ore_in_reach(obs, cls, actable)
-        else:
-            near = ore_within(obs, cls, actable, values, float(env.config.interaction_radius))
-        fire = batch.get(keys.ACTION)[..., 2].clamp(-1.0, 1.0)
-        out = batch.get(keys.NEXT_AGENT_REWARD) + (bonus * near.to(fire.dtype) * fire).unsqueeze(-1)
-        return out + transition_bonus * batch.get(keys.NEXT_TRANSITIONS)
-
-    return reward
+    radius = float(env.config.interaction_radius)
+    return lambda batch: learner_reward(batch, cls, config, actable, values, radius)
 
 
 def team_of(env, n: int) -> TeamBatch:
@@ -71,11 +62,11 @@ def evaluate(env, pools) -> dict:
     rd = traj.get(keys.NEXT_AGENT_REWARD).squeeze(-1) * valid
     cls = result[keys.AGENT_CLASS]
     out = {"phi_mean": float(result[keys.PHI].mean()), "phi_best": float(result[keys.PHI].max())}
+    fire = (traj.get(keys.ACTION)[..., 2] > 0).float()
     for c in range(3):
         m = (cls == c).unsqueeze(-1).float() * valid
         out[f"rd_{c}"] = float((rd * m).sum() / m.sum().clamp_min(1))
         out[f"transitions_{c}"] = float(result[keys.CLASS_FITNESS][:, c].mean())
-        fire = (traj.get(keys.ACTION)[..., 2] > 0).float()
         out[f"fire_{c}"] = float((fire * m).sum() / m.sum().clamp_min(1))
     return out
 

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import torch
@@ -170,6 +170,36 @@ class EliteContext:
     ``IslandConfig.pg_teammates="learners"``."""
 
 
+def learner_reward(
+    batch: TensorDict, cls: int, config: IslandConfig, actable: torch.Tensor, ore_values: torch.Tensor,
+    interaction_radius: float,
+) -> torch.Tensor:
+    """theta^pg's reward: r_d, + fire_bonus * reach(s_t) * clip(a_fire, -1, 1) under ``fire="shaped"``,
+    + transition_bonus * (ore transitions of the class at the step).
+
+    Args:
+        batch: replay rows (N,) of class ``cls`` (``buffers.TRANSITION_KEYS``).
+        config: the island's settings (``fire``, ``fire_reach``, ``fire_bonus``, ``transition_bonus``).
+        actable: (3, num_kinds) :func:`~daim_torchrl.diagnostics.actable_kinds`; ore_values: (num_kinds,).
+        interaction_radius: ``MiningConfig.interaction_radius`` (for ``fire_reach="interaction"``).
+
+    Returns:
+        (N, 1) rewards, the shape of ``("next", "agents", "reward")``.
+    """
+    reward = batch.get(keys.NEXT_AGENT_REWARD)
+    if config.fire == "shaped":
+        obs = batch.get(keys.OBSERVATION)
+        if config.fire_reach == "view":
+            reach = ore_in_reach(obs, cls, actable)  # (N,)
+        else:
+            reach = ore_within(obs, cls, actable, ore_values, interaction_radius)
+        fire = batch.get(keys.ACTION)[..., 2].clamp(-1.0, 1.0)
+        reward = reward + (config.fire_bonus * reach.to(fire.dtype) * fire).unsqueeze(-1)
+    if config.transition_bonus > 0:
+        reward = reward + config.transition_bonus * batch.get(keys.NEXT_TRANSITIONS)
+    return reward
+
+
 class IslandError(RuntimeError):
     """A component of an island produced non-finite values; nothing was written to the archives."""
 
@@ -278,7 +308,7 @@ class Island:
         start, start_uid = theta.clone(), parent_uid  # fire="parent": theta^pg's start
         # Lines 4-5: N ES steps on novelty.
         if cfg.num_es_steps and self.behavior.fitted:
-            theta, es_metrics = self.diversity_search(theta, EliteContext(teams, context.pools))
+            theta, es_metrics = self.diversity_search(theta, replace(context, teams=teams))
             metrics.update(es_metrics)
         metrics["time_es"], clock = time.perf_counter() - clock, time.perf_counter()
         # Line 6: N DDPG minibatches from R_i (a documented no-op while R_i is empty).
@@ -294,9 +324,7 @@ class Island:
                 options["reward_fn"] = self.shaped_reward
             replay = self.replay
             if cfg.pg_rollouts:
-                metrics["pg_rollout_frames"] = float(
-                    self.explore(EliteContext(teams, context.pools, context.generation, context.learners))
-                )
+                metrics["pg_rollout_frames"] = float(self.explore(replace(context, teams=teams)))
                 if cfg.pg_own_share >= 1.0:
                     replay = self.own_replay
                 else:
@@ -336,27 +364,8 @@ class Island:
         return metrics
 
     def shaped_reward(self, batch: TensorDict) -> torch.Tensor:
-        """The learner's reward: r_d, + fire_bonus * reach(s_t) * clip(a_fire, -1, 1) under ``fire="shaped"``,
-        + transition_bonus * (ore transitions of the class at the step).
-
-        Args:
-            batch: replay rows (N,) of this class (``buffers.TRANSITION_KEYS``).
-
-        Returns:
-            (N, 1) rewards, the shape of ``("next", "agents", "reward")``.
-        """
-        cfg = self.config
-        reward = batch.get(keys.NEXT_AGENT_REWARD)
-        if cfg.fire == "shaped":
-            if cfg.fire_reach == "view":
-                reach = ore_in_reach(batch.get(keys.OBSERVATION), self.cls, self.actable)  # (N,)
-            else:
-                reach = ore_within(batch.get(keys.OBSERVATION), self.cls, self.actable, self.ore_values, self.interaction_radius)
-            fire = batch.get(keys.ACTION)[..., 2].clamp(-1.0, 1.0)
-            reward = reward + (cfg.fire_bonus * reach.to(fire.dtype) * fire).unsqueeze(-1)
-        if cfg.transition_bonus > 0:
-            reward = reward + cfg.transition_bonus * batch.get(keys.NEXT_TRANSITIONS)
-        return reward
+        """The learner's reward, :func:`learner_reward` for this island's class and config."""
+        return learner_reward(batch, self.cls, self.config, self.actable, self.ore_values, self.interaction_radius)
 
     def _teams_with_class(self, teams: TeamBatch) -> TeamBatch:
         has = (teams.classes == self.cls).any(1)

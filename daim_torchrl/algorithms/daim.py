@@ -246,7 +246,7 @@ class DAIM(MainlandAlgorithm):
         class_fitness_sum = self._class_fitness_sum
         self._class_fitness_sum = torch.zeros_like(class_fitness_sum)
         elites = self.mainland.elites
-        learners = [island.learner.actor_flat() for island in self.islands]
+        learners = [i.learner.actor_flat() for i in self.islands] if cfg.island.pg_teammates == "learners" else None
         context = EliteContext(elites, self.mainland.pools, self.mainland.generation, learners)
         metrics: dict[str, float] = {}
         names = self.env.config.class_names
