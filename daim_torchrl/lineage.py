@@ -11,7 +11,7 @@ import torch
 
 #: Where a policy came from: the initial population, a mainland mutation (Algorithm 3 line 9), an island's
 #: theta^pg (Algorithm 4 line 6) or theta^n (lines 4-5).
-ORIGINS: tuple[str, ...] = ("initial", "mutation", "island_pg", "island_es")
+ORIGINS: tuple[str, ...] = ("initial", "mutation", "island_pg", "island_es", "learner")
 _FIELDS = ("uid", "parent_uid", "cls", "generation", "origin")
 
 

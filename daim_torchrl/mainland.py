@@ -454,25 +454,48 @@ class Mainland:
             raise ValueError(f"classes must have shape ({P - e}, {self.population.team_size}), got {tuple(classes.shape)}")
         if self._asked:
             raise RuntimeError("replace_non_elites() between ask() and tell(): tell the asked teams first")
+        self._replace_rows(e, classes, policies, "replace_non_elites")
+
+    def migrate(self, classes: torch.Tensor, policies: list) -> None:
+        """Replace the last ``k`` teams of the next population by migrants (MERL's learners' team each generation).
+
+        Args:
+            classes: (k, S) compositions of the migrant teams, ``1 <= k <= population_size - num_elites``.
+            policies: as :meth:`replace_non_elites`, for these ``k`` teams.
+        """
+        e, P = self.config.num_elites, self.config.population_size
+        classes = classes.to(self.device).long()
+        k = classes.shape[0] if classes.dim() == 2 else -1
+        if classes.dim() != 2 or classes.shape[1] != self.population.team_size or not 1 <= k <= P - e:
+            raise ValueError(f"migrate: classes must have shape (k, {self.population.team_size}) with 1 <= k <= "
+                             f"population_size - num_elites = {P - e}, got {tuple(classes.shape)}")
+        if self._asked:
+            raise RuntimeError("migrate() between ask() and tell(): tell the asked teams first")
+        self._replace_rows(P - k, classes, policies, "migrate")
+
+    def _replace_rows(self, start: int, classes: torch.Tensor, policies: list, caller: str) -> None:
+        """Teams ``start..P-1`` of the population become ``classes`` played by ``policies``; the pools are
+        rebuilt from what the population then uses."""
+        e = self.config.num_elites
         ids = torch.zeros_like(classes)
         new = []
         for c in range(len(self.pools)):
             mask = classes == c
             if policies[c] is None or not bool(mask.any()):
                 if bool(mask.any()):
-                    raise ValueError(f"replace_non_elites: class {c} has slots but no policies")
+                    raise ValueError(f"{caller}: class {c} has slots but no policies")
                 new.append(None)
                 continue
             flat, uid = policies[c]
             if flat.shape[0] != int(mask.sum()):
-                raise ValueError(f"replace_non_elites: class {c} has {int(mask.sum())} slots but {flat.shape[0]} policies")
+                raise ValueError(f"{caller}: class {c} has {int(mask.sum())} slots but {flat.shape[0]} policies")
             unique, inverse = torch.unique(uid.to(self.device), return_inverse=True)
             first = torch.full((unique.numel(),), -1, dtype=torch.long, device=self.device)
             first.scatter_reduce_(0, inverse, torch.arange(inverse.numel(), device=self.device), "amin", include_self=False)
             ids[mask] = -1 - inverse
             new.append((flat.to(self.device)[first], unique))
         self._compact(
-            torch.cat([self.population.classes[:e], classes]), torch.cat([self.population.policy_ids[:e], ids]), new
+            torch.cat([self.population.classes[:start], classes]), torch.cat([self.population.policy_ids[:start], ids]), new
         )
         if self.elites is not None:
             self.elites = self.population[:e]  # compaction renumbers the elites' policies too

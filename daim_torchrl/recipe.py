@@ -129,6 +129,8 @@ RECIPES = {
     "daim_cm": ("daim", "cooperative_mining"),
     "ccea_cim": ("ccea", "common_interest_mining"),
     "ccea_cm": ("ccea", "cooperative_mining"),
+    "merl_cim": ("merl", "common_interest_mining"),
+    "merl_cm": ("merl", "cooperative_mining"),
 }
 
 

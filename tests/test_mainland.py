@@ -636,3 +636,30 @@ def test_cancel_withdraws_an_ask_and_changes_nothing():
     assert torch.equal(again.policy_ids, teams.policy_ids) and torch.equal(again.classes, teams.classes)
     assert m.generation == 0 and state["generator"] is not None
     assert torch.equal(m.generator.get_state(), state["generator"])  # no random draw either
+
+
+def test_migrate_replaces_only_the_last_teams():
+    """``migrate`` (MERL's learners' team): the last k teams become the migrants, one pool entry per repeated uid;
+    every other team keeps its policies bit for bit, the elites included."""
+    m = make(pop=6, elites=2)
+    m.ask()
+    m.tell(torch.arange(6.0))
+    before = slot_flats(m)
+    classes = torch.tensor([[0, 1, 2, 0, 1, 2]])
+    flats = {c: torch.full((2, m.pools[c].flat.shape[1]), float(c + 7)) for c in range(3)}
+    uids = {c: torch.full((2,), 1000 + c) for c in range(3)}
+    sizes = [len(p) for p in m.pools]
+    m.migrate(classes, [(flats[c], uids[c]) for c in range(3)])
+    after = slot_flats(m)
+    for t in range(5):
+        assert all(torch.equal(a, b) for a, b in zip(before[t], after[t], strict=True)), t
+    assert all(bool((f == int(c) + 7).all()) for c, f in zip(classes[0], after[5], strict=True))
+    assert m.uids[0][m.population.policy_ids[5, 0]] == 1000
+    ids = m.population.policy_ids[5]
+    assert ids[0] == ids[3] and ids[1] == ids[4]  # the two slots of a class share the migrant's one entry
+    assert all(len(p) <= s + 1 for p, s in zip(m.pools, sizes, strict=True))  # the last team's old policies may go
+    with pytest.raises(ValueError, match="migrate: classes must have shape"):
+        m.migrate(torch.zeros(5, 6, dtype=torch.long), [(flats[0], uids[0]), None, None])
+    m.ask()
+    with pytest.raises(RuntimeError, match="between ask"):
+        m.migrate(classes, [(flats[c], uids[c]) for c in range(3)])

@@ -34,7 +34,7 @@ from daim_torchrl.lineage import Lineage
 from daim_torchrl.mainland import Generation, Mainland, MainlandConfig
 from daim_torchrl.metrics import eav_per_class, states_from_trajectories
 from daim_torchrl.operators import rank_teams, tie_break_keys
-from daim_torchrl.policies import ActorConfig
+from daim_torchrl.policies import ActorConfig, PolicyPool
 from daim_torchrl.rollout import evaluate_teams
 from daim_torchrl.seeding import split_seeds
 from daim_torchrl.teams import TeamBatch
@@ -76,6 +76,16 @@ class DAIMConfig:
     """Each iteration, the first team of T' (line 14) is a team of the islands' learners: every class-c slot
     plays island c's theta^pg of this iteration (its archived uid). Not in the paper, whose products reach the
     mainland only through the archives; MERL migrates its learners every generation (issue 11)."""
+    generation_learners: int = 0
+    """MERL's structure inside DA-IM (issue 11; not in the paper): after every mainland generation the islands'
+    learners (each island's theta^pg) play this many noisy episodes as one team (every class-c slot plays island
+    c's learner, in the composition of the generation's best team), their transitions go to R_i, each learner
+    takes ``generation_updates`` DDPG minibatches on R_i with its reward (``Island.shaped_reward``), and the team
+    that played replaces the next population's last team (``Mainland.migrate``). Their frames count. 0: off."""
+    generation_updates: int = 100
+    """DDPG minibatches of each island's learner per generation under ``generation_learners``."""
+    generation_noise: float = 0.3
+    """Std of the Gaussian action noise of the ``generation_learners`` episodes."""
     shared_init: bool = True
     """Initial teams start with one random policy per class and team (``Mainland.random``)."""
     eav_states: int = 256
@@ -89,10 +99,14 @@ class DAIMConfig:
     """torch device: "cpu", "cuda", "cuda:<index>" or "mps"; checked against what this machine has."""
 
     def __post_init__(self) -> None:
-        for name in ("generations", "eav_states"):
+        for name in ("generations", "eav_states", "generation_learners", "generation_updates"):
             value = getattr(self, name)
-            if not isinstance(value, int) or value < (1 if name == "generations" else 0):
-                raise ConfigError(name, f"must be an integer >= {1 if name == 'generations' else 0}, got {value!r}")
+            low = 1 if name == "generations" else 0
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ConfigError(name, f"must be an integer >= {low}, got {value!r}")
+        noise = self.generation_noise
+        if isinstance(noise, bool) or not isinstance(noise, int | float) or not 0.0 <= noise < float("inf"):
+            raise ConfigError("generation_noise", f"must be a finite number >= 0, got {noise!r}")
         if self.tie_break not in ("none", "transitions", "transitions_dense"):
             raise ConfigError("tie_break", f"must be 'none', 'transitions' or 'transitions_dense', got {self.tie_break!r}")
         if self.elite_ranking not in ("mainland", "phi"):
@@ -185,7 +199,7 @@ class DAIM(MainlandAlgorithm):
     def __init__(self, config: DAIMConfig) -> None:
         super().__init__()
         self.config = config
-        names = ("env", "mainland", "composition", "buffers", "metrics", "island0", "island1", "island2")
+        names = ("env", "mainland", "composition", "buffers", "metrics", "island0", "island1", "island2", "learners")
         seeds = split_seeds(config.seed, names)
         device = torch.device(config.device)
         P = config.mainland.population_size
@@ -220,6 +234,18 @@ class DAIM(MainlandAlgorithm):
             for island in self.islands:
                 island.es_env.set_layout(self.env.layout)
         self.metrics_generator = torch.Generator(device=device).manual_seed(seeds["metrics"])
+        #: The learners' team of ``generation_learners``: its env (on the mainland's map), noise and pools.
+        self.learner_env = None
+        if config.generation_learners:
+            self.learner_env = config.env.make(config.generation_learners, device=device, seed=seeds["learners"])
+            self.learner_env.set_layout(self.env.layout)
+            self.learner_generator = torch.Generator(device=device).manual_seed(seeds["learners"])
+            self._learner_pools = [PolicyPool(actor, 1, device=device) for _ in range(num_classes)]
+            for island, pool in zip(self.islands, self._learner_pools, strict=True):
+                pool.add(island.learner.actor_flat().unsqueeze(0))
+        #: Per generation of this iteration under ``generation_learners``: the learners' team's mean phi, and the
+        #: rank (0 = best) its migrant got in the next generation.
+        self._learner_log: dict[str, list[float]] = {"phi": [], "rank": []}
         self._workspace: dict = {}
         #: Generations of the current iteration already run, and the last one's ``evaluate_teams`` result with the
         #: :class:`Generation` ``Mainland.tell`` made of it (its pools and ranking; kept for a cut iteration).
@@ -286,6 +312,13 @@ class DAIM(MainlandAlgorithm):
             names, self.env.rules, self.islands, self.lineage, last, last_pools, elite_rows
         ))
         metrics.update(timings)
+        if cfg.generation_learners:
+            log = self._learner_log
+            metrics["diag/generation_learners/phi"] = sum(log["phi"]) / max(len(log["phi"]), 1)
+            if log["rank"]:
+                metrics["diag/generation_learners/migrant_rank"] = sum(log["rank"]) / len(log["rank"])
+                metrics["diag/generation_learners/migrant_best_rank"] = min(log["rank"])
+            self._learner_log = {"phi": [], "rank": []}
         if self._learner_team_phi is not None:  # phi of the learner team migrated at the end of the last iteration
             metrics["diag/learner_team_phi"] = self._learner_team_phi
             self._learner_team_phi = None
@@ -319,6 +352,11 @@ class DAIM(MainlandAlgorithm):
             self.episodes.extend(trajectories, policy_uid=uids.unsqueeze(1))
             result.set(keys.POLICY_UID, uids)
             told = self.mainland.tell(result[keys.PHI], tie_break=tie_break_keys(result, self.config.tie_break))
+            if self.config.generation_learners:
+                if self._generations_done > 0:  # last generation's migrant is the last team of this one
+                    P = self.config.mainland.population_size
+                    self._learner_log["rank"].append(float((told.order == P - 1).nonzero()[0, 0]))
+                self._generation_learners()
             self._last = (result, told)
             self._class_fitness_sum += result[keys.CLASS_FITNESS].to(torch.float64).sum(0)
             self._generations_done += 1
@@ -335,6 +373,39 @@ class DAIM(MainlandAlgorithm):
                 hook(self, gen_metrics)
             if self.should_stop() and self._generations_done < self.config.generations:
                 raise StopRequested
+
+    def _generation_learners(self) -> None:
+        """``generation_learners``: the islands' learners play as one team, train on R_i, and that team replaces
+        the next population's last team (MERL's ``train(gen)`` and migration, after Mainland.tell)."""
+        cfg = self.config
+        classes = self.mainland.elites.classes[:1]  # the composition of this generation's best team
+        flats = [island.learner.actor_flat() for island in self.islands]
+        for pool, flat in zip(self._learner_pools, flats, strict=True):
+            pool.set_flat(0, flat.unsqueeze(0))
+        n = cfg.generation_learners
+        teams = TeamBatch(classes.expand(n, -1).clone(), torch.zeros(n, classes.shape[1], dtype=torch.long,
+                                                                      device=classes.device))
+        result = evaluate_teams(self.learner_env, self._learner_pools, teams, action_noise=cfg.generation_noise,
+                                generator=self.learner_generator)
+        self.frames += int(result[keys.FRAMES].sum())
+        self.buffers.extend(result[keys.TRAJECTORIES])
+        self._learner_log["phi"].append(float(result[keys.PHI].mean()))
+        for island in self.islands:
+            if cfg.generation_updates and len(self.buffers[island.cls]) > 0:
+                shaped = cfg.island.fire == "shaped" or cfg.island.transition_bonus > 0
+                island.learner.update(self.buffers[island.cls], cfg.generation_updates,
+                                      reward_fn=island.shaped_reward if shaped else None)
+        policies = []
+        for c, flat in enumerate(flats):
+            k = int((classes == c).sum())
+            if k == 0:
+                policies.append(None)
+                continue
+            uid = self.lineage.new_uids(1)
+            self.lineage.record(uid, torch.full_like(uid, -1), cls=c, generation=self.mainland.generation,
+                                origin="learner")
+            policies.append((flat.unsqueeze(0).expand(k, -1), uid.expand(k)))
+        self.mainland.migrate(classes, policies)
 
     def _learners_migrated(self) -> bool:
         """Whether the population's first non-elite team is the islands' learner team (``migrate_learners``): at
@@ -422,6 +493,8 @@ class DAIM(MainlandAlgorithm):
             "metrics_generator": self.metrics_generator.get_state(),
             "best_phi": self.best_phi,
             "cut_iteration": self._cut_iteration_state(),
+            "learners": None if self.learner_env is None else {
+                "env": self.learner_env.get_rng_state(), "generator": self.learner_generator.get_state()},
         }
 
     def _cut_iteration_state(self) -> dict | None:
@@ -436,6 +509,7 @@ class DAIM(MainlandAlgorithm):
             "mutated": told.mutated,
             "class_fitness_sum": self._class_fitness_sum.clone(),
             "learner_team_phi": self._learner_team_phi,
+            "learner_log": {k: list(v) for k, v in self._learner_log.items()},
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -455,8 +529,12 @@ class DAIM(MainlandAlgorithm):
         self.env.set_rng_state(state["env"])
         self.metrics_generator.set_state(state["metrics_generator"])
         self.best_phi = state["best_phi"]
+        if self.learner_env is not None:
+            self.learner_env.set_rng_state(state["learners"]["env"])
+            self.learner_generator.set_state(state["learners"]["generator"])
         cut = state.get("cut_iteration")
         self._generations_done, self._last, self._learner_team_phi = 0, None, None
+        self._learner_log = {"phi": [], "rank": []}
         self._class_fitness_sum = torch.zeros_like(self._class_fitness_sum)
         if cut is not None:
             pools = []
@@ -477,3 +555,4 @@ class DAIM(MainlandAlgorithm):
             self._last = (result, told)
             self._class_fitness_sum = cut["class_fitness_sum"].to(self.env.device)
             self._learner_team_phi = cut.get("learner_team_phi")
+            self._learner_log = {k: list(v) for k, v in cut.get("learner_log", self._learner_log).items()}

@@ -65,3 +65,8 @@ register_method("daim_fixes", "daim", PRESETS["laptop_fixes"],
 register_method("ccea_fixes", "ccea", {"mainland": copy.deepcopy(PRESETS["laptop_fixes"]["mainland"]),
                                        "tie_break": PRESETS["laptop_fixes"]["tie_break"]},
                 doc="the mainland alone at the daim_fixes method's mainland settings and ranking")
+# MERL at its public code's values (MERLConfig's defaults) but its gradient steps: 1 TD3 step per frame per learner
+# would be about 10 CPU hours per million frames here; 0.005 gives 37 steps per learner per 7,500-frame generation
+# (docs/baselines.md).
+register_method("merl", "merl", {"grad_steps_per_frame": 0.005},
+                doc="MERL (its code's values), 0.005 TD3 steps per frame per learner")

@@ -304,10 +304,10 @@ class DDPGLearner:
             for step in range(num_steps):
                 batch = buffer.sample()
                 if step == 0:
-                    _check_batch(batch)
+                    check_replay_batch(batch)
                 batch = batch.to(self.device)
                 if reward_fn is not None:
-                    batch.set(keys.NEXT_AGENT_REWARD, _checked_reward(reward_fn(batch), batch))
+                    batch.set(keys.NEXT_AGENT_REWARD, checked_reward(reward_fn(batch), batch))
                 sums += self._step(batch, step, num_steps, hold)
         means = (sums / num_steps).tolist()
         return {"loss_actor": means[0], "loss_value": means[1], "num_steps": num_steps}
@@ -441,24 +441,27 @@ def _frozen_outputs(actor: TensorDictModule, frozen: list[int]) -> Iterator[Call
         handle.remove()
 
 
-def _checked_reward(reward: torch.Tensor, batch: TensorDictBase) -> torch.Tensor:
+def checked_reward(reward: torch.Tensor, batch: TensorDictBase, learner: str = "DDPG") -> torch.Tensor:
+    """``reward`` if it is a tensor of the batch's reward shape (N, 1), else a ValueError naming ``learner``."""
     expected = batch.get(keys.NEXT_AGENT_REWARD).shape
     if not isinstance(reward, torch.Tensor) or reward.shape != expected:
         got = tuple(reward.shape) if isinstance(reward, torch.Tensor) else type(reward).__name__
-        raise ValueError(f"DDPG reward_fn must return a tensor of the reward's shape {tuple(expected)}, got {got}")
+        raise ValueError(f"{learner} reward_fn must return a tensor of the reward's shape {tuple(expected)}, got {got}")
     return reward
 
 
-def _check_batch(batch: TensorDictBase) -> None:
+def check_replay_batch(batch: TensorDictBase, learner: str = "DDPG") -> None:
+    """A ValueError naming ``learner`` and the key when a sampled batch lacks a replay key of
+    :data:`REQUIRED_KEYS` or its done / terminated shape differs from the reward's."""
     present = set(batch.keys(include_nested=True, leaves_only=True))
     missing = [key for key in REQUIRED_KEYS if key not in present]
     if missing:
-        raise ValueError(f"DDPG replay batch lacks the key(s) {missing}; rows need {list(REQUIRED_KEYS)}")
+        raise ValueError(f"{learner} replay batch lacks the key(s) {missing}; rows need {list(REQUIRED_KEYS)}")
     reward_shape = batch.get(keys.NEXT_AGENT_REWARD).shape
     for key in (keys.NEXT_DONE, keys.NEXT_TERMINATED):
         if batch.get(key).shape != reward_shape:
             raise ValueError(
-                f"DDPG replay batch: {key} has shape {tuple(batch.get(key).shape)} but the reward "
+                f"{learner} replay batch: {key} has shape {tuple(batch.get(key).shape)} but the reward "
                 f"{keys.NEXT_AGENT_REWARD} has {tuple(reward_shape)}; they must match (flatten transitions to "
                 "single-agent rows, as ClassReplayBuffers does)"
             )

@@ -33,6 +33,8 @@ TINY_DAIM = [
     "eav_states=16",
 ]
 TINY_CCEA = ["mainland.population_size=6", "mainland.num_elites=2"]
+TINY_MERL = ["mainland.population_size=4", "mainland.num_elites=2", "episodes_per_team=1", "learner_rollouts=2",
+             "burn_in=64", "replay.batch_size=32", "grad_steps_per_frame=0.01"]
 
 
 def tiny_daim_dict(**run) -> dict:
@@ -60,11 +62,12 @@ def read_scalar(path: Path) -> list[tuple[float, float]]:
 
 @pytest.mark.parametrize(
     "recipe,logger",
-    [("daim_cim", "csv"), ("daim_cm", "csv"), ("ccea_cim", "csv"), ("ccea_cm", "csv"),
+    [("daim_cim", "csv"), ("daim_cm", "csv"), ("ccea_cim", "csv"), ("ccea_cm", "csv"), ("merl_cim", "csv"),
+     ("merl_cm", "csv"),
      ("daim_cim", "tensorboard"), ("daim_cim", "wandb"), ("daim_cim", "none")],
 )
 def test_recipe_smoke(tmp_path, recipe, logger):
-    tiny = TINY_DAIM if recipe.startswith("daim") else TINY_CCEA
+    tiny = {"daim": TINY_DAIM, "ccea": TINY_CCEA, "merl": TINY_MERL}[recipe.split("_")[0]]
     run_script(recipe, tmp_path, *tiny, "max_iterations=2", f"logger={logger}", f"name={recipe}")
     run_dir = tmp_path / recipe / "seed0"
     for name in ("config.json", "checkpoint.pt", "fitness.png", "best_team.gif", "metrics.csv", "log.txt"):
@@ -79,6 +82,8 @@ def test_recipe_smoke(tmp_path, recipe, logger):
         assert len(steps) >= 2 and all(b > a for a, b in itertools.pairwise(steps)), steps
         assert all(0.0 <= v <= 1.0 for _, v in best)
         expected = {"mainland/best_phi", "mainland/mean_phi", "mainland/best_phi_so_far"}
+        if recipe.startswith("merl"):
+            expected |= {"learner/phi_mean", "learner/refiner/updates", "diag/migrant_rank"}
         if recipe.startswith("daim"):
             expected |= {"alignment/mu/refiner", "alignment/entropy", "eval/eav/refiner", "time/mainland",
                          "mainland/best_phi_so_far"}

@@ -1,0 +1,276 @@
+"""MERL, Multiagent Evolutionary Reinforcement Learning (Majumdar et al., ICML 2020), following its public code.
+
+One :meth:`MERL.step` is one generation of MERL's ``train(gen)`` (``Anonymous991/MERL``, ``train.py``)::
+
+    the mainland's teams play E episodes each (phi = the mean)           evo rollouts
+    the learners' team plays R noisy episodes                              pg rollouts (their frames count)
+    every transition -> its class's replay buffer                          one buffer per learner
+    each class's TD3 learner: grad_steps_per_frame x new frames steps     on r_d x reward_scale
+    rank, select, cross over, mutate (the mainland, Algorithm 3)           SSNE's evolve
+    the learners' team -> the next population's last team                 migration, every generation
+
+No archives, no islands, no diversity search. One learner per class (MERL: one per agent, heads on a shared trunk):
+every slot of class c in the learners' team plays learner c. Choices and MERL's values: docs/baselines.md.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import torch
+
+from daim_torchrl import keys
+from daim_torchrl.algorithms.mainland_based import MainlandAlgorithm
+from daim_torchrl.buffers import ClassReplayBuffers, ReplayConfig
+from daim_torchrl.config import ConfigError, check_device
+from daim_torchrl.diagnostics import actable_kinds, descends_from
+from daim_torchrl.envs import EnvConfig
+from daim_torchrl.island import IslandConfig, learner_reward
+from daim_torchrl.learners import TD3Config, TD3Learner
+from daim_torchrl.lineage import Lineage
+from daim_torchrl.mainland import Mainland, MainlandConfig
+from daim_torchrl.operators import tie_break_keys
+from daim_torchrl.policies import ActorConfig, PolicyPool
+from daim_torchrl.rollout import evaluate_teams
+from daim_torchrl.seeding import split_seeds
+from daim_torchrl.teams import TeamBatch
+
+
+def _ssne_mainland() -> MainlandConfig:
+    """MERL's SSNE as the mainland's operators (``core/neuroevolution.py``; docs/baselines.md)."""
+    return MainlandConfig(
+        population_size=10, num_elites=4, tournament_size=3, crossover="class_blocks", mutation_prob=0.9,
+        mutation_unit="team_policy", mutation_frac=0.05, mutation_std=0.1, noise="proportional",
+        super_mutation_prob=0.05, super_mutation_std=10.0, reset_prob=0.02, weight_limit=1e6,
+    )
+
+
+@dataclass
+class MERLConfig:
+    """MERL. Defaults are its public code's (docs/baselines.md) but ``grad_steps_per_frame``, which its
+    value 1.0 makes 10 CPU hours per million frames here; the ``merl`` compare method sets 0.005."""
+
+    env: EnvConfig = field(default_factory=EnvConfig)
+    mainland: MainlandConfig = field(default_factory=_ssne_mainland)
+    hidden_dim: int = 100
+    """Actor width (MERL: 100)."""
+    num_hidden_layers: int = 2
+    """Actor hidden layers (MERL's ``MultiHeadActor``: 2)."""
+    episodes_per_team: int = 10
+    """Episodes per mainland team per generation; phi is their mean (MERL: 10 per evo rollout)."""
+    learner: TD3Config = field(default_factory=TD3Config)
+    replay: ReplayConfig = field(default_factory=lambda: ReplayConfig(capacity=100_000, batch_size=512))
+    """Per-class replay buffers (MERL: 1e5 transitions, batch 512); ``episode_capacity`` is unused."""
+    learner_rollouts: int = 50
+    """Noisy episodes of the learners' team per generation (MERL's ``rollsize``: 50); their frames count."""
+    learner_noise: float = 0.4
+    """Std of the Gaussian noise on the learners' actions in those episodes (MERL: 0.4)."""
+    grad_steps_per_frame: float = 1.0
+    """TD3 steps of each learner per new frame (MERL's ``gradperstep``: 1.0); fractions carry over."""
+    burn_in: int = 5120
+    """A learner steps once its class's buffer holds this many rows (MERL: 10 x the batch size)."""
+    reward_scale: float = 10.0
+    """The learners' reward is r_d times this (MERL: 10)."""
+    transition_bonus: float = 0.0
+    """Added to r_d per ore transition of the class at the step, before scaling (``IslandConfig.transition_bonus``;
+    not MERL's: issue 11's third round)."""
+    fire_bonus: float = 0.0
+    """> 0: the firing term of ``IslandConfig.fire="shaped"`` with this weight is added to r_d, before scaling (not
+    MERL's; the islands' fix of issue 11). 0: none."""
+    tie_break: Literal["none", "transitions", "transitions_dense"] = "none"
+    """Mainland ranking of equal-phi teams, as ``CCEAConfig.tie_break`` ("none": MERL's, fitness alone)."""
+    shared_init: bool = True
+    """Start each team with one random policy per class (``Mainland.random``)."""
+    seed: int = 0
+    """Root seed, split into one seed per component (``split_seeds``): same seed, same run on CPU."""
+    device: str = "cpu"
+    """torch device, checked against what this machine has."""
+
+    def __post_init__(self) -> None:
+        for name, low in (("episodes_per_team", 1), ("learner_rollouts", 1), ("burn_in", 1)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ConfigError(name, f"must be an integer >= {low}, got {value!r}")
+        for name in ("learner_noise", "grad_steps_per_frame", "reward_scale", "transition_bonus", "fire_bonus"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 <= value < math.inf:
+                raise ConfigError(name, f"must be a finite number >= 0, got {value!r}")
+        if self.tie_break not in ("none", "transitions", "transitions_dense"):
+            raise ConfigError("tie_break", f"must be 'none', 'transitions' or 'transitions_dense', got {self.tie_break!r}")
+        if self.mainland.population_size - self.mainland.num_elites < 1:
+            raise ConfigError("mainland.num_elites", "MERL migrates its learners' team into a non-elite row: "
+                              f"needs num_elites < population_size, got {self.mainland.num_elites} and "
+                              f"{self.mainland.population_size}")
+        ActorConfig(obs_dim=1, hidden_dim=self.hidden_dim, num_hidden_layers=self.num_hidden_layers)
+        check_device(self.device)
+
+
+class MERL(MainlandAlgorithm):
+    """MERL: ``step()`` is one generation (mainland, learners' rollouts, TD3 updates, evolution, migration).
+
+    Attributes:
+        env: the mainland's batched env (population_size x episodes_per_team rows).
+        learner_env: the learners' env (learner_rollouts rows), on the mainland env's map.
+        mainland: the population of teams (SSNE's operators as Algorithm 3's).
+        learners: one :class:`TD3Learner` per class.
+        buffers: one replay buffer per class, filled by every rollout.
+    """
+
+    kind = "merl"
+
+    def __init__(self, config: MERLConfig) -> None:
+        super().__init__()
+        self.config = config
+        names = ("env", "mainland", "learner_env", "buffers", "noise", "learner0", "learner1", "learner2")
+        seeds = split_seeds(config.seed, names)
+        device = torch.device(config.device)
+        P, E = config.mainland.population_size, config.episodes_per_team
+        self.env = config.env.make(P * E, device=device, seed=seeds["env"])
+        self.learner_env = config.env.make(config.learner_rollouts, device=device, seed=seeds["learner_env"])
+        self.learner_env.set_layout(self.env.layout)  # one problem: the learners play the mainland's map
+        mining = self.env.config
+        self.actor = ActorConfig(obs_dim=mining.obs_dim, hidden_dim=config.hidden_dim,
+                                 num_hidden_layers=config.num_hidden_layers)
+        self.generator = torch.Generator(device=device).manual_seed(seeds["mainland"])
+        self.lineage = Lineage(device)
+        self.mainland = Mainland.random(config.mainland, self.actor, mining.default_classes, shared_init=config.shared_init,
+                                        device=device, generator=self.generator, lineage=self.lineage)
+        num_classes = mining.num_classes
+        self.learners = [TD3Learner(self.actor, config.learner, device=device, seed=seeds[f"learner{c}"])
+                         for c in range(num_classes)]
+        self.buffers = ClassReplayBuffers(num_classes, config.replay, device=device, seed=seeds["buffers"])
+        self.noise_generator = torch.Generator(device=device).manual_seed(seeds["noise"])
+        self._learner_pools = [PolicyPool(self.actor, 1, device=device) for _ in range(num_classes)]
+        for c, pool in enumerate(self._learner_pools):
+            pool.add(self.learners[c].actor_flat().unsqueeze(0))
+        #: The learners' teams of the pg rollouts: the default composition, every slot policy 0 of its class.
+        self._learner_teams = TeamBatch.fixed(
+            mining.default_classes, torch.zeros(config.learner_rollouts, mining.team_size, dtype=torch.long, device=device)
+        )
+        self._actable = actable_kinds(self.env.rules)
+        self._reward_config = IslandConfig(transition_bonus=config.transition_bonus, fire_bonus=config.fire_bonus,
+                                           fire="shaped" if config.fire_bonus > 0 else "learned")
+        self._ore_values = torch.tensor(mining.ore_values, dtype=torch.float32, device=device)
+        #: Fractional TD3 steps carried to the next generation (``grad_steps_per_frame``).
+        self._step_credit = 0.0
+        #: Whether the population's last team is the learners' team migrated at the last generation.
+        self._migrated = False
+        self._workspace: dict = {}
+
+    def reward(self, cls: int):
+        """Class ``cls``'s learner reward: ``reward_scale`` x (r_d [+ the firing term] + ``transition_bonus`` x
+        transitions), as ``island.learner_reward``."""
+        scale, config = self.config.reward_scale, self._reward_config
+        radius = float(self.env.config.interaction_radius)
+        return lambda batch: scale * learner_reward(batch, cls, config, self._actable, self._ore_values, radius)
+
+    def _step(self) -> dict[str, float]:
+        cfg = self.config
+        flats = [learner.actor_flat() for learner in self.learners]  # the actors of this generation's pg rollouts
+        for pool, flat in zip(self._learner_pools, flats, strict=True):
+            pool.set_flat(0, flat.unsqueeze(0))
+        teams = self.mainland.ask()
+        result = evaluate_teams(self.env, self.mainland.pools, teams, episodes_per_team=cfg.episodes_per_team,
+                                workspace=self._workspace)
+        learner_result = evaluate_teams(
+            self.learner_env, self._learner_pools, self._learner_teams,
+            action_noise=cfg.learner_noise, generator=self.noise_generator,
+        )
+        new_frames = int(result[keys.FRAMES].sum()) + int(learner_result[keys.FRAMES].sum())
+        self.frames += new_frames
+        self.buffers.extend(result[keys.TRAJECTORIES])
+        self.buffers.extend(learner_result[keys.TRAJECTORIES])
+        metrics: dict[str, float] = {}
+        self._step_credit += cfg.grad_steps_per_frame * new_frames
+        steps = int(self._step_credit)
+        self._step_credit -= steps
+        names = self.env.config.class_names
+        for c, learner in enumerate(self.learners):
+            if steps > 0 and len(self.buffers[c]) >= cfg.burn_in:
+                stats = learner.update(self.buffers[c], steps, reward_fn=self.reward(c))
+                metrics[f"learner/{names[c]}/loss_value"] = stats["loss_value"]
+                metrics[f"learner/{names[c]}/loss_actor"] = stats["loss_actor"]
+            metrics[f"learner/{names[c]}/updates"] = float(learner.num_updates)
+        phi = result[keys.PHI]
+        team_uids = self.mainland.team_uids(teams)  # (P, S), before tell renumbers the pools
+        told = self.mainland.tell(phi, tie_break=tie_break_keys(result, cfg.tie_break))
+        if self._migrated:  # where last generation's migrant ranked in this one (0: best)
+            rank = int((told.order == phi.numel() - 1).nonzero())
+            metrics["diag/migrant_rank"] = float(rank)
+            metrics["diag/migrant_phi"] = float(phi[-1])
+        metrics.update(self._migration_diagnostics(teams.classes[told.elite_rows], team_uids[told.elite_rows]))
+        self._migrate(flats)
+        self.best_phi = max(self.best_phi, told.best_phi)
+        metrics.update({
+            "learner/phi_mean": float(learner_result[keys.PHI].mean()),
+            "learner/phi_best": float(learner_result[keys.PHI].max()),
+            "mainland/best_transitions": float(result[keys.CLASS_FITNESS].sum(-1).max()),
+            "mainland/best_phi": told.best_phi,
+            "mainland/best_phi_so_far": self.best_phi,
+            "mainland/mean_phi": told.mean_phi,
+            "mainland/mutated": float(told.mutated),
+            "mainland/generation": float(self.mainland.generation),
+        })
+        return metrics
+
+    def _migrate(self, flats: list[torch.Tensor]) -> None:
+        """The learners' team (every class-c slot plays learner c's ``flats[c]``) replaces the next population's
+        last team (MERL's ``evolve(..., migration=[rollout_actor])``, every generation)."""
+        classes = self._learner_teams.classes[:1]
+        policies = []
+        for c, flat in enumerate(flats):
+            k = int((classes == c).sum())
+            if k == 0:
+                policies.append(None)
+                continue
+            uid = self.lineage.new_uids(1)
+            self.lineage.record(uid, torch.full_like(uid, -1), cls=c, generation=self.mainland.generation,
+                                origin="learner")
+            policies.append((flat.unsqueeze(0).expand(k, -1), uid.expand(k)))
+        self.mainland.migrate(classes, policies)
+        self._migrated = True
+
+    def _migration_diagnostics(self, classes: torch.Tensor, uids: torch.Tensor) -> dict[str, float]:
+        """Per class: the elite teams' (e, S) distinct policies and how many are, or descend from, a migrant of
+        the learners' team."""
+        migrants = self.lineage.uids_of("learner")
+        out = {}
+        for c, name in enumerate(self.env.config.class_names):
+            elite_uids = torch.unique(uids[classes == c])
+            descends = descends_from(elite_uids, self.lineage["uid"], self.lineage["parent_uid"], migrants)
+            out[f"diag/migration/{name}/elite_policies"] = float(elite_uids.numel())
+            out[f"diag/migration/{name}/from_learner"] = float(descends.sum())
+        return out
+
+    def state_dict(self) -> dict:
+        return {
+            "mainland": self.mainland.state_dict(),
+            "lineage": self.lineage.state_dict(),
+            "learners": [learner.state_dict() for learner in self.learners],
+            "buffers": self.buffers.state_dict() if self.checkpoint_buffers else None,
+            "env": self.env.get_rng_state(),
+            "learner_env": self.learner_env.get_rng_state(),
+            "noise_generator": self.noise_generator.get_state(),
+            "step_credit": self._step_credit,
+            "migrated": self._migrated,
+            "best_phi": self.best_phi,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.mainland.load_state_dict(state["mainland"])
+        self.lineage.load_state_dict(state["lineage"])
+        for learner, s in zip(self.learners, state["learners"], strict=True):
+            learner.load_state_dict(s)
+        if state["buffers"] is not None:
+            self.buffers.load_state_dict(state["buffers"])
+        self.env.set_rng_state(state["env"])
+        self.learner_env.set_rng_state(state["learner_env"])
+        self.noise_generator.set_state(state["noise_generator"])
+        self._step_credit = state["step_credit"]
+        self._migrated = state["migrated"]
+        self.best_phi = state["best_phi"]
+
+
+__all__ = ["MERL", "MERLConfig"]

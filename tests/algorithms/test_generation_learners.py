@@ -1,0 +1,119 @@
+"""``DAIMConfig.generation_learners``: MERL's structure inside DA-IM (issue 11). After every mainland generation
+the islands' learners play as one team, train on R_i, and that team becomes the next population's last team."""
+
+from __future__ import annotations
+
+import io
+import sys
+
+import pytest
+import torch
+
+from daim_torchrl import rollout
+from daim_torchrl.algorithms import DAIM
+from daim_torchrl.algorithms.base import StopRequested
+from daim_torchrl.recipe import parse
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+R = 3
+
+
+def tiny(**over) -> DAIM:
+    island = {"num_updates": 2, "es_steps": 1, "es": {"num_perturbations": 2}, "behavior": {"epochs": 1},
+              "product_episodes": 1, "transition_bonus": 5.0}
+    data = {"mainland": {"population_size": 6, "num_elites": 2, "mutation_unit": "team_policy",
+                         "crossover": "class_blocks"},
+            "generations": 3, "island": island, "eav_states": 0, "island_map": "mainland",
+            "generation_learners": R, "generation_updates": 2,
+            "replay": {"capacity": 2000, "episode_capacity": 64}, "threads": 1, **over}
+    return DAIM(parse("daim", data)[1])
+
+
+def test_every_generation_migrates_the_learners_team_they_played():
+    algo = tiny()
+    played, checked = [], []
+    original = algo._generation_learners
+
+    def capture():  # the learners as they enter this generation's learner phase (before its updates)
+        played.append([i.learner.actor_flat() for i in algo.islands])
+        original()
+
+    algo._generation_learners = capture
+
+    def hook(a, _metrics):
+        last = a.mainland.population[a.config.mainland.population_size - 1 :]
+        assert torch.equal(last.classes[0], a.mainland.elites.classes[0])  # the generation's best composition
+        for c, flat in enumerate(played[-1]):
+            ids = last.policy_ids[0][last.classes[0] == c]
+            assert torch.equal(a.mainland.pools[c].get_flat(ids), flat.expand(ids.numel(), -1))
+        checked.append(True)
+
+    algo.on_generation(hook)
+    algo.step()
+    algo.step()
+    assert len(checked) == 6 and len(played) == 6
+    assert not torch.equal(played[-1][0], played[0][0])  # the learners trained in between
+    assert len(algo.lineage.uids_of("learner")) > 0
+    metrics = algo.step()
+    assert 0.0 <= metrics["diag/generation_learners/phi"] <= 1.0
+    assert 0.0 <= metrics["diag/generation_learners/migrant_rank"] <= 5.0
+
+
+def test_the_learners_frames_count(monkeypatch):
+    counted = []
+    original = rollout.evaluate_teams
+
+    def counting(*args, **kwargs):
+        result = original(*args, **kwargs)
+        counted.append(int(result["frames"].sum()))
+        return result
+
+    for module in list(sys.modules.values()):
+        if getattr(module, "__name__", "").startswith("daim_torchrl") and getattr(module, "evaluate_teams", None) is original:
+            monkeypatch.setattr(module, "evaluate_teams", counting)
+    algo, off = tiny(), tiny(generation_learners=0)
+    algo.step()
+    off.step()
+    assert algo.frames - off.frames >= 3 * R  # at least one step per learner episode and generation
+    assert algo.frames + off.frames == sum(counted)
+
+
+def test_resume_inside_an_iteration_is_exact():
+    """A checkpoint after the second of three generations resumes to the uninterrupted run's metrics."""
+    whole = tiny()
+    expected = [whole.step() for _ in range(2)]
+    cut = tiny()
+    cut.step()
+    calls = {"n": 0}
+
+    def stop():
+        calls["n"] += 1
+        return calls["n"] == 2  # after the second generation of the second iteration
+
+    cut.should_stop = stop
+    with pytest.raises(StopRequested):
+        cut.step()
+    buffer = io.BytesIO()
+    torch.save({"state": cut.state_dict(), "frames": cut.frames, "iteration": cut.iteration}, buffer)
+    buffer.seek(0)
+    saved = torch.load(buffer, weights_only=False)
+    resumed = tiny()
+    resumed.load_state_dict(saved["state"])
+    resumed.frames, resumed.iteration = saved["frames"], saved["iteration"]
+    got = resumed.step()
+
+    def steady(m):
+        return {k: v for k, v in m.items() if not k.startswith("time/")}
+
+    assert steady(got) == steady(expected[1])
+
+
+def test_off_by_default_and_checked():
+    from daim_torchrl.algorithms import DAIMConfig
+    from daim_torchrl.config import ConfigError
+
+    assert DAIMConfig().generation_learners == 0
+    with pytest.raises(ConfigError, match="generation_noise"):
+        DAIMConfig(generation_noise=-1.0)
+    with pytest.raises(ConfigError, match="generation_learners"):
+        DAIMConfig(generation_learners=-2)
