@@ -473,6 +473,26 @@ class Mainland:
             raise RuntimeError("migrate() between ask() and tell(): tell the asked teams first")
         self._replace_rows(P - k, classes, policies, "migrate")
 
+    def migrate_team(self, composition: torch.Tensor, flats: Sequence[torch.Tensor], *, origin: str = "learner") -> None:
+        """One migrant team (a team of learners: every class-c slot plays ``flats[c]``) replaces the next
+        population's last team; each class's migrant gets a new uid in the lineage (``origin``, no parent).
+
+        Args:
+            composition: (S,) class of each slot.
+            flats: one (P,) policy per class (a class without slots is skipped).
+        """
+        classes = composition.to(self.device).long().reshape(1, -1)
+        policies = []
+        for c, flat in enumerate(flats):
+            k = int((classes == c).sum())
+            if k == 0:
+                policies.append(None)
+                continue
+            uid = self.lineage.new_uids(1)
+            self.lineage.record(uid, torch.full_like(uid, -1), cls=c, generation=self.generation, origin=origin)
+            policies.append((flat.to(self.device).unsqueeze(0).expand(k, -1), uid.expand(k)))
+        self.migrate(classes, policies)
+
     def _replace_rows(self, start: int, classes: torch.Tensor, policies: list, caller: str) -> None:
         """Teams ``start..P-1`` of the population become ``classes`` played by ``policies``; the pools are
         rebuilt from what the population then uses."""

@@ -113,3 +113,25 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+@pytest.fixture
+def rollout_frames(monkeypatch):
+    """A list that collects ``result["frames"].sum()`` of every ``evaluate_teams`` call made through any
+    ``daim_torchrl`` module that imported it by name (mainland, islands, learners' rollouts)."""
+    import sys
+
+    from daim_torchrl import rollout
+
+    counted: list[int] = []
+    original = rollout.evaluate_teams
+
+    def counting(*args, **kwargs):
+        result = original(*args, **kwargs)
+        counted.append(int(result["frames"].sum()))
+        return result
+
+    for module in list(sys.modules.values()):
+        if getattr(module, "__name__", "").startswith("daim_torchrl") and getattr(module, "evaluate_teams", None) is original:
+            monkeypatch.setattr(module, "evaluate_teams", counting)
+    return counted

@@ -395,17 +395,7 @@ class DAIM(MainlandAlgorithm):
                 shaped = cfg.island.fire == "shaped" or cfg.island.transition_bonus > 0
                 island.learner.update(self.buffers[island.cls], cfg.generation_updates,
                                       reward_fn=island.shaped_reward if shaped else None)
-        policies = []
-        for c, flat in enumerate(flats):
-            k = int((classes == c).sum())
-            if k == 0:
-                policies.append(None)
-                continue
-            uid = self.lineage.new_uids(1)
-            self.lineage.record(uid, torch.full_like(uid, -1), cls=c, generation=self.mainland.generation,
-                                origin="learner")
-            policies.append((flat.unsqueeze(0).expand(k, -1), uid.expand(k)))
-        self.mainland.migrate(classes, policies)
+        self.mainland.migrate_team(classes[0], flats)
 
     def _learners_migrated(self) -> bool:
         """Whether the population's first non-elite team is the islands' learner team (``migrate_learners``): at

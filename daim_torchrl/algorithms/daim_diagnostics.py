@@ -48,6 +48,7 @@ def daim_diagnostics(
     trajectories = last[keys.TRAJECTORIES][elite_rows]
     class_fitness = last[keys.CLASS_FITNESS][elite_rows]  # (e, 3)
     products = lineage.uids_of("island_pg", "island_es")
+    migrants = lineage.uids_of("learner")  # DAIMConfig.generation_learners' teams (none by default)
     out: dict[str, float] = {"diag/phi/elite_mean": _mean(phi)}
     for island in islands:
         c, name = island.cls, names[island.cls]
@@ -72,6 +73,9 @@ def daim_diagnostics(
         out[f"diag/migration/{name}/elite_policies"] = float(elite_uids.numel())
         out[f"diag/migration/{name}/island_products"] = float(direct.sum())
         out[f"diag/migration/{name}/from_island"] = float(descends.sum())
+        if migrants.numel():
+            from_learner = descends_from(elite_uids, lineage["uid"], lineage["parent_uid"], migrants)
+            out[f"diag/migration/{name}/from_learner"] = float(from_learner.sum())
     # An undefined value (no state within reach, no elite team) is left out rather than logged as NaN.
     return {k: v for k, v in out.items() if not math.isnan(v)}
 

@@ -218,18 +218,7 @@ class MERL(MainlandAlgorithm):
     def _migrate(self, flats: list[torch.Tensor]) -> None:
         """The learners' team (every class-c slot plays learner c's ``flats[c]``) replaces the next population's
         last team (MERL's ``evolve(..., migration=[rollout_actor])``, every generation)."""
-        classes = self._learner_teams.classes[:1]
-        policies = []
-        for c, flat in enumerate(flats):
-            k = int((classes == c).sum())
-            if k == 0:
-                policies.append(None)
-                continue
-            uid = self.lineage.new_uids(1)
-            self.lineage.record(uid, torch.full_like(uid, -1), cls=c, generation=self.mainland.generation,
-                                origin="learner")
-            policies.append((flat.unsqueeze(0).expand(k, -1), uid.expand(k)))
-        self.mainland.migrate(classes, policies)
+        self.mainland.migrate_team(self._learner_teams.classes[0], flats)
         self._migrated = True
 
     def _migration_diagnostics(self, classes: torch.Tensor, uids: torch.Tensor) -> dict[str, float]:

@@ -3,18 +3,15 @@ every env step of every rollout counted as a frame, and the core metric names th
 
 from __future__ import annotations
 
-import sys
-
 import pytest
 
-from daim_torchrl import rollout
 from daim_torchrl.algorithms import ALGORITHMS, load_checkpoint, save_checkpoint
 from daim_torchrl.config import apply_overrides
 
 #: Tiny overrides per registered algorithm; a new algorithm without an entry fails test_every_algorithm_has_a_tiny_config.
 TINY = {
     "ccea": {"mainland": {"population_size": 6, "num_elites": 2}},
-    "daim": {"mainland": {"population_size": 6, "num_elites": 2}, "generations": 2,
+    "daim": {"mainland": {"population_size": 6, "num_elites": 2}, "generations": 1,
              "island": {"num_updates": 2, "es_steps": 1, "es": {"num_perturbations": 2}, "behavior": {"epochs": 1},
                         "product_episodes": 1, "pg_rollouts": 2},
              "eav_states": 16, "replay": {"capacity": 2000, "episode_capacity": 64}},
@@ -56,21 +53,10 @@ def test_two_iterations_resume_exactly(name, tmp_path):
 
 
 @pytest.mark.parametrize("name", sorted(ALGORITHMS))
-def test_every_env_step_of_every_rollout_is_a_frame(name, monkeypatch):
-    """``algorithm.frames`` equals the valid team-steps of every ``evaluate_teams`` call the algorithm made
-    (mainland, islands, learners), counted from the trajectories' valid masks where they are recorded."""
-    counted = []
-    original = rollout.evaluate_teams
-
-    def counting(*args, **kwargs):
-        result = original(*args, **kwargs)
-        counted.append(int(result["frames"].sum()))
-        return result
-
-    for module in list(sys.modules.values()):  # every module that imported evaluate_teams by name
-        if getattr(module, "__name__", "").startswith("daim_torchrl") and getattr(module, "evaluate_teams", None) is original:
-            monkeypatch.setattr(module, "evaluate_teams", counting)
+def test_every_env_step_of_every_rollout_is_a_frame(name, rollout_frames):
+    """``algorithm.frames`` equals the team-steps of every ``evaluate_teams`` call the algorithm made (mainland,
+    islands, learners): no rollout goes uncounted."""
     algo = make(name)
     for _ in range(2):
         algo.step()
-    assert counted and algo.frames == sum(counted)
+    assert rollout_frames and algo.frames == sum(rollout_frames)

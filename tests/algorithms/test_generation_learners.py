@@ -4,12 +4,10 @@ the islands' learners play as one team, train on R_i, and that team becomes the 
 from __future__ import annotations
 
 import io
-import sys
 
 import pytest
 import torch
 
-from daim_torchrl import rollout
 from daim_torchrl.algorithms import DAIM
 from daim_torchrl.algorithms.base import StopRequested
 from daim_torchrl.recipe import parse
@@ -57,25 +55,17 @@ def test_every_generation_migrates_the_learners_team_they_played():
     metrics = algo.step()
     assert 0.0 <= metrics["diag/generation_learners/phi"] <= 1.0
     assert 0.0 <= metrics["diag/generation_learners/migrant_rank"] <= 5.0
+    for name in algo.env.config.class_names:
+        if f"diag/migration/{name}/elite_policies" in metrics:
+            assert 0 <= metrics[f"diag/migration/{name}/from_learner"] <= metrics[f"diag/migration/{name}/elite_policies"]
 
 
-def test_the_learners_frames_count(monkeypatch):
-    counted = []
-    original = rollout.evaluate_teams
-
-    def counting(*args, **kwargs):
-        result = original(*args, **kwargs)
-        counted.append(int(result["frames"].sum()))
-        return result
-
-    for module in list(sys.modules.values()):
-        if getattr(module, "__name__", "").startswith("daim_torchrl") and getattr(module, "evaluate_teams", None) is original:
-            monkeypatch.setattr(module, "evaluate_teams", counting)
+def test_the_learners_frames_count(rollout_frames):
     algo, off = tiny(), tiny(generation_learners=0)
     algo.step()
     off.step()
     assert algo.frames - off.frames >= 3 * R  # at least one step per learner episode and generation
-    assert algo.frames + off.frames == sum(counted)
+    assert algo.frames + off.frames == sum(rollout_frames)
 
 
 def test_resume_inside_an_iteration_is_exact():

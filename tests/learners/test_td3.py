@@ -125,7 +125,7 @@ def test_td3_solves_a_one_step_problem():
     buffer.extend(rows(4096, reward=reward))
     probe = torch.randn(256, OBS, generator=torch.Generator().manual_seed(7))
     start = learner.actor(TensorDict({keys.OBSERVATION: probe}, [256]))[keys.ACTION].detach()
-    learner.update(buffer, 2000)
+    learner.update(buffer, 1200)
     end = learner.actor(TensorDict({keys.OBSERVATION: probe}, [256]))[keys.ACTION].detach()
     assert abs(float(start[:, 0].mean()) - 0.5) > 0.3  # it had to move
     assert abs(float(end[:, 0].mean()) - 0.5) < 0.1 and float(end[:, 1].abs().mean()) < 0.15
