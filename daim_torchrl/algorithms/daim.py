@@ -152,6 +152,12 @@ class DAIMConfig:
         """The laptop preset with issue 11's fixes (``PRESETS["laptop_fixes"]``, :data:`FIXES`)."""
         return cls.preset("laptop_fixes", **overrides)
 
+    @classmethod
+    def laptop_learners(cls, **overrides) -> DAIMConfig:
+        """``laptop_fixes`` with the learners' team trained and migrated every generation (``PRESETS["laptop_learners"]``,
+        :data:`LEARNERS`; docs/results.md, fourth round)."""
+        return cls.preset("laptop_learners", **overrides)
+
 
 #: Presets of the daim recipes (``preset=<name>``): nested dicts of the fields each one changes from the
 #: defaults, applied by ``config.apply_overrides`` (and registered with hydra as these dicts only).
@@ -181,6 +187,12 @@ FIXES: dict[str, Any] = {
     "tie_break": "transitions",
 }
 PRESETS["laptop_fixes"] = merge(PRESETS["laptop"], FIXES)
+#: MERL's structure on top of the fixes (issue 11, fourth round; docs/results.md): the islands on the mainland's map,
+#: their learners trained and migrated as one team every generation, rewarded per ore transition of their class.
+LEARNERS: dict[str, Any] = {
+    "island_map": "mainland", "generation_learners": 16, "island": {"transition_bonus": 10.0},  # generation_updates: 100
+}
+PRESETS["laptop_learners"] = merge(PRESETS["laptop_fixes"], LEARNERS)
 
 
 class DAIM(MainlandAlgorithm):

@@ -62,6 +62,8 @@ register_method("ccea", "ccea", {"mainland": copy.deepcopy(PRESETS["laptop"]["ma
                 doc="the mainland alone (CCEA) at the daim method's mainland settings: population 50, 5 elites")
 register_method("daim_fixes", "daim", PRESETS["laptop_fixes"],
                 doc="DA-IM, laptop preset with issue 11's fixes (PRESETS['laptop_fixes'])")
+register_method("daim_learners", "daim", PRESETS["laptop_learners"],
+                doc="DA-IM, laptop_fixes with the learners' team trained and migrated every generation (PRESETS['laptop_learners'])")
 register_method("ccea_fixes", "ccea", {"mainland": copy.deepcopy(PRESETS["laptop_fixes"]["mainland"]),
                                        "tie_break": PRESETS["laptop_fixes"]["tie_break"]},
                 doc="the mainland alone at the daim_fixes method's mainland settings and ranking")

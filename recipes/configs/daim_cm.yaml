@@ -1,5 +1,5 @@
 # DA-IM on cooperative mining. Defaults come from the Python dataclasses: daim_schema is DAIMConfig(),
-# the preset group (laptop | laptop_fixes | paper) is DAIMConfig.laptop() / .laptop_fixes() / .paper(). The
+# the preset group (laptop | laptop_fixes | laptop_learners | paper) is DAIMConfig.laptop() / .laptop_fixes() / ... The
 # default, laptop_fixes, is the laptop preset with issue 11's fixes (docs/results.md: it learns where laptop,
 # the paper's algorithm as written, does not); preset=laptop runs the paper's algorithm. This file only names
 # the problem and the run.
