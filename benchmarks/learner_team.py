@@ -33,9 +33,8 @@ from daim_torchrl.envs import make_env
 from daim_torchrl.island import IslandConfig, learner_reward
 from daim_torchrl.learners import DDPGConfig, DDPGLearner
 from daim_torchrl.policies import ActorConfig, PolicyPool
-from daim_torchrl.rollout import evaluate_teams
+from daim_torchrl.rollout import evaluate_learners
 from daim_torchrl.seeding import split_seeds
-from daim_torchrl.teams import TeamBatch
 
 PROBLEMS = {"cm": "cooperative_mining", "cim": "common_interest_mining"}
 
@@ -49,14 +48,10 @@ def shaped(cls: int, env, bonus: float, reach: str, transition_bonus: float):
     return lambda batch: learner_reward(batch, cls, config, actable, values, radius)
 
 
-def team_of(env, n: int) -> TeamBatch:
-    """``n`` teams of the default composition, every slot playing policy 0 of its class."""
-    return TeamBatch.fixed(env.config.default_classes, torch.zeros(n, env.team_size, dtype=torch.long))
-
-
 @torch.no_grad()
-def evaluate(env, pools) -> dict:
-    result = evaluate_teams(env, pools, team_of(env, env.num_envs))
+def evaluate(env, pools, flats) -> dict:
+    composition = torch.as_tensor(env.config.default_classes)
+    result = evaluate_learners(env, pools, flats, composition, env.num_envs)
     traj = result[keys.TRAJECTORIES][:, 0]  # (n, S, T)
     valid = traj.get(keys.VALID).float()
     rd = traj.get(keys.NEXT_AGENT_REWARD).squeeze(-1) * valid
@@ -88,11 +83,9 @@ def run(args) -> list[dict]:
     start = time.perf_counter()
     budget = frame_count("--frames", args.frames)
     while frames < budget:
-        for c in range(3):
-            pools[c].set_flat(0, learners[c].actor_flat().unsqueeze(0))
-        result = evaluate_teams(
-            env, pools, team_of(env, args.teams), action_noise=args.noise, generator=gen,
-            random_actions=frames < args.random_frames,
+        result = evaluate_learners(
+            env, pools, [learner.actor_flat() for learner in learners], torch.as_tensor(env.config.default_classes),
+            args.teams, action_noise=args.noise, generator=gen, random_actions=frames < args.random_frames,
         )
         frames += int(result[keys.FRAMES].sum())
         buffers.extend(result[keys.TRAJECTORIES])
@@ -101,9 +94,8 @@ def run(args) -> list[dict]:
                 learners[c].update(buffers[c], args.updates, reward_fn=rewards[c])
         rounds += 1
         if rounds % args.eval_every == 0 or frames >= budget:
-            for c in range(3):
-                pools[c].set_flat(0, learners[c].actor_flat().unsqueeze(0))
-            row = {"frames": frames, "train_phi": float(result[keys.PHI].mean()), **evaluate(eval_env, pools)}
+            flats = [learner.actor_flat() for learner in learners]
+            row = {"frames": frames, "train_phi": float(result[keys.PHI].mean()), **evaluate(eval_env, pools, flats)}
             row["seconds"] = time.perf_counter() - start
             log.append(row)
             print(

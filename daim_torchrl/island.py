@@ -320,8 +320,8 @@ class Island:
                     self.learner.load_actor_flat(start)
                     pg_parent = start_uid
                 options["frozen_outputs"] = (2,)
-            if cfg.fire == "shaped" or cfg.transition_bonus > 0:
-                options["reward_fn"] = self.shaped_reward
+            if self.reward_fn is not None:
+                options["reward_fn"] = self.reward_fn
             replay = self.replay
             if cfg.pg_rollouts:
                 metrics["pg_rollout_frames"] = float(self.explore(replace(context, teams=teams)))
@@ -362,6 +362,12 @@ class Island:
         metrics["frames"] = float(self.frames - frames_before)
         self.iterations += 1
         return metrics
+
+    @property
+    def reward_fn(self):
+        """:meth:`shaped_reward` when the config shapes r_d (``fire="shaped"`` or a transition bonus), else None
+        (the learner reads the stored r_d)."""
+        return self.shaped_reward if self.config.fire == "shaped" or self.config.transition_bonus > 0 else None
 
     def shaped_reward(self, batch: TensorDict) -> torch.Tensor:
         """The learner's reward, :func:`learner_reward` for this island's class and config."""

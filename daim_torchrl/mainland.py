@@ -139,6 +139,10 @@ class Generation:
         """(e,) rows of :attr:`teams` kept as elites, best first."""
         return self.order[: self.num_elites]
 
+    def rank_of(self, row: int) -> int:
+        """Where team ``row`` of :attr:`teams` ranked (0: best)."""
+        return int((self.order == row).nonzero()[0, 0])
+
     @property
     def best_phi(self) -> float:
         return float(self.phi.max())

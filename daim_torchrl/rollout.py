@@ -130,6 +130,20 @@ def evaluate_teams(
     return result
 
 
+def evaluate_learners(
+    env: MiningEnv, pools: Sequence[PolicyPool], flats: Sequence[torch.Tensor], composition: torch.Tensor,
+    num_teams: int, **kwargs,
+) -> TensorDict:
+    """``num_teams`` episodes of the learners' team: every class-c slot of ``composition`` (S,) plays ``flats[c]``
+    (P,), written into entry 0 of the one-entry pool ``pools[c]`` (reused across calls). ``kwargs`` go to
+    :func:`evaluate_teams` (``action_noise``, ``generator``)."""
+    for pool, flat in zip(pools, flats, strict=True):
+        pool.set_flat(0, flat.unsqueeze(0))
+    classes = composition.reshape(1, -1).expand(num_teams, -1).clone()
+    teams = TeamBatch(classes, torch.zeros_like(classes))
+    return evaluate_teams(env, pools, teams, **kwargs)
+
+
 def _class_override(env: MiningEnv, classes: torch.Tensor) -> TensorDict:
     """Reset overrides setting the class of every slot, ``classes`` (num_envs, team_size)."""
     B, S = classes.shape

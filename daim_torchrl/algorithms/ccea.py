@@ -100,14 +100,7 @@ class CCEA(MainlandAlgorithm):
         told = self.mainland.tell(result[keys.PHI], tie_break=tie_break_keys(result, self.config.tie_break))
         self.frames += int(result["frames"].sum())
         self.best_phi = max(self.best_phi, told.best_phi)
-        return {
-            "mainland/best_transitions": float(result[keys.CLASS_FITNESS].sum(-1).max()),
-            "mainland/best_phi": told.best_phi,
-            "mainland/best_phi_so_far": self.best_phi,
-            "mainland/mean_phi": told.mean_phi,
-            "mainland/mutated": float(told.mutated),
-            "mainland/generation": float(self.mainland.generation),
-        }
+        return self.generation_metrics(result, told)
 
     def state_dict(self) -> dict:
         return {"mainland": self.mainland.state_dict(), "env": self.env.get_rng_state(), "best_phi": self.best_phi}

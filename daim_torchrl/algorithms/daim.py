@@ -35,7 +35,7 @@ from daim_torchrl.mainland import Generation, Mainland, MainlandConfig
 from daim_torchrl.metrics import eav_per_class, states_from_trajectories
 from daim_torchrl.operators import rank_teams, tie_break_keys
 from daim_torchrl.policies import ActorConfig, PolicyPool
-from daim_torchrl.rollout import evaluate_teams
+from daim_torchrl.rollout import evaluate_learners, evaluate_teams
 from daim_torchrl.seeding import split_seeds
 from daim_torchrl.teams import TeamBatch
 
@@ -366,8 +366,7 @@ class DAIM(MainlandAlgorithm):
             told = self.mainland.tell(result[keys.PHI], tie_break=tie_break_keys(result, self.config.tie_break))
             if self.config.generation_learners:
                 if self._generations_done > 0:  # last generation's migrant is the last team of this one
-                    P = self.config.mainland.population_size
-                    self._learner_log["rank"].append(float((told.order == P - 1).nonzero()[0, 0]))
+                    self._learner_log["rank"].append(float(told.rank_of(self.config.mainland.population_size - 1)))
                 self._generation_learners()
             self._last = (result, told)
             self._class_fitness_sum += result[keys.CLASS_FITNESS].to(torch.float64).sum(0)
@@ -392,21 +391,14 @@ class DAIM(MainlandAlgorithm):
         cfg = self.config
         classes = self.mainland.elites.classes[:1]  # the composition of this generation's best team
         flats = [island.learner.actor_flat() for island in self.islands]
-        for pool, flat in zip(self._learner_pools, flats, strict=True):
-            pool.set_flat(0, flat.unsqueeze(0))
-        n = cfg.generation_learners
-        teams = TeamBatch(classes.expand(n, -1).clone(), torch.zeros(n, classes.shape[1], dtype=torch.long,
-                                                                      device=classes.device))
-        result = evaluate_teams(self.learner_env, self._learner_pools, teams, action_noise=cfg.generation_noise,
-                                generator=self.learner_generator)
+        result = evaluate_learners(self.learner_env, self._learner_pools, flats, classes[0], cfg.generation_learners,
+                                   action_noise=cfg.generation_noise, generator=self.learner_generator)
         self.frames += int(result[keys.FRAMES].sum())
         self.buffers.extend(result[keys.TRAJECTORIES])
         self._learner_log["phi"].append(float(result[keys.PHI].mean()))
         for island in self.islands:
             if cfg.generation_updates and len(self.buffers[island.cls]) > 0:
-                shaped = cfg.island.fire == "shaped" or cfg.island.transition_bonus > 0
-                island.learner.update(self.buffers[island.cls], cfg.generation_updates,
-                                      reward_fn=island.shaped_reward if shaped else None)
+                island.learner.update(self.buffers[island.cls], cfg.generation_updates, reward_fn=island.reward_fn)
         self.mainland.migrate_team(classes[0], flats)
 
     def _learners_migrated(self) -> bool:

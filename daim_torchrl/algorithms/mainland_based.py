@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from daim_torchrl import keys
 from daim_torchrl.algorithms.base import Algorithm
 
 
@@ -16,6 +17,18 @@ class MainlandAlgorithm(Algorithm):
     @property
     def env_config(self):
         return self.env.config
+
+    def generation_metrics(self, result, told) -> dict[str, float]:
+        """The ``mainland/...`` metrics of one generation: its ``evaluate_teams`` ``result`` and the told
+        :class:`~daim_torchrl.mainland.Generation` (after ``best_phi`` has taken it in)."""
+        return {
+            "mainland/best_transitions": float(result[keys.CLASS_FITNESS].sum(-1).max()),
+            "mainland/best_phi": told.best_phi,
+            "mainland/best_phi_so_far": self.best_phi,
+            "mainland/mean_phi": told.mean_phi,
+            "mainland/mutated": float(told.mutated),
+            "mainland/generation": float(self.mainland.generation),
+        }
 
     def best_team(self):
         elites = self.mainland.elites

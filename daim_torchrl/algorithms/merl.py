@@ -33,9 +33,8 @@ from daim_torchrl.lineage import Lineage
 from daim_torchrl.mainland import Mainland, MainlandConfig
 from daim_torchrl.operators import tie_break_keys
 from daim_torchrl.policies import ActorConfig, PolicyPool
-from daim_torchrl.rollout import evaluate_teams
+from daim_torchrl.rollout import evaluate_learners, evaluate_teams
 from daim_torchrl.seeding import split_seeds
-from daim_torchrl.teams import TeamBatch
 
 
 def _ssne_mainland() -> MainlandConfig:
@@ -145,10 +144,8 @@ class MERL(MainlandAlgorithm):
         self._learner_pools = [PolicyPool(self.actor, 1, device=device) for _ in range(num_classes)]
         for c, pool in enumerate(self._learner_pools):
             pool.add(self.learners[c].actor_flat().unsqueeze(0))
-        #: The learners' teams of the pg rollouts: the default composition, every slot policy 0 of its class.
-        self._learner_teams = TeamBatch.fixed(
-            mining.default_classes, torch.zeros(config.learner_rollouts, mining.team_size, dtype=torch.long, device=device)
-        )
+        #: (S,) the learners' team's composition: the problem's default.
+        self._composition = torch.as_tensor(mining.default_classes, dtype=torch.long, device=device)
         self._actable = actable_kinds(self.env.rules)
         self._reward_config = IslandConfig(transition_bonus=config.transition_bonus, fire_bonus=config.fire_bonus,
                                            fire="shaped" if config.fire_bonus > 0 else "learned")
@@ -169,15 +166,12 @@ class MERL(MainlandAlgorithm):
     def _step(self) -> dict[str, float]:
         cfg = self.config
         flats = [learner.actor_flat() for learner in self.learners]  # the actors of this generation's pg rollouts
-        for pool, flat in zip(self._learner_pools, flats, strict=True):
-            pool.set_flat(0, flat.unsqueeze(0))
         teams = self.mainland.ask()
         result = evaluate_teams(self.env, self.mainland.pools, teams, episodes_per_team=cfg.episodes_per_team,
                                 workspace=self._workspace)
-        learner_result = evaluate_teams(
-            self.learner_env, self._learner_pools, self._learner_teams,
-            action_noise=cfg.learner_noise, generator=self.noise_generator,
-        )
+        learner_result = evaluate_learners(self.learner_env, self._learner_pools, flats, self._composition,
+                                           cfg.learner_rollouts, action_noise=cfg.learner_noise,
+                                           generator=self.noise_generator)
         new_frames = int(result[keys.FRAMES].sum()) + int(learner_result[keys.FRAMES].sum())
         self.frames += new_frames
         self.buffers.extend(result[keys.TRAJECTORIES])
@@ -197,28 +191,20 @@ class MERL(MainlandAlgorithm):
         team_uids = self.mainland.team_uids(teams)  # (P, S), before tell renumbers the pools
         told = self.mainland.tell(phi, tie_break=tie_break_keys(result, cfg.tie_break))
         if self._migrated:  # where last generation's migrant ranked in this one (0: best)
-            rank = int((told.order == phi.numel() - 1).nonzero())
-            metrics["diag/migrant_rank"] = float(rank)
+            metrics["diag/migrant_rank"] = float(told.rank_of(phi.numel() - 1))
             metrics["diag/migrant_phi"] = float(phi[-1])
         metrics.update(self._migration_diagnostics(teams.classes[told.elite_rows], team_uids[told.elite_rows]))
         self._migrate(flats)
         self.best_phi = max(self.best_phi, told.best_phi)
-        metrics.update({
-            "learner/phi_mean": float(learner_result[keys.PHI].mean()),
-            "learner/phi_best": float(learner_result[keys.PHI].max()),
-            "mainland/best_transitions": float(result[keys.CLASS_FITNESS].sum(-1).max()),
-            "mainland/best_phi": told.best_phi,
-            "mainland/best_phi_so_far": self.best_phi,
-            "mainland/mean_phi": told.mean_phi,
-            "mainland/mutated": float(told.mutated),
-            "mainland/generation": float(self.mainland.generation),
-        })
+        metrics["learner/phi_mean"] = float(learner_result[keys.PHI].mean())
+        metrics["learner/phi_best"] = float(learner_result[keys.PHI].max())
+        metrics.update(self.generation_metrics(result, told))
         return metrics
 
     def _migrate(self, flats: list[torch.Tensor]) -> None:
         """The learners' team (every class-c slot plays learner c's ``flats[c]``) replaces the next population's
         last team (MERL's ``evolve(..., migration=[rollout_actor])``, every generation)."""
-        self.mainland.migrate_team(self._learner_teams.classes[0], flats)
+        self.mainland.migrate_team(self._composition, flats)
         self._migrated = True
 
     def _migration_diagnostics(self, classes: torch.Tensor, uids: torch.Tensor) -> dict[str, float]:

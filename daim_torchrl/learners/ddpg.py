@@ -205,13 +205,7 @@ class DDPGLearner:
         device: torch.device | str = "cpu",
         seed: int,
     ) -> None:
-        if not isinstance(actor_cfg, ActorConfig):
-            raise TypeError(f"actor_cfg must be an ActorConfig, got {type(actor_cfg).__name__}")
-        cfg = DDPGConfig() if cfg is None else cfg
-        if not isinstance(cfg, DDPGConfig):
-            raise TypeError(f"cfg must be a DDPGConfig, got {type(cfg).__name__}")
-        if isinstance(seed, bool) or not isinstance(seed, int):
-            raise ValueError(f"seed must be an integer, got {seed!r}")
+        cfg = checked_learner_args(actor_cfg, cfg, DDPGConfig, seed)
         self.actor_cfg = actor_cfg
         self.cfg = cfg
         self.device = torch.device(device)
@@ -439,6 +433,19 @@ def _frozen_outputs(actor: TensorDictModule, frozen: list[int]) -> Iterator[Call
         yield hold
     finally:
         handle.remove()
+
+
+def checked_learner_args(actor_cfg: ActorConfig, cfg, config_type: type, seed: int):
+    """``cfg`` (``config_type()`` when None), after checking a learner's constructor arguments: TypeError for an
+    ``actor_cfg`` or ``cfg`` of another type, ValueError for a seed that is not an integer."""
+    if not isinstance(actor_cfg, ActorConfig):
+        raise TypeError(f"actor_cfg must be an ActorConfig, got {type(actor_cfg).__name__}")
+    cfg = config_type() if cfg is None else cfg
+    if not isinstance(cfg, config_type):
+        raise TypeError(f"cfg must be a {config_type.__name__}, got {type(cfg).__name__}")
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise ValueError(f"seed must be an integer, got {seed!r}")
+    return cfg
 
 
 def checked_reward(reward: torch.Tensor, batch: TensorDictBase, learner: str = "DDPG") -> torch.Tensor:

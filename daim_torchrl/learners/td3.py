@@ -27,7 +27,12 @@ from torchrl.modules import ValueOperator
 from torchrl.objectives import SoftUpdate, TD3Loss, ValueEstimators
 
 from daim_torchrl import keys
-from daim_torchrl.learners.ddpg import StateActionCritic, check_replay_batch, checked_reward
+from daim_torchrl.learners.ddpg import (
+    StateActionCritic,
+    check_replay_batch,
+    checked_learner_args,
+    checked_reward,
+)
 from daim_torchrl.policies import ActorConfig, flat_to_module, make_actor, module_to_flat
 
 
@@ -116,13 +121,7 @@ class TD3Learner:
     """
 
     def __init__(self, actor_cfg: ActorConfig, cfg: TD3Config | None = None, *, device="cpu", seed: int) -> None:
-        if not isinstance(actor_cfg, ActorConfig):
-            raise TypeError(f"actor_cfg must be an ActorConfig, got {type(actor_cfg).__name__}")
-        cfg = TD3Config() if cfg is None else cfg
-        if not isinstance(cfg, TD3Config):
-            raise TypeError(f"cfg must be a TD3Config, got {type(cfg).__name__}")
-        if isinstance(seed, bool) or not isinstance(seed, int):
-            raise ValueError(f"seed must be an integer, got {seed!r}")
+        cfg = checked_learner_args(actor_cfg, cfg, TD3Config, seed)
         self.actor_cfg, self.cfg, self.device, self.seed = actor_cfg, cfg, torch.device(device), seed
         with torch.random.fork_rng(devices=[]):  # weights from the seed; the caller's global RNG untouched
             torch.manual_seed(seed)
