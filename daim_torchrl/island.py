@@ -200,6 +200,126 @@ def learner_reward(
     return reward
 
 
+@dataclass
+class DiversitySearch:
+    """One island step's OpenAI-ES on novelty (Algorithm 4 lines 4-5) as ask/tell, as pyribs' emitters.
+
+    :meth:`ask` writes the Z perturbations of this ES step into their candidate entries of :attr:`pools` and
+    returns them (Z, P); the caller rolls :attr:`teams` out with :attr:`pools` (one env row per team, the
+    candidate k playing in team k) and hands the result to :meth:`tell`, which scores each candidate's episode by
+    equation 1 against the island's novelty archive and steps the ES. After ``steps`` tells :attr:`done` is True and
+    :meth:`result` gives theta^n. The island's frames count every told row.
+    """
+
+    island: Island
+    es: OpenAIES
+    teams: TeamBatch
+    """(Z, S) the candidates' teams (indices into :attr:`pools`)."""
+    pools: list
+    """Per class, the teams' policies: class i holds the team-mates of that class, then the Z candidates."""
+    slot: torch.Tensor
+    """(Z,) the slot whose episode scores each candidate."""
+    ids: torch.Tensor
+    """(Z,) the candidates' entries in ``pools[i]``."""
+    steps: int
+    step: int = 0
+    novelty_sum: float = 0.0
+
+    @property
+    def done(self) -> bool:
+        return self.step >= self.steps
+
+    def ask(self) -> torch.Tensor:
+        """(Z, P) this ES step's perturbed policies, also written into their entries of :attr:`pools`."""
+        island = self.island
+        candidates = self.es.ask()
+        if not bool(torch.isfinite(candidates).all()):
+            raise IslandError(f"island {island.cls}, iteration {island.iterations}: ES step {self.step} is non-finite")
+        self.pools[island.cls].set_flat(self.ids, candidates)
+        return candidates
+
+    def tell(self, result: TensorDict) -> None:
+        """Score the episodes of the asked candidates (``evaluate_teams`` of :attr:`teams`, (Z,) rows) and step."""
+        island = self.island
+        island.frames += int(result[keys.FRAMES].sum())
+        descriptors = island.behavior.encode(island._slot_episodes(result[keys.TRAJECTORIES], self.slot))
+        psi = island.novelty.novelty(descriptors, island.config.novelty_k)  # equation 1
+        self.es.tell(psi)
+        self.novelty_sum += float(psi.mean())
+        self.step += 1
+
+    def result(self) -> tuple[torch.Tensor, dict[str, float]]:
+        """theta^n (P,) and ``{"es_novelty": mean psi over the steps}``."""
+        return self.es.theta, {"es_novelty": self.novelty_sum / max(1, self.steps)}
+
+
+@dataclass
+class IslandStep:
+    """What :meth:`Island.begin_step` hands to :meth:`Island.finish_step`."""
+
+    context: EliteContext
+    """The elite context, cut to the teams with a slot of the island's class."""
+    frames_before: int
+    metrics: dict = field(default_factory=dict)
+    drawn: bool = False
+    """theta^n's start was drawn from A^E (else the DDPG actor)."""
+    parent_uid: int = -1
+    start: torch.Tensor | None = None
+    theta: torch.Tensor | None = None
+    search: DiversitySearch | None = None
+    es_seconds: float = 0.0
+    """Wall-clock seconds of the search (set by whoever ran it)."""
+
+
+def run_searches(searches: Sequence[DiversitySearch], env: MiningEnv, *, workspace: dict | None = None) -> None:
+    """Run several islands' searches to their end with every ES step's candidates of all of them in one
+    ``evaluate_teams`` call of ``env`` (issue 14: Algorithm 2 runs the islands "in parallel").
+
+    The searches' teams are stacked (search k's Z teams after the earlier ones'), and per class their pools are
+    concatenated once, each team's policy ids shifted by the entries before its search's; each ES step writes
+    every search's asked candidates into their merged entries, rolls all teams out in one call and tells each
+    search its own rows. The result of search k equals :meth:`Island.diversity_search` on an env whose episodes
+    are those rows (the spawns come from ``env``'s generator, not the island's own env: the random stream of the
+    candidates' episodes differs from the sequential path).
+
+    Args:
+        searches: from :meth:`Island.start_search`, with equal ``steps``.
+        env: a :class:`MiningEnv` of the problem (on the islands' map); ``num_envs`` = the total of the searches'
+            Z fits them in one chunk.
+    """
+    if not searches:
+        return
+    if len({search.steps for search in searches}) != 1:
+        raise ValueError(f"run_searches: the searches must take equal steps, got {[s.steps for s in searches]}")
+    num_classes = len(searches[0].pools)
+    merged, ids, offsets = [], [], [[0] * num_classes for _ in searches]
+    for c in range(num_classes):
+        flats = []
+        for k, search in enumerate(searches):
+            offsets[k][c] = sum(f.shape[0] for f in flats)
+            pool = search.pools[c]
+            flats.append(pool.get_flat(torch.arange(len(pool), device=pool.device)))
+        pool = searches[0].pools[c].empty(max(1, sum(f.shape[0] for f in flats)))
+        total = torch.cat(flats)
+        if total.shape[0]:
+            pool.add(total)
+        merged.append(pool)
+    shifted = []
+    for k, search in enumerate(searches):
+        teams = search.teams
+        shift = torch.tensor(offsets[k], dtype=torch.long, device=teams.classes.device)[teams.classes]
+        shifted.append(TeamBatch(teams.classes, teams.policy_ids + shift))
+        ids.append(search.ids + offsets[k][search.island.cls])
+    teams = TeamBatch.cat(shifted)
+    rows = torch.tensor([0] + [s.teams.num_teams for s in searches]).cumsum(0).tolist()
+    while not searches[0].done:
+        for search, merged_ids in zip(searches, ids, strict=True):
+            merged[search.island.cls].set_flat(merged_ids, search.ask())
+        result = evaluate_teams(env, merged, teams, workspace=workspace)
+        for k, search in enumerate(searches):
+            search.tell(result[rows[k] : rows[k + 1]])
+
+
 class IslandError(RuntimeError):
     """A component of an island produced non-finite values; nothing was written to the archives."""
 
@@ -276,6 +396,10 @@ class Island:
     def step(self, context: EliteContext) -> dict[str, float]:
         """One island iteration (Algorithm 4). Returns its metrics (``island/<i>/...`` names are the caller's).
 
+        :meth:`begin_step` (lines 2-3), the ES on novelty in the island's own env (lines 4-5, :class:`DiversitySearch`
+        asked and told in turn), then :meth:`finish_step` (lines 6-7). DA-IM with ``island_batching`` runs the three
+        islands' searches in one env call per ES step instead (``daim_torchrl.algorithms.daim``).
+
         Args:
             context: the elite teams (each must contain at least one slot of this class) and their pools.
 
@@ -284,39 +408,64 @@ class Island:
             IslandError: a non-finite loss, ES parameter vector or descriptor; names the component and the
                 iteration. Nothing is added to the archives then.
         """
+        state = self.begin_step(context)
+        if state.search is not None:
+            clock = time.perf_counter()
+            search = state.search
+            while not search.done:
+                search.ask()
+                search.tell(evaluate_teams(self.es_env, search.pools, search.teams, workspace=self._workspace))
+            state.es_seconds = time.perf_counter() - clock
+        return self.finish_step(state)
+
+    def begin_step(self, context: EliteContext) -> IslandStep:
+        """Algorithm 4 lines 2-3: refit the behavior space and re-encode the archives, draw theta^n's start from
+        A^E, and set up the ES on novelty (:class:`DiversitySearch`, None when there are no ES steps or no fitted
+        space yet). Pass the returned state to :meth:`finish_step` once the search is done."""
         cfg = self.config
         teams = self._teams_with_class(context.teams)
-        metrics: dict[str, float] = {}
-        frames_before = self.frames
+        state = IslandStep(replace(context, teams=teams), self.frames)
         self.last_product_params = self.last_product_phi = self.last_product_uids = None
         clock = time.perf_counter()
         # Line 2: update_projection.
         if len(self.episode_store[self.cls]) > 0:
             fit = self.behavior.fit(self.episode_store.episodes(self.cls))
-            metrics["behavior_loss"] = float(fit["loss"])
+            state.metrics["behavior_loss"] = float(fit["loss"])
             self.elite.update_projection(self.behavior)
             self.novelty.update_projection(self.behavior)
-        metrics["time_projection"], clock = time.perf_counter() - clock, time.perf_counter()
+        state.metrics["time_projection"] = time.perf_counter() - clock
         # Line 3: theta^n ~ Categorical(Phi / sum Phi) over A^E; the DDPG actor if A^E is still empty.
-        drawn = len(self.elite) > 0
-        if drawn:
+        state.drawn = len(self.elite) > 0
+        if state.drawn:
             index, theta = self.elite.sample(1, generator=self.generator)
-            parent_uid = int(self.elite.uids[index[0]])
+            state.parent_uid = int(self.elite.uids[index[0]])
             theta = theta[0]
         else:
-            theta, parent_uid = self.learner.actor_flat(), self.ddpg_uid
-        start, start_uid = theta.clone(), parent_uid  # fire="parent": theta^pg's start
+            theta, state.parent_uid = self.learner.actor_flat(), self.ddpg_uid
+        state.start, state.theta = theta.clone(), theta  # fire="parent": theta^pg's start
         # Lines 4-5: N ES steps on novelty.
         if cfg.num_es_steps and self.behavior.fitted:
-            theta, es_metrics = self.diversity_search(theta, replace(context, teams=teams))
+            state.search = self.start_search(theta, state.context)
+        return state
+
+    def finish_step(self, state: IslandStep) -> dict[str, float]:
+        """Algorithm 4 lines 6-7 after the search of :meth:`begin_step`: N DDPG minibatches from R_i, then theta^pg
+        and theta^n evaluated in elite teams and added to both archives. Returns the step's metrics."""
+        cfg = self.config
+        context, metrics = state.context, state.metrics
+        teams = context.teams
+        theta, parent_uid, start, start_uid = state.theta, state.parent_uid, state.start, state.parent_uid
+        if state.search is not None:
+            theta, es_metrics = state.search.result()
             metrics.update(es_metrics)
-        metrics["time_es"], clock = time.perf_counter() - clock, time.perf_counter()
+        metrics["time_es"] = state.es_seconds
+        clock = time.perf_counter()
         # Line 6: N DDPG minibatches from R_i (a documented no-op while R_i is empty).
         pg_parent = self.ddpg_uid
         if cfg.num_updates and len(self.replay) > 0:
             options = {}
             if cfg.fire == "parent":
-                if drawn:  # DDPG starts from the elite; else it continues its own actor
+                if state.drawn:  # DDPG starts from the elite; else it continues its own actor
                     self.learner.load_actor_flat(start)
                     pg_parent = start_uid
                 options["frozen_outputs"] = (2,)
@@ -324,7 +473,7 @@ class Island:
                 options["reward_fn"] = self.reward_fn
             replay = self.replay
             if cfg.pg_rollouts:
-                metrics["pg_rollout_frames"] = float(self.explore(replace(context, teams=teams)))
+                metrics["pg_rollout_frames"] = float(self.explore(context))
                 if cfg.pg_own_share >= 1.0:
                     replay = self.own_replay
                 else:
@@ -359,7 +508,7 @@ class Island:
         metrics["time_archive"] = time.perf_counter() - clock
         metrics["elite_size"] = float(len(self.elite))
         metrics["novelty_size"] = float(len(self.novelty))
-        metrics["frames"] = float(self.frames - frames_before)
+        metrics["frames"] = float(self.frames - state.frames_before)
         self.iterations += 1
         return metrics
 
@@ -417,38 +566,28 @@ class Island:
         picked = trajectories[:, 0][rows, slot]  # (n, T)
         return picked.select(*EpisodeStore.EPISODE_KEYS)
 
-    def diversity_search(self, theta: torch.Tensor, context: EliteContext) -> tuple[torch.Tensor, dict]:
-        """N OpenAI-ES steps from ``theta`` (P,) on novelty psi (Algorithm 4 lines 4-5; Algorithm 1).
+    def start_search(self, theta: torch.Tensor, context: EliteContext) -> DiversitySearch:
+        """The ES on novelty from ``theta`` (P,) (Algorithm 4 lines 4-5; Algorithm 1), ready to be asked: the Z
+        perturbations replace one class slot each of Z teams drawn from ``context`` (drawn once per island step)."""
+        teams, pools = self._teams_with_class(context.teams), context.pools
+        Z = self.config.es.num_perturbations
+        es = OpenAIES(theta.to(self.device), self.config.es, generator=self.es_generator)
+        es_teams, local_pools, slot, first, _ = self._candidate_teams(Z, teams, pools)
+        ids = torch.arange(first, first + Z, device=self.device)
+        return DiversitySearch(self, es, es_teams, local_pools, slot, ids, self.config.num_es_steps)
 
-        The Z perturbations replace one class slot each of Z teams drawn from ``context`` (drawn once per call),
-        run in one batched env call per ES step; each is scored by equation 1 against the novelty archive in
-        the current behavior space.
+    def diversity_search(self, theta: torch.Tensor, context: EliteContext) -> tuple[torch.Tensor, dict]:
+        """N OpenAI-ES steps from ``theta`` (P,) on novelty psi (Algorithm 4 lines 4-5; Algorithm 1), each
+        perturbation rolled out in the island's own env (:meth:`start_search`, asked and told in turn).
 
         Returns:
             theta^n (P,) and ``{"es_novelty": mean psi over the steps}``.
         """
-        cfg = self.config
-        teams, pools = self._teams_with_class(context.teams), context.pools
-        Z = cfg.es.num_perturbations
-        es = OpenAIES(theta.to(self.device), cfg.es, generator=self.es_generator)
-        # One set of elite teams per island step: candidates replace one class slot of each.
-        es_teams, local_pools, slot, first, _ = self._candidate_teams(Z, teams, pools)
-        ids = torch.arange(first, first + Z, device=self.device)
-        novelty_sum = 0.0
-        k = cfg.novelty_k
-        for step in range(cfg.num_es_steps):
-            candidates = es.ask()
-            if not bool(torch.isfinite(candidates).all()):
-                raise IslandError(f"island {self.cls}, iteration {self.iterations}: ES step {step} is non-finite")
-            local_pools[self.cls].set_flat(ids, candidates)
-            result = evaluate_teams(self.es_env, local_pools, es_teams, workspace=self._workspace)
-            self.frames += int(result[keys.FRAMES].sum())
-            descriptors = self.behavior.encode(self._slot_episodes(result[keys.TRAJECTORIES], slot))
-            psi = self.novelty.novelty(descriptors, k)  # equation 1
-            es.tell(psi)
-            novelty_sum += float(psi.mean())
-        theta = es.theta
-        return theta, {"es_novelty": novelty_sum / max(1, cfg.num_es_steps)}
+        search = self.start_search(theta, context)
+        while not search.done:
+            search.ask()
+            search.tell(evaluate_teams(self.es_env, search.pools, search.teams, workspace=self._workspace))
+        return search.result()
 
     def explore(self, context: EliteContext) -> int:
         """``pg_rollouts`` episodes of theta^pg with action noise in elite teams; its transitions to
@@ -568,5 +707,5 @@ class Island:
         self.ddpg_uid = state["ddpg_uid"]
 
 
-__all__ = ["EliteContext", "Island", "IslandConfig", "IslandError"]
+__all__ = ["DiversitySearch", "EliteContext", "Island", "IslandConfig", "IslandError", "IslandStep", "run_searches"]
 

@@ -10,8 +10,9 @@ from __future__ import annotations
 import torch
 
 #: Where a policy came from: the initial population, a mainland mutation (Algorithm 3 line 9), an island's
-#: theta^pg (Algorithm 4 line 6) or theta^n (lines 4-5).
-ORIGINS: tuple[str, ...] = ("initial", "mutation", "island_pg", "island_es", "learner")
+#: theta^pg (Algorithm 4 line 6) or theta^n (lines 4-5), a learner migrated by MERL or DA-IM's generation learners,
+#: or a mutation of an island actor migrated by IM.
+ORIGINS: tuple[str, ...] = ("initial", "mutation", "island_pg", "island_es", "learner", "island_mutation")
 _FIELDS = ("uid", "parent_uid", "cls", "generation", "origin")
 
 

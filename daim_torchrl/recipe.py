@@ -131,6 +131,10 @@ RECIPES = {
     "ccea_cm": ("ccea", "cooperative_mining"),
     "merl_cim": ("merl", "common_interest_mining"),
     "merl_cm": ("merl", "cooperative_mining"),
+    "im_cim": ("im", "common_interest_mining"),
+    "im_cm": ("im", "cooperative_mining"),
+    "mrl_cim": ("mrl", "common_interest_mining"),
+    "mrl_cm": ("mrl", "cooperative_mining"),
 }
 
 

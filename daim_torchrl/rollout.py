@@ -32,6 +32,7 @@ def evaluate_teams(
     noise_slots: torch.Tensor | None = None,
     generator: torch.Generator | None = None,
     random_actions: bool = False,
+    clip_noise: bool = True,
 ) -> TensorDict:
     """Run every team of ``teams`` for one episode (or ``episodes_per_team``) in the batched ``env``.
 
@@ -53,6 +54,10 @@ def evaluate_teams(
             With an env built with ``compile_rules=True`` the policy forward is traced into the env's compiled
             step (:meth:`MiningEnv.act_and_step` with :meth:`GatheredPolicies.functional`): one fused graph per
             step.
+        action_noise: std of Gaussian noise added to the actions of the ``noise_slots`` (N, S) bool slots (all
+            when None), drawn from ``generator``; ``random_actions``: uniform actions there instead.
+        clip_noise: clip the noisy actions to [-1, 1] before they are recorded (False: the env clips them and
+            the trajectories hold the unclipped Gaussian draws, whose density PPO needs).
 
     Returns:
         TensorDict with batch size ``[num_teams]``:
@@ -106,7 +111,7 @@ def evaluate_teams(
             mask = noise_rows[start : start + B]
             if n < B:
                 mask = torch.cat([mask, mask[pad]])
-            explore = _exploration(mask, action_noise, random_actions, generator)
+            explore = _exploration(mask, action_noise, random_actions, generator, clip_noise)
         chunks.append(_run_episode(env, pools, part, record_trajectories, workspace, compile_policies, explore)[:n])
     out = torch.cat(chunks) if len(chunks) > 1 else chunks[0]
 
@@ -152,10 +157,11 @@ def _class_override(env: MiningEnv, classes: torch.Tensor) -> TensorDict:
 
 
 def _exploration(
-    mask: torch.Tensor, std: float, uniform: bool, generator: torch.Generator | None
+    mask: torch.Tensor, std: float, uniform: bool, generator: torch.Generator | None, clip: bool = True
 ) -> Callable[[torch.Tensor], torch.Tensor]:
     """The actions taken by the (num_envs, team_size) bool ``mask`` slots: uniform in [-1, 1]^3 (``uniform``),
-    else the policies' plus N(0, std^2), clipped to [-1, 1]; the other slots' actions unchanged."""
+    else the policies' plus N(0, std^2), clipped to [-1, 1] if ``clip`` (else the env clips it and the unclipped
+    action is recorded); the other slots' actions unchanged."""
     slots = mask.unsqueeze(-1)
 
     def explore(action: torch.Tensor) -> torch.Tensor:
@@ -163,7 +169,8 @@ def _exploration(
             drawn = torch.rand(action.shape, generator=generator, device=action.device, dtype=action.dtype) * 2 - 1
             return torch.where(slots, drawn, action)
         eps = torch.randn(action.shape, generator=generator, device=action.device, dtype=action.dtype)
-        return (action + std * eps * slots).clamp(-1.0, 1.0)
+        noisy = action + std * eps * slots
+        return noisy.clamp(-1.0, 1.0) if clip else noisy
 
     return explore
 

@@ -102,10 +102,13 @@ def test_valid_configs_still_build(algorithm):
     # the full default tree (lists for tuples, as YAML gives it) round-trips
     assert from_dict(config_cls, to_dict(config_cls())) == config_cls()
     # ints are accepted for floats; hydra's unquoted numbers for strings; null for optional fields
+    # a float sub-field given as an int: the mainland's mutation std, or PPO's lr for MRL (no mainland)
+    group, key = ("mainland", "mutation_std") if hasattr(config_cls(), "mainland") else ("ppo", "lr")
     _, algo, run_cfg = parse(algorithm, {"env": {"coupling": 6, "name": "cooperative_mining"}, "seed": 3,
-                                         "mainland": {"mutation_std": 1}, "resume": None, "out_dir": 2024})
+                                         group: {key: 1}, "resume": None, "out_dir": 2024})
     assert algo.env.coupling == 6 and algo.seed == 3 and algo.env.name == "cooperative_mining"
-    assert algo.mainland.mutation_std == 1.0 and isinstance(algo.mainland.mutation_std, float)
+    value = getattr(getattr(algo, group), key)
+    assert value == 1.0 and isinstance(value, float)
     assert run_cfg.out_dir == "2024"
 
 

@@ -229,3 +229,17 @@ def test_random_actions_are_uniform_on_the_noise_slots_only():
     n = drawn.numel()
     assert abs(float(drawn.mean())) <= 4.5 * (1 / 3 / n) ** 0.5
     assert abs(float(drawn.var()) - 1 / 3) <= 4.5 * (4 / 45 / n) ** 0.5
+
+
+def test_unclipped_noise_is_recorded_and_the_env_clips_it():
+    """clip_noise=False records the Gaussian draws as they are (some beyond [-1, 1]) and the env acts on their
+    clipped values: the same draws with clip_noise=True give the same episodes and the clipped actions."""
+    a, b = (make_env("cooperative_mining", num_envs=4, seed=1) for _ in range(2))
+    pools, teams = pools_for(a), default_teams(a, 4)
+    loose = evaluate_teams(a, pools, teams, action_noise=1.0, clip_noise=False, generator=torch.Generator().manual_seed(0))
+    clipped = evaluate_teams(b, pools, teams, action_noise=1.0, generator=torch.Generator().manual_seed(0))
+    raw = loose[keys.TRAJECTORIES][keys.ACTION]
+    assert bool((raw.abs() > 1.0).any())
+    assert torch.equal(raw.clamp(-1.0, 1.0), clipped[keys.TRAJECTORIES][keys.ACTION])
+    assert torch.equal(loose[keys.TRAJECTORIES][keys.OBSERVATION], clipped[keys.TRAJECTORIES][keys.OBSERVATION])
+    assert torch.equal(loose[keys.PHI], clipped[keys.PHI])

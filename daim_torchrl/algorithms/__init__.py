@@ -1,13 +1,33 @@
-"""Algorithms as compositions of the shared parts: CCEA (mainland only), DA-IM, and the baseline MERL."""
+"""Algorithms as compositions of the shared parts: CCEA (mainland only), DA-IM, and the baselines MERL, IM and MRL."""
 
 from daim_torchrl.algorithms.base import Algorithm, load_checkpoint, run, save_checkpoint
 from daim_torchrl.algorithms.ccea import CCEA, CCEAConfig
 from daim_torchrl.algorithms.daim import DAIM, PRESETS, DAIMConfig
+from daim_torchrl.algorithms.im import IM, IMConfig
 from daim_torchrl.algorithms.merl import MERL, MERLConfig
+from daim_torchrl.algorithms.mrl import MRL, MRLConfig
 from daim_torchrl.envs import EnvConfig
 from daim_torchrl.seeding import split_seeds
 
 #: Algorithm registry: name -> (class, config class).
-ALGORITHMS = {"ccea": (CCEA, CCEAConfig), "daim": (DAIM, DAIMConfig), "merl": (MERL, MERLConfig)}
+ALGORITHMS = {"ccea": (CCEA, CCEAConfig), "daim": (DAIM, DAIMConfig), "merl": (MERL, MERLConfig), "im": (IM, IMConfig),
+              "mrl": (MRL, MRLConfig)}
 
-__all__ = ["ALGORITHMS", "CCEA", "DAIM", "MERL", "PRESETS", "Algorithm", "CCEAConfig", "DAIMConfig", "EnvConfig", "MERLConfig", "load_checkpoint", "run", "save_checkpoint", "split_seeds"]
+
+
+def load_run(run_dir):
+    """The algorithm of a run directory (``config.json`` from ``run_recipe``), restored from its ``checkpoint.pt``."""
+    import json
+    from pathlib import Path
+
+    from daim_torchrl.config import from_dict
+    from daim_torchrl.rundir import CONFIG_NAME
+
+    saved = json.loads((Path(run_dir) / CONFIG_NAME).read_text())
+    algo_cls, config_cls = ALGORITHMS[saved["algorithm"]]
+    algo = algo_cls(from_dict(config_cls, saved["config"]))
+    load_checkpoint(run_dir, algo)
+    return algo
+
+
+__all__ = ["ALGORITHMS", "CCEA", "DAIM", "IM", "MERL", "MRL", "PRESETS", "Algorithm", "CCEAConfig", "DAIMConfig", "EnvConfig", "IMConfig", "MERLConfig", "MRLConfig", "load_checkpoint", "load_run", "run", "save_checkpoint", "split_seeds"]

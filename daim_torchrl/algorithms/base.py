@@ -88,6 +88,12 @@ class Algorithm(ABC):
         """``(pools, team)``: the per-class pools and the best team of the last generation (a one-team
         ``TeamBatch`` whose ids index ``pools``), or None before the first generation (the recipes' video)."""
 
+    def elite_teams(self):
+        """``(pools, teams)``: the per-class pools and the final elite teams (``TeamBatch``), or None before the
+        first iteration: Table 1's EAV and Figure 6 read them (``daim_torchrl.compare.diversity``). Default: the
+        best team alone."""
+        return self.best_team()
+
     @property
     def mid_iteration(self) -> bool:
         """True when a :class:`StopRequested` left the current iteration unfinished (the next step resumes it)."""

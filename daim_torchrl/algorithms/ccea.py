@@ -85,6 +85,8 @@ class CCEA(MainlandAlgorithm):
             generator=self.generator,
         )
         self._workspace: dict = {}
+        #: The told :class:`~daim_torchrl.mainland.Generation` of the last step (read right after it; not saved).
+        self.last_told = None
 
     def _step(self) -> dict[str, float]:
         teams = self.mainland.ask()
@@ -98,6 +100,7 @@ class CCEA(MainlandAlgorithm):
             compile_policies=self.config.compile,
         )
         told = self.mainland.tell(result[keys.PHI], tie_break=tie_break_keys(result, self.config.tie_break))
+        self.last_told = told
         self.frames += int(result["frames"].sum())
         self.best_phi = max(self.best_phi, told.best_phi)
         return self.generation_metrics(result, told)

@@ -28,8 +28,8 @@ from daim_torchrl.algorithms.mainland_based import MainlandAlgorithm
 from daim_torchrl.alignment import AlignmentConfig, TeamComposition
 from daim_torchrl.buffers import ClassReplayBuffers, EpisodeStore, ReplayConfig
 from daim_torchrl.config import ConfigError, apply_overrides, check_device, merge
-from daim_torchrl.envs import EnvConfig
-from daim_torchrl.island import EliteContext, Island, IslandConfig
+from daim_torchrl.envs import EnvConfig, MiningEnv
+from daim_torchrl.island import EliteContext, Island, IslandConfig, run_searches
 from daim_torchrl.lineage import Lineage
 from daim_torchrl.mainland import Generation, Mainland, MainlandConfig
 from daim_torchrl.metrics import eav_per_class, states_from_trajectories
@@ -93,6 +93,11 @@ class DAIMConfig:
     compile: bool = False
     """``torch.compile`` the mainland's env rules and policy forward, as ``CCEAConfig.compile`` (the islands'
     rollouts stay eager)."""
+    island_batching: bool = False
+    """Evaluate every island's ES candidates in one ``evaluate_teams`` call per ES step (``island.run_searches``,
+    issue 14) instead of island after island. The same search up to the candidates' episodes' spawns, which come
+    from one shared env (a different random stream: docs/deviations.md). Needs ``island_map="mainland"`` (one env,
+    one map)."""
     seed: int = 0
     """Root seed, split into one seed per component (``split_seeds``): same seed, same run on CPU."""
     device: str = "cpu"
@@ -113,6 +118,9 @@ class DAIMConfig:
             raise ConfigError("elite_ranking", f"must be 'mainland' or 'phi', got {self.elite_ranking!r}")
         if self.island_map not in ("own", "mainland"):
             raise ConfigError("island_map", f"must be 'own' or 'mainland', got {self.island_map!r}")
+        if self.island_batching and self.island_map != "mainland":
+            raise ConfigError("island_batching", "evaluates every island's candidates in one env, on one map: needs "
+                              f"island_map='mainland', got island_map={self.island_map!r}")
         if self.class_fitness not in ("cumulative", "last_elites"):
             raise ConfigError("class_fitness", f"must be 'cumulative' or 'last_elites', got {self.class_fitness!r}")
         if self.mainland.num_elites < 1:
@@ -211,7 +219,8 @@ class DAIM(MainlandAlgorithm):
     def __init__(self, config: DAIMConfig) -> None:
         super().__init__()
         self.config = config
-        names = ("env", "mainland", "composition", "buffers", "metrics", "island0", "island1", "island2", "learners")
+        names = ("env", "mainland", "composition", "buffers", "metrics", "island0", "island1", "island2", "learners",
+                 "es_batch")
         seeds = split_seeds(config.seed, names)
         device = torch.device(config.device)
         P = config.mainland.population_size
@@ -245,6 +254,13 @@ class DAIM(MainlandAlgorithm):
         if config.island_map == "mainland":
             for island in self.islands:
                 island.es_env.set_layout(self.env.layout)
+        #: ``island_batching``: the env of every island's ES candidates, one row per candidate (on the mainland's map).
+        self.es_batch_env = None
+        if config.island_batching:
+            Z = config.island.es.num_perturbations
+            self.es_batch_env = MiningEnv(mining, num_envs=Z * num_classes, device=device, seed=seeds["es_batch"])
+            self.es_batch_env.set_layout(self.env.layout)
+            self._batch_workspace: dict = {}
         self.metrics_generator = torch.Generator(device=device).manual_seed(seeds["metrics"])
         #: The learners' team of ``generation_learners``: its env (on the mainland's map), noise and pools.
         self.learner_env = None
@@ -288,15 +304,11 @@ class DAIM(MainlandAlgorithm):
         context = EliteContext(elites, self.mainland.pools, self.mainland.generation, learners)
         metrics: dict[str, float] = {}
         names = self.env.config.class_names
-        for island in self.islands:  # line 11
-            if not bool((elites.classes == island.cls).any()):
-                continue
-            t1 = time.perf_counter()
-            frames_before = island.frames
-            out = island.step(context)
-            self.frames += island.frames - frames_before
+        active = [island for island in self.islands if bool((elites.classes == island.cls).any())]
+        for island, (out, seconds, frames) in zip(active, self._islands(active, context, timings), strict=True):  # line 11
+            self.frames += frames
             name = names[island.cls]
-            timings[f"time/island/{name}/total"] = time.perf_counter() - t1
+            timings[f"time/island/{name}/total"] = seconds
             for k, v in out.items():
                 if k.startswith("time_"):  # wall-clock: grouped under time/ (not reproducible across runs)
                     timings[f"time/island/{name}/{k[len('time_'):]}"] = v
@@ -337,6 +349,32 @@ class DAIM(MainlandAlgorithm):
         metrics["mainland/best_phi"] = float(last[keys.PHI].max())
         metrics["mainland/best_phi_so_far"] = self.best_phi
         return metrics
+
+    def _islands(self, islands: list[Island], context: EliteContext, timings: dict) -> list[tuple[dict, float, int]]:
+        """Line 11 for ``islands``: per island its step's metrics, seconds and frames. One after the other
+        (``Island.step``), or with ``island_batching`` every island's ES candidates in one env call per ES step
+        (``island.run_searches``; the islands' own phases stay one after the other, and ``time/islands/es`` is the
+        shared search)."""
+        out = []
+        if not self.config.island_batching:
+            for island in islands:
+                clock, before = time.perf_counter(), island.frames
+                metrics = island.step(context)
+                out.append((metrics, time.perf_counter() - clock, island.frames - before))
+            return out
+        begun = []
+        for island in islands:
+            clock, before = time.perf_counter(), island.frames
+            begun.append((island.begin_step(context), time.perf_counter() - clock, before))
+        clock = time.perf_counter()
+        run_searches([state.search for state, _, _ in begun if state.search is not None], self.es_batch_env,
+                     workspace=self._batch_workspace)
+        timings["time/islands/es"] = time.perf_counter() - clock
+        for island, (state, seconds, before) in zip(islands, begun, strict=True):
+            clock = time.perf_counter()
+            metrics = island.finish_step(state)
+            out.append((metrics, seconds + time.perf_counter() - clock, island.frames - before))
+        return out
 
     def behavior_spaces(self) -> dict[int, tuple[torch.Tensor, torch.Tensor]]:
         return {i.cls: (i.elite.descriptors, i.elite.phi) for i in self.islands if len(i.elite) > 0}
@@ -489,6 +527,7 @@ class DAIM(MainlandAlgorithm):
             "cut_iteration": self._cut_iteration_state(),
             "learners": None if self.learner_env is None else {
                 "env": self.learner_env.get_rng_state(), "generator": self.learner_generator.get_state()},
+            "es_batch_env": None if self.es_batch_env is None else self.es_batch_env.get_rng_state(),
         }
 
     def _cut_iteration_state(self) -> dict | None:
@@ -526,6 +565,8 @@ class DAIM(MainlandAlgorithm):
         if self.learner_env is not None:
             self.learner_env.set_rng_state(state["learners"]["env"])
             self.learner_generator.set_state(state["learners"]["generator"])
+        if self.es_batch_env is not None:
+            self.es_batch_env.set_rng_state(state["es_batch_env"])
         cut = state.get("cut_iteration")
         self._generations_done, self._last, self._learner_team_phi = 0, None, None
         self._learner_log = {"phi": [], "rank": []}

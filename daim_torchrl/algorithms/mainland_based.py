@@ -34,5 +34,10 @@ class MainlandAlgorithm(Algorithm):
         elites = self.mainland.elites
         return None if elites is None else (self.mainland.pools, elites[0])
 
+    def elite_teams(self):
+        """The mainland's elite teams of the last generation (best first) and its pools."""
+        elites = self.mainland.elites
+        return None if elites is None else (self.mainland.pools, elites)
+
 
 __all__ = ["MainlandAlgorithm"]

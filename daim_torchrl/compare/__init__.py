@@ -8,6 +8,8 @@
     summary.csv                                      one row per mainland generation of every finished run
     fitness_<problem>_c<coupling>.png                mean best phi (running max) and its 95% CI over seeds
     table.md                                         the command, the methods, the CI table, the missing runs
+    eav.md, behavior_<problem>_c<coupling>.png       Table 1 (EAV per class and method), Figure 6 and
+    phylogeny_<problem>_c<coupling>.png               Figure 5 (``diversity=true``, ``compare.diversity``)
 
 A run is **finished** when its ``log.txt``'s last status line is ``run_recipe``'s end of run ("finished (...)
 at ..., N frames" or "max_frames=... reached inside an iteration: stopped at ..., N frames"), with N >= the
@@ -110,7 +112,13 @@ def compare(argv: Sequence[str], *, prog: str = "python recipes/compare.py", pro
         plot_fitness(by_method, plan.root / f"fitness_{key}_c{coupling}.png", budget=budget,
                      title=f"{s.name}: {PROBLEMS[key]}, c={coupling}: best phi (running max), mean and 95% CI over seeds")
     write_table(plan.root / "table.md", plan, curves, missing, f"{prog} {shlex.join(argv)}".strip())
-    print(f"{len(finished)}/{len(plan.runs)} runs finished; summary.csv, table.md, fitness_*.png in {plan.root}/")
+    written = "summary.csv, table.md, fitness_*.png"
+    if s.diversity and finished:
+        from daim_torchrl.compare.diversity import write_diversity
+
+        extra = write_diversity(plan, finished)
+        written += "".join(f", {p.name}" for p in extra)
+    print(f"{len(finished)}/{len(plan.runs)} runs finished; {written} in {plan.root}/")
     if missing:
         print(f"missing: {', '.join(spec.title for spec, _ in missing)} (see table.md)", file=sys.stderr)
     return 130 if interrupted else (1 if missing else 0)
@@ -139,8 +147,8 @@ def help_text() -> str:
         lines.append(f"  {name:<8} {method.algorithm:<5} {method.doc}")
     lines += ["", "problems: " + ", ".join(f"{k} ({v})" for k, v in PROBLEMS.items()) + "; e.g. cim_c3, cm_c6",
               "", "Writes <out_dir>/<name>/: runs/<method>/<problem>_c<coupling>/seed<k>/, logs/, summary.csv,",
-              "fitness_<problem>_c<coupling>.png, table.md. Repeating the command skips finished runs and resumes",
-              "the others. docs/results.md#comparing-methods-recipescomparepy"]
+              "fitness_<problem>_c<coupling>.png, table.md, eav.md, behavior_*.png, phylogeny_*.png. Repeating the",
+              "command skips finished runs and resumes the others. docs/results.md#comparing-methods-recipescomparepy"]
     return "\n".join(lines)
 
 

@@ -27,7 +27,7 @@ class Method:
     doc: str = ""
 
 
-#: Method registry: name -> :class:`Method`. Later baselines (MERL, IM, MRL) add theirs with :func:`register_method`.
+#: Method registry: name -> :class:`Method`. Baselines (MERL, IM, MRL) add theirs with :func:`register_method`.
 METHODS: dict[str, Method] = {}
 
 
@@ -72,3 +72,7 @@ register_method("ccea_fixes", "ccea", {"mainland": copy.deepcopy(PRESETS["laptop
 # (docs/baselines.md).
 register_method("merl", "merl", {"grad_steps_per_frame": 0.005},
                 doc="MERL (its code's values), 0.005 TD3 steps per frame per learner")
+# IM at IMConfig's defaults: the daim_fixes comparison's mainland and ranking, PPO islands (docs/baselines.md).
+register_method("im", "im", {}, doc="IM, the Island Model: CCEA's mainland with per-class PPO islands on r_d")
+# MRL at MRLConfig's defaults: 5 islands (DA-IM's paper), 4 species per class, PPO on the mixed reward.
+register_method("mrl", "mrl", {}, doc="Malthusian RL: 5 islands of species with adaptive shares, PPO on the mixed reward")

@@ -64,6 +64,10 @@ class CompareConfig:
     """Python modules imported here and in every run's process first: where other algorithms and methods register."""
     dry_run: bool = False
     """Print the runs that would start or resume and stop."""
+    diversity: bool = True
+    """Write Table 1 (``eav.md``: EAV per class and method), Figure 6 (``behavior_<problem>.png``) and Figure 5
+    (``phylogeny_<problem>.png``) from the finished runs' final elite teams and DA-IM's lineage
+    (``daim_torchrl.compare.diversity``)."""
 
     def __post_init__(self) -> None:
         if not _NAME.fullmatch(self.name):

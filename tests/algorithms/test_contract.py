@@ -17,6 +17,9 @@ TINY = {
              "eav_states": 16, "replay": {"capacity": 2000, "episode_capacity": 64}},
     "merl": {"mainland": {"population_size": 4, "num_elites": 2}, "episodes_per_team": 2, "learner_rollouts": 3,
              "burn_in": 64, "grad_steps_per_frame": 0.01, "replay": {"capacity": 5000, "batch_size": 32}},
+    "im": {"mainland": {"population_size": 6, "num_elites": 2}, "generations": 1, "island_rollouts": 2, "migrants": 2,
+           "ppo": {"epochs": 1, "minibatch_size": 64}},
+    "mrl": {"islands": 2, "episodes_per_island": 2, "species_per_class": 2, "ppo": {"epochs": 1, "minibatch_size": 64}},
 }
 #: Metric names every algorithm's step returns (``recipes/compare.py`` and the plots read them).
 CORE_METRICS = {"frames", "iteration", "mainland/best_phi", "mainland/best_phi_so_far"}

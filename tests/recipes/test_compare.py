@@ -158,6 +158,10 @@ def test_two_methods_two_seeds_summary_table_and_a_repeat_that_runs_nothing(tmp_
             assert cell == f"{mean:.3f} ± {half:.3f}"
         assert cells[7] == ""  # 100 k frames: beyond the budget
     assert "None: every run finished." in table
+    eav = (root / "eav.md").read_text()  # Table 1: both methods, 2 seeds each (daim_torchrl.compare.diversity)
+    assert "## cim_c3" in eav and "| tiny_daim | 2 |" in eav and "| tiny_ccea | 2 |" in eav
+    assert (root / "behavior_cim_c3.png").stat().st_size > 1000  # Figure 6, in tiny_daim's space
+    assert (root / "phylogeny_cim_c3.png").stat().st_size > 1000  # Figure 5, tiny_daim's driller island
 
     before = files(root)
     assert compare(argv, progress=False) == 0
@@ -165,7 +169,7 @@ def test_two_methods_two_seeds_summary_table_and_a_repeat_that_runs_nothing(tmp_
     assert "4 runs (4 finished, 0 to resume, 0 to start)" in out.out and ": finished, " not in out.err + out.out
     after = files(root)
     changed = {k for k in before.keys() | after.keys() if before.get(k) != after.get(k)}
-    assert changed <= {"fitness_cim_c3.png"}, changed  # no run touched; summary.csv and table.md the same
+    assert changed <= {"fitness_cim_c3.png", "behavior_cim_c3.png", "phylogeny_cim_c3.png"}, changed  # no run touched; the tables the same
 
     register_method("tiny_daim", "daim", {**TINY_DAIM, "generations": 3}, replace=True)
     assert compare(argv, progress=False) == 2

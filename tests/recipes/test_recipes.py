@@ -35,6 +35,9 @@ TINY_DAIM = [
 TINY_CCEA = ["mainland.population_size=6", "mainland.num_elites=2"]
 TINY_MERL = ["mainland.population_size=4", "mainland.num_elites=2", "episodes_per_team=1", "learner_rollouts=2",
              "burn_in=64", "replay.batch_size=32", "grad_steps_per_frame=0.01"]
+TINY_MRL = ["islands=2", "episodes_per_island=2", "species_per_class=2", "ppo.epochs=1"]
+TINY_IM = ["mainland.population_size=6", "mainland.num_elites=2", "generations=1", "island_rollouts=2", "migrants=2",
+           "ppo.epochs=1"]
 
 
 def tiny_daim_dict(**run) -> dict:
@@ -63,11 +66,11 @@ def read_scalar(path: Path) -> list[tuple[float, float]]:
 @pytest.mark.parametrize(
     "recipe,logger",
     [("daim_cim", "csv"), ("daim_cm", "csv"), ("ccea_cim", "csv"), ("ccea_cm", "csv"), ("merl_cim", "csv"),
-     ("merl_cm", "csv"),
+     ("merl_cm", "csv"), ("im_cim", "csv"), ("mrl_cim", "csv"),
      ("daim_cim", "tensorboard"), ("daim_cim", "wandb"), ("daim_cim", "none")],
 )
 def test_recipe_smoke(tmp_path, recipe, logger):
-    tiny = {"daim": TINY_DAIM, "ccea": TINY_CCEA, "merl": TINY_MERL}[recipe.split("_")[0]]
+    tiny = {"daim": TINY_DAIM, "ccea": TINY_CCEA, "merl": TINY_MERL, "im": TINY_IM, "mrl": TINY_MRL}[recipe.split("_")[0]]
     run_script(recipe, tmp_path, *tiny, "max_iterations=2", f"logger={logger}", f"name={recipe}")
     run_dir = tmp_path / recipe / "seed0"
     for name in ("config.json", "checkpoint.pt", "fitness.png", "best_team.gif", "metrics.csv", "log.txt"):
@@ -84,6 +87,10 @@ def test_recipe_smoke(tmp_path, recipe, logger):
         expected = {"mainland/best_phi", "mainland/mean_phi", "mainland/best_phi_so_far"}
         if recipe.startswith("merl"):
             expected |= {"learner/phi_mean", "learner/refiner/updates", "diag/migrant_rank"}
+        if recipe.startswith("mrl"):
+            expected |= {"mrl/best_island_mean_phi", "mrl/share/refiner/0"}
+        if recipe.startswith("im"):
+            expected |= {"island/phi_mean", "island/refiner/rd_mean", "diag/migration/refiner/from_island"}
         if recipe.startswith("daim"):
             expected |= {"alignment/mu/refiner", "alignment/entropy", "eval/eav/refiner", "time/mainland",
                          "mainland/best_phi_so_far"}
