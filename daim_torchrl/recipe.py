@@ -287,7 +287,7 @@ def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
     run_dir = resume_dir or own_dir
     saved = {"name": name, "algorithm": algorithm, "config": to_dict(algo_cfg), "run": to_dict(run_cfg)}
     if resume_dir is not None:
-        check_same_run(resume_dir, saved)
+        check_same_run(resume_dir, saved, to_dict(ALGORITHMS[algorithm][1]()))
     else:
         claim_new(run_dir)
     check_writable(run_dir)

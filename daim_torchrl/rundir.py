@@ -65,8 +65,12 @@ def resolve_resume(resume: str, default_dir: Path) -> Path | None:
     return run_dir
 
 
-def check_same_run(run_dir: Path, saved: dict[str, Any]) -> None:
-    """Refuse to resume ``run_dir`` with another recipe, problem or config; name what differs."""
+def check_same_run(run_dir: Path, saved: dict[str, Any], defaults: dict[str, Any] | None = None) -> None:
+    """Refuse to resume ``run_dir`` with another recipe, problem or config; name what differs.
+
+    ``defaults``: the algorithm config's defaults (``to_dict(config_cls())``). A field the saved config lacks (added
+    to the library after the run) does not count as a difference when its value now is its default: a new option
+    defaults to the behaviour the library had without it."""
     config_file = run_dir / CONFIG_NAME
     if not config_file.is_file():
         raise RunError(f"resume: {run_dir} has no {CONFIG_NAME}; it is not a daim-torchrl run directory")
@@ -78,7 +82,7 @@ def check_same_run(run_dir: Path, saved: dict[str, Any]) -> None:
     old_env, new_env = before.get("config", {}).get("env", {}), saved["config"].get("env", {})
     if old_env.get("name") != new_env.get("name"):
         raise RunError(f"resume: {run_dir} ran {old_env.get('name')!r}, not {new_env.get('name')!r} (another problem)")
-    diff = _diff(before.get("config", {}), saved["config"], "")
+    diff = _diff(before.get("config", {}), saved["config"], "", defaults or {})
     if diff:
         raise RunError(f"resume: the config differs from the saved run's at {'; '.join(diff)}")
 
@@ -90,12 +94,14 @@ def write_config(run_dir: Path, saved: dict[str, Any]) -> None:
     os.replace(tmp, run_dir / CONFIG_NAME)
 
 
-def _diff(a: dict, b: dict, prefix: str) -> list[str]:
+def _diff(a: dict, b: dict, prefix: str, defaults: dict) -> list[str]:
     out = []
     for key in sorted(set(a) | set(b)):
-        va, vb = a.get(key), b.get(key)
+        va, vb, vd = a.get(key), b.get(key), defaults.get(key) if isinstance(defaults, dict) else None
         if isinstance(va, dict) and isinstance(vb, dict):
-            out += _diff(va, vb, f"{prefix}{key}.")
+            out += _diff(va, vb, f"{prefix}{key}.", vd if isinstance(vd, dict) else {})
+        elif key not in a and isinstance(defaults, dict) and key in defaults and vb == vd:
+            continue  # a field added after the run, at its default
         elif va != vb:
             out.append(f"{prefix}{key} (saved {va!r}, now {vb!r})")
     return out

@@ -389,7 +389,8 @@ def _check_budget(frames: int, name: str, algo_cfg) -> None:
 def _check_existing(spec: RunSpec, algo_cfg) -> None:
     if (spec.run_dir / CONFIG_NAME).is_file():
         try:
-            check_same_run(spec.run_dir, {"algorithm": spec.algorithm, "config": to_dict(algo_cfg)})
+            check_same_run(spec.run_dir, {"algorithm": spec.algorithm, "config": to_dict(algo_cfg)},
+                           to_dict(type(algo_cfg)()))
         except RunError as err:
             raise RunError(f"{spec.run_dir} holds another run than {spec.method} now defines ({err}); "
                            "use another name= (or remove that directory)") from None

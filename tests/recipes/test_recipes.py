@@ -148,6 +148,24 @@ def test_resume_with_a_different_config_is_refused(tmp_path):
         run_recipe("daim", changed)
 
 
+def test_a_field_added_after_the_run_resumes_at_its_default_only(tmp_path):
+    """A config.json written before a field existed (here: ``island_batching`` taken out of it) resumes when the
+    field is at its default, and is refused, naming it, when it is not."""
+    import json
+
+    run_recipe("daim", tiny_daim_dict(max_iterations=1, out_dir=str(tmp_path), plots=False))
+    run_dir = tmp_path / "resume" / "seed0"
+    saved = json.loads((run_dir / "config.json").read_text())
+    del saved["config"]["island_batching"]
+    (run_dir / "config.json").write_text(json.dumps(saved))
+    changed = tiny_daim_dict(max_iterations=1, out_dir=str(tmp_path), plots=False, resume=str(run_dir))
+    changed.update(island_batching=True, island_map="mainland")
+    with pytest.raises(RunError, match=r"island_batching \(saved None, now True\)"):
+        run_recipe("daim", changed)
+    run_recipe("daim", tiny_daim_dict(max_iterations=2, out_dir=str(tmp_path), plots=False, resume=str(run_dir)))
+    assert "finished (max_iterations) at iteration 2" in (run_dir / "log.txt").read_text()
+
+
 def _small_ccea() -> CCEA:
     return CCEA(CCEAConfig(mainland=MainlandConfig(population_size=4, num_elites=1)))
 
