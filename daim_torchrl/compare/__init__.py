@@ -88,7 +88,20 @@ def compare(argv: Sequence[str], *, prog: str = "python recipes/compare.py", pro
         for spec in todo:
             print(f"  {states[spec]:<8} {spec.title}  ->  {spec.run_dir}")
         return 0
-    outcomes, interrupted = execute(plan, todo, progress=progress)
+    if s.backend == "ray" and todo:
+        from daim_torchrl.compare import ray_backend
+
+        try:
+            s.jobs = ray_backend.connect(s.ray_address, s.jobs)
+        except ConfigError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        try:
+            outcomes, interrupted = execute(plan, todo, progress=progress)
+        finally:
+            ray_backend.shutdown()
+    else:
+        outcomes, interrupted = execute(plan, todo, progress=progress)
     by_spec = {o.spec: o for o in outcomes}
     finished, missing = [], []
     for spec in plan.runs:

@@ -64,6 +64,12 @@ class CompareConfig:
     """Python modules imported here and in every run's process first: where other algorithms and methods register."""
     dry_run: bool = False
     """Print the runs that would start or resume and stop."""
+    backend: str = "local"
+    """Where runs execute: "local" (``jobs`` processes on this machine) or "ray" (one Ray task per run,
+    ``daim_torchrl.compare.ray_backend``; ``pip install 'daim-torchrl[distributed]'``)."""
+    ray_address: str = ""
+    """``backend=ray``: the address of a running Ray cluster to join (``host:port``); empty starts a local cluster
+    of ``jobs`` CPUs for the comparison."""
     diversity: bool = True
     """Write Table 1 (``eav.md``: EAV per class and method), Figure 6 (``behavior_<problem>.png``) and Figure 5
     (``phylogeny_<problem>.png``) from the finished runs' final elite teams and DA-IM's lineage
@@ -86,6 +92,10 @@ class CompareConfig:
         for key in ("frames", "jobs"):
             if getattr(self, key) < 1:
                 raise ConfigError(key, f"must be an integer >= 1, got {getattr(self, key)}")
+        if self.backend not in ("local", "ray"):
+            raise ConfigError("backend", f"must be 'local' or 'ray', got {self.backend!r}")
+        if self.ray_address and self.backend != "ray":
+            raise ConfigError("ray_address", f"is for backend=ray, got backend={self.backend!r}")
         if any(m < 1 for m in self.milestones):
             raise ConfigError("milestones", f"must be frame counts >= 1, got {list(self.milestones)}")
 

@@ -76,13 +76,33 @@ _ENTRY = "import sys; from daim_torchrl.compare import run_one; sys.exit(run_one
 
 
 class _Runner:
-    """Starts run processes (each in its own session, so a Ctrl-C reaches them once, forwarded from here)."""
+    """Starts run processes (each in its own session, so a Ctrl-C reaches them once, forwarded from here).
 
-    def __init__(self, imports: Sequence[str]) -> None:
+    ``launch(cmd, env, log_path, runner) -> returncode`` runs one command to its end: here by default
+    (:meth:`local`), or as a Ray task (``daim_torchrl.compare.ray_backend``)."""
+
+    def __init__(self, imports: Sequence[str], launch=None) -> None:
         self.imports = list(imports)
         self.lock = threading.Lock()
-        self.live: set[subprocess.Popen] = set()
+        self.live: set = set()
         self.stopping = False
+        self.launch = launch or _Runner.local
+        #: Called on every live handle by :meth:`interrupt` (a Popen: SIGINT).
+        self.stop_one = lambda proc: proc.poll() is None and proc.send_signal(signal.SIGINT)
+
+    def local(self, cmd: list[str], env: dict, log_path: Path) -> int | None:
+        """Run ``cmd`` here, output appended to ``log_path``; None when the runner was stopped first."""
+        with log_path.open("a") as fh:
+            with self.lock:
+                if self.stopping:
+                    return None
+                proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+                self.live.add(proc)
+            try:
+                return proc.wait()
+            finally:
+                with self.lock:
+                    self.live.discard(proc)
 
     def run(self, spec: RunSpec, budget: int) -> Outcome:
         if self.stopping:
@@ -101,17 +121,9 @@ class _Runner:
         with spec.log_path.open("a") as fh:
             fh.write(f"=== {time.strftime('%Y-%m-%d %H:%M:%S')} {spec.title}: {sys.executable} -c {_ENTRY!r} "
                      f"'<{spec.algorithm} config>'{'; ' + note if note else ''}\n")
-            fh.flush()
-            with self.lock:
-                if self.stopping:
-                    return Outcome(spec, "not run")
-                proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True)
-                self.live.add(proc)
-            try:
-                rc = proc.wait()
-            finally:
-                with self.lock:
-                    self.live.discard(proc)
+        rc = self.launch(self, cmd, env, spec.log_path)
+        if rc is None:
+            return Outcome(spec, "not run")
         seconds = time.monotonic() - start
         state, frames = run_state(spec.run_dir, budget)
         if rc == 0 and state == "finished":
@@ -131,8 +143,7 @@ class _Runner:
         with self.lock:
             self.stopping = True
             for proc in self.live:
-                if proc.poll() is None:
-                    proc.send_signal(signal.SIGINT)
+                self.stop_one(proc)
 
 
 def _tail(path: Path, n: int, since: str = "=== ") -> list[str]:
@@ -146,8 +157,13 @@ def _tail(path: Path, n: int, since: str = "=== ") -> list[str]:
 
 
 def execute(plan: Plan, todo: list[RunSpec], *, progress: bool = True) -> tuple[list[Outcome], bool]:
-    """Run ``todo``, ``jobs`` processes at a time; one line per ended run. Returns (outcomes, interrupted)."""
+    """Run ``todo``, ``jobs`` processes at a time (here, or one Ray task each with ``backend=ray``); one line per
+    ended run. Returns (outcomes, interrupted)."""
     runner = _Runner(plan.settings.imports)
+    if plan.settings.backend == "ray":
+        from daim_torchrl.compare.ray_backend import use_ray
+
+        use_ray(runner)
     budget = plan.settings.frames
     outcomes: list[Outcome] = []
     interrupted = False
