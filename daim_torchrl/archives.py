@@ -203,6 +203,8 @@ class Archive:
     name: ClassVar[str] = "archive"
     #: Default ``capacity``; each subclass states where its value comes from.
     default_capacity: ClassVar[int] = 1000
+    #: Rows allocated at construction; the store doubles as entries arrive, up to the capacity.
+    initial_rows: ClassVar[int] = 64
 
     def __init__(
         self,
@@ -222,19 +224,21 @@ class Archive:
         self._capacity, self._num_params, self._latent_dim = capacity, num_params, latent_dim
         self.device, self.dtype = torch.device(device), dtype
         #: One row per slot (pyribs' ``ArrayStore``): every field of every entry; ``"episodes"`` joins it at the
-        #: first add with episodes (their shapes come from the caller).
+        #: first add with episodes (their shapes come from the caller). Rows are allocated as entries arrive
+        #: (doubling, up to ``capacity``), so a large capacity costs nothing until it fills.
+        rows = min(capacity, self.initial_rows)
         self._store = TensorDict(
             {
-                "flat": torch.zeros(capacity, num_params, dtype=dtype),
-                "descriptors": torch.zeros(capacity, latent_dim, dtype=dtype),
-                "phi": torch.zeros(capacity, dtype=torch.float64),
-                "visits": torch.zeros(capacity, dtype=torch.long),
-                "uids": torch.full((capacity,), -1, dtype=torch.long),
-                "parent_uids": torch.full((capacity,), -1, dtype=torch.long),
-                "last_seen": torch.zeros(capacity, dtype=torch.long),
-                "has_episode": torch.zeros(capacity, dtype=torch.bool),
+                "flat": torch.zeros(rows, num_params, dtype=dtype),
+                "descriptors": torch.zeros(rows, latent_dim, dtype=dtype),
+                "phi": torch.zeros(rows, dtype=torch.float64),
+                "visits": torch.zeros(rows, dtype=torch.long),
+                "uids": torch.full((rows,), -1, dtype=torch.long),
+                "parent_uids": torch.full((rows,), -1, dtype=torch.long),
+                "last_seen": torch.zeros(rows, dtype=torch.long),
+                "has_episode": torch.zeros(rows, dtype=torch.bool),
             },
-            batch_size=[capacity],
+            batch_size=[rows],
         ).to(self.device)
         #: Ids handed out when ``add`` gets no uids: above every uid this archive has seen.
         self._next_id = 0
@@ -305,11 +309,27 @@ class Archive:
         raise NotImplementedError
 
     # ------------------------------------------------------------------ writing
+    def _reserve(self, rows: int) -> None:
+        """Allocate storage for at least ``rows`` entries (doubling, at most ``capacity``); new rows are zero, with
+        uid -1. Occupied rows keep their values."""
+        have = self._store.batch_size[0]
+        if rows <= have:
+            return
+        grown = min(self._capacity, max(rows, 2 * have))
+        extra = self._store[:1].apply(
+            lambda v: torch.zeros((grown - have, *v.shape[1:]), dtype=v.dtype, device=self.device),
+            batch_size=[grown - have, *self._store.batch_size[1:]],
+        )
+        extra["uids"].fill_(-1)
+        extra["parent_uids"].fill_(-1)
+        self._store = torch.cat([self._store, extra], 0)
+
     def _allocate_episodes(self, like: TensorDictBase) -> TensorDict:
-        """Zero storage for ``capacity`` episodes with the keys, per-episode shapes and dtypes of ``like``."""
+        """Zero storage for the allocated rows' episodes with the keys, per-episode shapes and dtypes of ``like``."""
+        rows = self._store.batch_size[0]
         return like.apply(
-            lambda v: torch.zeros((self._capacity, *v.shape[1:]), dtype=v.dtype, device=self.device),
-            batch_size=[self._capacity, *like.batch_size[1:]],
+            lambda v: torch.zeros((rows, *v.shape[1:]), dtype=v.dtype, device=self.device),
+            batch_size=[rows, *like.batch_size[1:]],
         )
 
     def _validate_episodes(self, episodes: Any, n: int) -> TensorDictBase:
@@ -446,6 +466,7 @@ class Archive:
         self._next_id = max(self._next_id, int(uids.max()) + 1)
         if episodes is not None:
             episodes = episodes.to(self.device)
+        self._reserve(min(self._capacity, self._size + int((~known).sum())))
         if episodes is not None and "episodes" not in self._store.keys():
             self._store["episodes"] = self._allocate_episodes(episodes)
         seen = self._clock + last
@@ -649,6 +670,7 @@ class Archive:
         episodes = state["episodes"]
         if episodes is not None and episodes.batch_size[0] != s:
             raise ValueError(f"state_dict episodes must have {s} rows")
+        self._reserve(s)
         if "episodes" in self._store.keys():
             del self._store["episodes"]
         if episodes is not None:

@@ -630,3 +630,27 @@ def test_data_is_one_store_of_every_field(archive_cls):
     assert data.batch_size == (5,) and set(Archive.FIELDS) <= set(data.keys())
     assert torch.equal(data["flat"], archive.flat) and torch.equal(data["uids"], uids)
     assert torch.equal(data["descriptors"], rows["measures"]) and data["episodes"].batch_size[0] == 5
+
+
+@pytest.mark.parametrize("cls", [EliteArchive, NoveltyArchive])
+def test_lazily_grown_storage_behaves_as_storage_allocated_at_once(cls, monkeypatch):
+    """The store starts at ``initial_rows`` and doubles as entries arrive: a sequence of adds (with repeats,
+    episodes and evictions past the capacity) leaves the same entries as an archive allocated whole."""
+    g = torch.Generator().manual_seed(0)
+    archives = []
+    for rows in (1, 10):  # 10 = the capacity: everything allocated at construction
+        monkeypatch.setattr(cls, "initial_rows", rows)
+        archives.append(cls(4, 2, capacity=10))
+    assert archives[0]._store.batch_size[0] == 1 and archives[1]._store.batch_size[0] == 10
+    for step in range(8):
+        n = int(torch.randint(1, 5, (1,), generator=g))
+        uids = torch.randint(0, 30, (n,), generator=g)
+        flat = uids.unsqueeze(1).float().expand(n, 4) / 7  # one parameter vector per uid
+        phi, desc = torch.rand(n, generator=g), torch.randn(n, 2, generator=g)
+        episodes = TensorDict({"x": torch.randn(n, 3, generator=g)}, batch_size=[n, 3])
+        for archive in archives:
+            archive.add(flat, phi, desc, episodes=episodes, uids=uids)
+        a, b = archives[0].data, archives[1].data
+        assert len(archives[0]) == len(archives[1])
+        assert all(torch.equal(a.get(k), b.get(k)) for k in b.keys(include_nested=True, leaves_only=True)), step
+    assert archives[0]._store.batch_size[0] <= 10 and len(archives[0]) == 10  # filled, never past the capacity
