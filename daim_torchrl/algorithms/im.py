@@ -152,7 +152,7 @@ class IM(MainlandAlgorithm):
             if self._generations_done > 0 and self.should_stop():
                 raise StopRequested
             frames = self.ccea.frames
-            self._last_generation = self.ccea._step()
+            self._last_generation = {k: v for k, v in self.ccea.step().items() if k.startswith("mainland/")}
             if self._migrated and self._generations_done == 0:
                 self._migrant_rank = self._best_migrant_rank()
             self.frames += self.ccea.frames - frames
@@ -241,6 +241,7 @@ class IM(MainlandAlgorithm):
         return {
             "ccea": self.ccea.state_dict(),
             "ccea_frames": self.ccea.frames,
+            "ccea_iteration": self.ccea.iteration,
             "learners": [learner.state_dict() for learner in self.learners],
             "island_env": self.island_env.get_rng_state(),
             "noise_generator": self.noise_generator.get_state(),
@@ -254,7 +255,7 @@ class IM(MainlandAlgorithm):
 
     def load_state_dict(self, state: dict) -> None:
         self.ccea.load_state_dict(state["ccea"])
-        self.ccea.frames = state["ccea_frames"]
+        self.ccea.frames, self.ccea.iteration = state["ccea_frames"], state["ccea_iteration"]
         for learner, s in zip(self.learners, state["learners"], strict=True):
             learner.load_state_dict(s)
         self.island_env.set_rng_state(state["island_env"])
