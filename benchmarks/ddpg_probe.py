@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import time
 import warnings
 from pathlib import Path
@@ -23,9 +22,8 @@ from pathlib import Path
 import torch
 
 from daim_torchrl import keys
-from daim_torchrl.algorithms import ALGORITHMS, load_checkpoint
+from daim_torchrl.algorithms import load_run
 from daim_torchrl.buffers import TRANSITION_KEYS
-from daim_torchrl.config import from_dict
 from daim_torchrl.learners import DDPGLearner
 from daim_torchrl.rollout import evaluate_teams
 from daim_torchrl.teams import TeamBatch
@@ -43,10 +41,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     warnings.filterwarnings("ignore", message="Got conflicting batch_sizes")
-    saved = json.loads((args.run / "config.json").read_text())
-    algo_cls, config_cls = ALGORITHMS["daim"]
-    algo = algo_cls(from_dict(config_cls, saved["config"]))
-    load_checkpoint(args.run, algo)
+    algo = load_run(args.run)
     c, m, island, env = args.cls, algo.mainland, algo.islands[args.cls], algo.env
     elites = m.population[: algo.config.mainland.num_elites]
     g = torch.Generator().manual_seed(0)

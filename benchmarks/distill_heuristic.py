@@ -31,7 +31,6 @@ measuring sticks only; they never seed a learning run.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -434,18 +433,6 @@ def _slot_descriptors(
     return codes.reshape(k, m, episodes, -1), result["phi_episodes"].reshape(k, m, episodes)
 
 
-def load_run(run_dir: Path):
-    """The DA-IM algorithm restored from ``run_dir`` (config.json and checkpoint.pt)."""
-    from daim_torchrl.algorithms import ALGORITHMS, load_checkpoint
-    from daim_torchrl.config import from_dict
-
-    saved = json.loads((run_dir / "config.json").read_text())
-    algo_cls, config_cls = ALGORITHMS["daim"]
-    algo = algo_cls(from_dict(config_cls, saved["config"]))
-    load_checkpoint(run_dir, algo)
-    return algo
-
-
 def run_env(algo, num_envs: int) -> MiningEnv:
     """An env on the run's mainland map (its layout and generator state), with ``num_envs`` rows."""
     env = MiningEnv(algo.env.config, num_envs=num_envs, seed=0)
@@ -541,6 +528,8 @@ def _load(path: Path) -> tuple[torch.Tensor, ActorConfig, dict]:
 
 def _probe_main(args, cfg: DistillConfig) -> None:
     clock = time.perf_counter()
+    from daim_torchrl.algorithms import load_run
+
     algo = load_run(args.probe)
     print(f"# probe {args.probe}: {algo.frames:,} frames, iteration {algo.iteration} (loaded in {time.perf_counter() - clock:.0f} s)")
     mining = algo.env.config

@@ -13,15 +13,13 @@ teams of the current population hold.
 from __future__ import annotations
 
 import argparse
-import json
 import warnings
 from pathlib import Path
 
 import torch
 
 from daim_torchrl import keys
-from daim_torchrl.algorithms import ALGORITHMS, load_checkpoint
-from daim_torchrl.config import from_dict
+from daim_torchrl.algorithms import load_run
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -30,10 +28,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--samples", type=int, default=2048)
     args = parser.parse_args(argv)
     warnings.filterwarnings("ignore", message="Got conflicting batch_sizes")  # sampling more than the DDPG batch
-    saved = json.loads((args.run / "config.json").read_text())
-    algo_cls, config_cls = ALGORITHMS["daim"]
-    algo = algo_cls(from_dict(config_cls, saved["config"]))
-    load_checkpoint(args.run, algo)
+    algo = load_run(args.run)
     names = algo.env.config.class_names
     print(f"# {args.run}: {algo.frames:,} frames, iteration {algo.iteration}, {args.samples} states per class")
     print(f"{'class':>10} | {'DDPG fires':>10} | {'mainland fired':>14}")

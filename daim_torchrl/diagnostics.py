@@ -34,6 +34,7 @@ __all__ = [
     "actable_kinds",
     "descends_from",
     "fire_rates",
+    "migration_counts",
     "ore_in_reach",
     "reach_states",
 ]
@@ -187,6 +188,21 @@ def fire_rates(flat: torch.Tensor, actor_cfg: ActorConfig, states: torch.Tensor)
     policies = pool.gather(torch.arange(n, device=flat.device))
     actions = policies(states.to(flat.device, torch.float32).unsqueeze(1).expand(m, n, -1))  # (m, n, 3)
     return (actions[..., 2] > 0).float().mean(0)
+
+
+def migration_counts(
+    classes: torch.Tensor, uids: torch.Tensor, lineage, migrants: torch.Tensor, class_names, label: str
+) -> dict[str, float]:
+    """Per class, of the elite teams ``classes`` / ``uids`` (e, S): ``diag/migration/<class>/elite_policies``, the
+    distinct policies, and ``diag/migration/<class>/from_<label>``, how many of them are, or descend from, one of
+    ``migrants`` (uids) in ``lineage`` (:func:`descends_from`). MERL's learners' team and IM's islands."""
+    out = {}
+    for c, name in enumerate(class_names):
+        elite_uids = torch.unique(uids[classes == c])
+        descends = descends_from(elite_uids, lineage["uid"], lineage["parent_uid"], migrants)
+        out[f"diag/migration/{name}/elite_policies"] = float(elite_uids.numel())
+        out[f"diag/migration/{name}/from_{label}"] = float(descends.sum())
+    return out
 
 
 def descends_from(

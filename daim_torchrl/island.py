@@ -248,6 +248,12 @@ class DiversitySearch:
         self.novelty_sum += float(psi.mean())
         self.step += 1
 
+    def run(self, env: MiningEnv, *, workspace: dict | None = None) -> None:
+        """Ask and tell to the end, every step's candidates rolled out in ``env`` (``Z`` rows: the island's own)."""
+        while not self.done:
+            self.ask()
+            self.tell(evaluate_teams(env, self.pools, self.teams, workspace=workspace))
+
     def result(self) -> tuple[torch.Tensor, dict[str, float]]:
         """theta^n (P,) and ``{"es_novelty": mean psi over the steps}``."""
         return self.es.theta, {"es_novelty": self.novelty_sum / max(1, self.steps)}
@@ -411,10 +417,7 @@ class Island:
         state = self.begin_step(context)
         if state.search is not None:
             clock = time.perf_counter()
-            search = state.search
-            while not search.done:
-                search.ask()
-                search.tell(evaluate_teams(self.es_env, search.pools, search.teams, workspace=self._workspace))
+            state.search.run(self.es_env, workspace=self._workspace)
             state.es_seconds = time.perf_counter() - clock
         return self.finish_step(state)
 
@@ -584,9 +587,7 @@ class Island:
             theta^n (P,) and ``{"es_novelty": mean psi over the steps}``.
         """
         search = self.start_search(theta, context)
-        while not search.done:
-            search.ask()
-            search.tell(evaluate_teams(self.es_env, search.pools, search.teams, workspace=self._workspace))
+        search.run(self.es_env, workspace=self._workspace)
         return search.result()
 
     def explore(self, context: EliteContext) -> int:

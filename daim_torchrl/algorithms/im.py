@@ -27,7 +27,7 @@ from daim_torchrl.algorithms.base import StopRequested
 from daim_torchrl.algorithms.ccea import CCEA, CCEAConfig
 from daim_torchrl.algorithms.mainland_based import MainlandAlgorithm
 from daim_torchrl.config import ConfigError, check_device
-from daim_torchrl.diagnostics import actable_kinds, descends_from
+from daim_torchrl.diagnostics import actable_kinds, migration_counts
 from daim_torchrl.envs import EnvConfig
 from daim_torchrl.island import IslandConfig, learner_reward
 from daim_torchrl.learners import PPOConfig, PPOLearner
@@ -163,7 +163,10 @@ class IM(MainlandAlgorithm):
         if self._migrant_rank is not None:
             metrics["diag/migrant_best_rank"] = float(self._migrant_rank)
         metrics.update(self._islands())
-        metrics.update(self._migration_diagnostics())
+        elites, lineage = self.mainland.elites, self.mainland.lineage
+        metrics.update(migration_counts(elites.classes, self.mainland.team_uids(elites), lineage,
+                                        lineage.uids_of("island_pg", "island_mutation"), self.env.config.class_names,
+                                        "island"))
         self._migrate()
         self._generations_done = 0
         metrics.update({**self._last_generation, "mainland/best_phi_so_far": self.best_phi})
@@ -222,20 +225,6 @@ class IM(MainlandAlgorithm):
         told = self.ccea.last_told
         P, k = self.config.mainland.population_size, self.config.migrants
         return min(told.rank_of(row) for row in range(P - k, P))
-
-    def _migration_diagnostics(self) -> dict[str, float]:
-        """Per class: the elite teams' distinct policies and how many are, or descend from, an island migrant."""
-        elites = self.mainland.elites
-        migrants = self.mainland.lineage.uids_of("island_pg", "island_mutation")
-        uids = self.mainland.team_uids(elites)
-        out = {}
-        for c, name in enumerate(self.env.config.class_names):
-            elite_uids = torch.unique(uids[elites.classes == c])
-            lineage = self.mainland.lineage
-            descends = descends_from(elite_uids, lineage["uid"], lineage["parent_uid"], migrants)
-            out[f"diag/migration/{name}/elite_policies"] = float(elite_uids.numel())
-            out[f"diag/migration/{name}/from_island"] = float(descends.sum())
-        return out
 
     def state_dict(self) -> dict:
         return {

@@ -25,7 +25,7 @@ from daim_torchrl import keys
 from daim_torchrl.algorithms.mainland_based import MainlandAlgorithm
 from daim_torchrl.buffers import ClassReplayBuffers, ReplayConfig
 from daim_torchrl.config import ConfigError, check_device
-from daim_torchrl.diagnostics import actable_kinds, descends_from
+from daim_torchrl.diagnostics import actable_kinds, migration_counts
 from daim_torchrl.envs import EnvConfig
 from daim_torchrl.island import IslandConfig, learner_reward
 from daim_torchrl.learners import TD3Config, TD3Learner
@@ -193,7 +193,8 @@ class MERL(MainlandAlgorithm):
         if self._migrated:  # where last generation's migrant ranked in this one (0: best)
             metrics["diag/migrant_rank"] = float(told.rank_of(phi.numel() - 1))
             metrics["diag/migrant_phi"] = float(phi[-1])
-        metrics.update(self._migration_diagnostics(teams.classes[told.elite_rows], team_uids[told.elite_rows]))
+        metrics.update(migration_counts(teams.classes[told.elite_rows], team_uids[told.elite_rows], self.lineage,
+                                        self.lineage.uids_of("learner"), self.env.config.class_names, "learner"))
         self._migrate(flats)
         self.best_phi = max(self.best_phi, told.best_phi)
         metrics["learner/phi_mean"] = float(learner_result[keys.PHI].mean())
@@ -206,18 +207,6 @@ class MERL(MainlandAlgorithm):
         last team (MERL's ``evolve(..., migration=[rollout_actor])``, every generation)."""
         self.mainland.migrate_team(self._composition, flats)
         self._migrated = True
-
-    def _migration_diagnostics(self, classes: torch.Tensor, uids: torch.Tensor) -> dict[str, float]:
-        """Per class: the elite teams' (e, S) distinct policies and how many are, or descend from, a migrant of
-        the learners' team."""
-        migrants = self.lineage.uids_of("learner")
-        out = {}
-        for c, name in enumerate(self.env.config.class_names):
-            elite_uids = torch.unique(uids[classes == c])
-            descends = descends_from(elite_uids, self.lineage["uid"], self.lineage["parent_uid"], migrants)
-            out[f"diag/migration/{name}/elite_policies"] = float(elite_uids.numel())
-            out[f"diag/migration/{name}/from_learner"] = float(descends.sum())
-        return out
 
     def state_dict(self) -> dict:
         return {

@@ -33,7 +33,7 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from daim_torchrl import keys
-from daim_torchrl.learners.ddpg import checked_learner_args
+from daim_torchrl.learners.ddpg import checked_learner_args, checked_reward
 from daim_torchrl.policies import ActorConfig, flat_to_module, make_actor, module_to_flat
 
 #: Keys PPO adds to an episode batch: the behaviour policy's log-density, the critic's value, GAE's outputs.
@@ -220,11 +220,7 @@ class PPOLearner:
             raise ValueError(f"PPO episodes lack the key(s) {missing}; rows need {list(EPISODE_KEYS)}")
         data = episodes.select(*EPISODE_KEYS).to(self.device)
         if reward_fn is not None:
-            reward = reward_fn(episodes)
-            expected = data.get(keys.NEXT_AGENT_REWARD).shape
-            if not isinstance(reward, torch.Tensor) or reward.shape != expected:
-                raise ValueError(f"PPO reward_fn must return a tensor of shape {tuple(expected)}")
-            data.set(keys.NEXT_AGENT_REWARD, reward.to(self.device))
+            data.set(keys.NEXT_AGENT_REWARD, checked_reward(reward_fn(episodes), data, "PPO").to(self.device))
         valid = data.get(keys.VALID)
         n = int(valid.sum())
         if n == 0:
