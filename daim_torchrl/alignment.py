@@ -606,10 +606,10 @@ class TeamComposition:
                 )
             if per_team:
                 has = mask.any(1)  # (n,)
-                indices, _ = archive.sample(int(has.sum()), generator=self.generator)
+                indices, flat = archive.sample(int(has.sum()), generator=self.generator)
                 team_draw = torch.cumsum(has.long(), 0) - 1  # (n,) row of each team's draw
-                indices = indices[team_draw.unsqueeze(1).expand_as(mask)[mask]]  # (m,), row-major slots
-                flat = archive.flat[indices].clone()
+                pick = team_draw.unsqueeze(1).expand_as(mask)[mask]  # (m,), row-major slots
+                indices, flat = indices[pick], flat[pick]
             else:
                 indices, flat = archive.sample(m, generator=self.generator)
             draws.append(ClassDraw(mask, indices, flat, archive.uids[indices]))

@@ -43,6 +43,7 @@ __all__ = [
     "EliteArchive",
     "Encoder",
     "NoveltyArchive",
+    "draw_by_phi",
     "knn_mean_distance",
 ]
 
@@ -175,6 +176,15 @@ def knn_mean_distance(
         total = torch.where(finite, nearest, 0.0).sum(dim=1)
         out[start : start + chunk] = torch.where(count > 0, total / count.clamp(min=1), 0.0)
     return out
+
+
+def draw_by_phi(phi: torch.Tensor, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+    """(n,) int64 indices into ``phi`` (m,), drawn with replacement with ``P(x) = Phi(x) / sum Phi`` (negative Phi
+    weighs as 0; uniform when no Phi is positive): :meth:`EliteArchive.sample`'s draw."""
+    weights = phi.clamp(min=0.0)
+    if not bool((weights > 0).any()):
+        weights = torch.ones_like(weights)
+    return torch.multinomial(weights, n, replacement=True, generator=generator)
 
 
 class Archive:
@@ -764,10 +774,7 @@ class EliteArchive(Archive):
             raise ValueError(
                 "EliteArchive.sample: the archive is empty; add policies first (Algorithm 2 line 12)"
             )
-        weights = self.phi.clamp(min=0.0)  # negative objectives weigh as 0
-        if not bool((weights > 0).any()):
-            weights = torch.ones_like(weights)
-        indices = torch.multinomial(weights, n, replacement=True, generator=generator)
+        indices = draw_by_phi(self.phi, n, generator)
         return indices, self._store["flat"][indices]
 
 

@@ -250,6 +250,9 @@ class ClassReplayBuffers:
             make_buffer(self.config.capacity, self.config.batch_size, self.device, seed + i)
             for i in range(num_classes)
         ]
+        #: Called by :meth:`extend` with the per-class rows (:meth:`split`) before they are added: another holder
+        #: of R_c (an island in a Ray actor, ``algorithms.daim_ray``) follows the same writes.
+        self.listeners: list = []
 
     def __len__(self) -> int:
         return len(self.buffers)
@@ -270,15 +273,20 @@ class ClassReplayBuffers:
         Returns:
             rows added per class.
         """
-        valid = trajectories.get(keys.VALID)
-        added = []
-        for cls, buffer in enumerate(self.buffers):
-            mask = valid & _class_mask(trajectories, cls)
-            rows = trajectories.select(*TRANSITION_KEYS)[mask]
+        added, split = [], self.split(trajectories)
+        for listener in self.listeners:
+            listener(split)
+        for buffer, rows in zip(self.buffers, split, strict=True):
             if rows.numel():
                 buffer.extend(rows.to(self.device))
             added.append(rows.numel())
         return added
+
+    def split(self, trajectories: TensorDictBase) -> list[TensorDictBase]:
+        """Per class, the (n_c,) rows :meth:`extend` adds to its buffer (another holder of R_c extends with them)."""
+        valid = trajectories.get(keys.VALID)
+        rows = trajectories.select(*TRANSITION_KEYS)
+        return [rows[valid & _class_mask(trajectories, cls)] for cls in range(len(self.buffers))]
 
     def state_dict(self) -> dict:
         """Per class, :func:`buffer_state_dict` (the filled rows only, compactly; cursor, sampler RNG)."""
@@ -313,6 +321,8 @@ class EpisodeStore:
             make_buffer(self.config.episode_capacity, self.config.batch_size, self.device, seed + 1000 + i)
             for i in range(num_classes)
         ]
+        #: As :attr:`ClassReplayBuffers.listeners`, with the per-class episodes.
+        self.listeners: list = []
 
     def __len__(self) -> int:
         return len(self.stores)
@@ -328,6 +338,17 @@ class EpisodeStore:
             policy_uid: (...) tag of the policy of every episode (the leading dims of ``trajectories``); by
                 default the trajectories' own ``("agents", "policy_uid")`` or ``("agents", "policy_id")``.
         """
+        added, split = [], self.split(trajectories, policy_uid)
+        for listener in self.listeners:
+            listener(split)
+        for store, rows in zip(self.stores, split, strict=True):
+            if rows.batch_size[0]:
+                store.extend(rows.to(self.device))
+            added.append(rows.batch_size[0])
+        return added
+
+    def split(self, trajectories: TensorDictBase, policy_uid: torch.Tensor | None = None) -> list[TensorDict]:
+        """Per class, the (n_c, T) episodes :meth:`extend` adds to its store (arguments as there)."""
         lead = trajectories.batch_size[:-1]
         T = trajectories.batch_size[-1]
         episodes = TensorDict({k: trajectories.get(k) for k in self.EPISODE_KEYS}, batch_size=trajectories.batch_size)
@@ -337,13 +358,7 @@ class EpisodeStore:
         episodes.set(keys.POLICY_UID, policy_uid.reshape(lead).long().unsqueeze(-1).expand(*lead, T))
         cls_per_episode = trajectories.get(keys.AGENT_CLASS)[..., 0]
         has_data = trajectories.get(keys.VALID).any(-1)
-        added = []
-        for cls, store in enumerate(self.stores):
-            rows = episodes[(cls_per_episode == cls) & has_data]  # (n, T)
-            if rows.batch_size[0]:
-                store.extend(rows.to(self.device))
-            added.append(rows.batch_size[0])
-        return added
+        return [episodes[(cls_per_episode == cls) & has_data] for cls in range(len(self.stores))]
 
     def episodes(self, cls: int, policy_uid: torch.Tensor | None = None) -> TensorDict:
         """All stored episodes of class ``cls`` (n, T), optionally only those of the given policy tags."""

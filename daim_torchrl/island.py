@@ -275,6 +275,8 @@ class IslandStep:
     search: DiversitySearch | None = None
     es_seconds: float = 0.0
     """Wall-clock seconds of the search (set by whoever ran it)."""
+    product_uids: torch.Tensor | None = None
+    """(2,) the uids theta^pg and theta^n get if archived (drawn from the lineage then, when None)."""
 
 
 def run_searches(searches: Sequence[DiversitySearch], env: MiningEnv, *, workspace: dict | None = None) -> None:
@@ -399,7 +401,7 @@ class Island:
         self._workspace: dict = {}
 
     # ------------------------------------------------------------------ Algorithm 4
-    def step(self, context: EliteContext) -> dict[str, float]:
+    def step(self, context: EliteContext, product_uids: torch.Tensor | None = None) -> dict[str, float]:
         """One island iteration (Algorithm 4). Returns its metrics (``island/<i>/...`` names are the caller's).
 
         :meth:`begin_step` (lines 2-3), the ES on novelty in the island's own env (lines 4-5, :class:`DiversitySearch`
@@ -408,26 +410,29 @@ class Island:
 
         Args:
             context: the elite teams (each must contain at least one slot of this class) and their pools.
+            product_uids: (2,) uids reserved for theta^pg and theta^n (DA-IM reserves every island's before any
+                steps, so that the numbering does not depend on the order the islands run in); None: drawn from
+                the lineage when they are archived.
 
         Raises:
             ValueError: no elite team has a slot of this class.
             IslandError: a non-finite loss, ES parameter vector or descriptor; names the component and the
                 iteration. Nothing is added to the archives then.
         """
-        state = self.begin_step(context)
+        state = self.begin_step(context, product_uids)
         if state.search is not None:
             clock = time.perf_counter()
             state.search.run(self.es_env, workspace=self._workspace)
             state.es_seconds = time.perf_counter() - clock
         return self.finish_step(state)
 
-    def begin_step(self, context: EliteContext) -> IslandStep:
+    def begin_step(self, context: EliteContext, product_uids: torch.Tensor | None = None) -> IslandStep:
         """Algorithm 4 lines 2-3: refit the behavior space and re-encode the archives, draw theta^n's start from
         A^E, and set up the ES on novelty (:class:`DiversitySearch`, None when there are no ES steps or no fitted
         space yet). Pass the returned state to :meth:`finish_step` once the search is done."""
         cfg = self.config
         teams = self._teams_with_class(context.teams)
-        state = IslandStep(replace(context, teams=teams), self.frames)
+        state = IslandStep(replace(context, teams=teams), self.frames, product_uids=product_uids)
         self.last_product_params = self.last_product_phi = self.last_product_uids = None
         clock = time.perf_counter()
         # Line 2: update_projection.
@@ -498,7 +503,8 @@ class Island:
             descriptors = self.behavior.encode(episodes)
             if not bool(torch.isfinite(descriptors).all()):
                 raise IslandError(f"island {self.cls}, iteration {self.iterations}: non-finite descriptors")
-            uids = self.lineage.new_uids(2).to(self.device)
+            uids = self.lineage.new_uids(2) if state.product_uids is None else state.product_uids
+            uids = uids.to(self.device)
             self.last_product_uids = uids
             parents = torch.tensor([pg_parent, parent_uid], device=self.device)
             for archive in (self.elite, self.novelty):

@@ -68,6 +68,15 @@ class Lineage:
         codes = torch.tensor([ORIGINS.index(o) for o in origins], device=self.device)
         return self._rows["uid"][torch.isin(self._rows["origin"], codes)]
 
+    def rows(self, start: int = 0) -> dict[str, torch.Tensor]:
+        """The recorded rows from row ``start`` on, per field (n,): what :meth:`append` copies into another lineage."""
+        return {k: v[start:].clone() for k, v in self._rows.items()}
+
+    def append(self, rows: dict[str, torch.Tensor]) -> None:
+        """Append another lineage's :meth:`rows` (recorded elsewhere with uids drawn from this one)."""
+        for k in _FIELDS:
+            self._rows[k] = torch.cat([self._rows[k], rows[k].to(self.device)])
+
     def state_dict(self) -> dict:
         return {"next_uid": self.next_uid, **{k: v.clone() for k, v in self._rows.items()}}
 

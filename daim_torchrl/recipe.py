@@ -84,7 +84,12 @@ class RunConfig:
     """A run directory (or its checkpoint file) to continue; "auto": this run's own directory if it holds a
     checkpoint, else a new run. The recipe, problem and config must match the saved ones."""
     threads: int = 2
-    """torch intra-op threads."""
+    """torch intra-op threads (of this process, and of each island actor under ``backend=ray``)."""
+    backend: Literal["local", "ray"] = "local"
+    """"local": everything in this process. "ray": DA-IM's islands in Ray actors, stepping at once, with the same
+    results (``algorithms.daim_ray``; ``pip install 'daim-torchrl[distributed]'``; docs/distributed.md)."""
+    ray_address: str = ""
+    """``backend=ray``: a running cluster's "host:port" (``ray start --head``); "": a local cluster on loopback."""
     progress: bool = True
     """Show a tqdm progress bar (updated every generation)."""
     plots: bool = True
@@ -103,6 +108,8 @@ class RunConfig:
             v = getattr(self, name)
             if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 0):
                 raise ConfigError(name, f"must be a non-negative integer or null, got {v!r}")
+        if self.backend not in ("local", "ray"):
+            raise ConfigError("backend", f"expected 'local' or 'ray', got {self.backend!r}")
         for name, low in (("threads", 1), ("checkpoint_every", 0), ("media_every", 0)):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < low:
@@ -281,6 +288,14 @@ def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
         RunInterrupted: a signal stopped the run (its checkpoint is written).
     """
     name, algo_cfg, run_cfg = parse(algorithm, data)
+    if run_cfg.backend == "ray":
+        if algorithm != "daim":
+            raise ConfigError("backend", f"backend=ray runs DA-IM's islands in Ray actors; the {algorithm} recipe "
+                              "has no islands to distribute: use backend=local (compare.py backend=ray spreads "
+                              "whole runs over a cluster)")
+        if algo_cfg.island_batching:
+            raise ConfigError("backend", "backend=ray runs every island in its own actor; island_batching=true "
+                              "evaluates them in one env of this process: set island_batching=false")
     seed = algo_cfg.seed
     own_dir = run_directory(run_cfg.out_dir, name, seed)
     resume_dir = resolve_resume(run_cfg.resume, own_dir) if run_cfg.resume else None
@@ -305,6 +320,12 @@ def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
             + (" (inside an iteration cut at a generation boundary)" if algo.mid_iteration else ""))
     else:
         say(f"new run in {run_dir}")
+    runner = None
+    if run_cfg.backend == "ray":
+        from daim_torchrl.algorithms.daim_ray import RayIslands
+
+        runner = RayIslands.attach(algo, address=run_cfg.ray_address, threads=run_cfg.threads)
+        say(f"backend=ray: {len(algo.islands)} islands in {runner.num_workers} Ray actors")
     write_config(run_dir, saved)
     env_cfg = algo_cfg.env
     wandb = {**to_dict(run_cfg.wandb)}
@@ -365,6 +386,8 @@ def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
             logger.log_artifact(run_dir / CHECKPOINT_NAME, name=f"{wandb['name']}-checkpoint")
     finally:
         logger.close()
+        if runner is not None:
+            runner.close()
     return run_dir
 
 

@@ -106,6 +106,16 @@ def fire_policy() -> TensorDictModule:
     return TensorDictModule(_StandAndFire(), in_keys=[keys.OBSERVATION], out_keys=[keys.ACTION])
 
 
+@pytest.fixture(autouse=True)
+def _threads_restored():
+    """torch's thread count back to what it was after each test: ``run_recipe`` sets its ``threads`` (2 by default)
+    for the process, and a later test in the same worker would run on them (a wrapped buffer's write of more rows
+    than its capacity is order-dependent on 2 threads: tests/test_buffers.py failed after a recipe test)."""
+    n = torch.get_num_threads()
+    yield
+    torch.set_num_threads(n)
+
+
 @pytest.fixture
 def one_thread():
     """torch on one thread for the test (tests that time-share the 2 cores with a parallel worker)."""

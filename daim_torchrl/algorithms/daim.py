@@ -8,8 +8,9 @@ One :meth:`DAIM.step` is one iteration of Algorithm 2's loop (lines 9-15)::
     w <- w + alpha * sum_i grad mu(i) (f_i - nu log mu(i))                  (line 13)
     T' ~ Categorical^S_{A^E}(mu); T <- T[0:e] u T'                          (lines 14-15)
 
-The mainland and the islands run one after the other here ("do in parallel" in the paper); the Ray backend
-will run them concurrently without changing this file's logic.
+The islands run one after the other here, or all at once in Ray actors (``backend=ray``,
+:mod:`daim_torchrl.algorithms.daim_ray`, the same results); the mainland runs before them, since line 11 reads the
+experience of this iteration's line 10 ("do in parallel" in the paper; docs/distributed.md).
 """
 
 from __future__ import annotations
@@ -284,6 +285,9 @@ class DAIM(MainlandAlgorithm):
         self._class_fitness_sum = torch.zeros(num_classes, dtype=torch.float64, device=device)
         #: phi of the migrated learner team in this iteration's first generation (``migrate_learners``), or None.
         self._learner_team_phi: float | None = None
+        #: Who runs line 11 instead of this process (``algorithms.daim_ray.RayIslands``: the islands in Ray
+        #: actors); None: the islands run here.
+        self.islands_runner = None
 
     # ------------------------------------------------------------------ Algorithm 2
     def _step(self) -> dict[str, float]:
@@ -305,7 +309,10 @@ class DAIM(MainlandAlgorithm):
         metrics: dict[str, float] = {}
         names = self.env.config.class_names
         active = [island for island in self.islands if bool((elites.classes == island.cls).any())]
-        for island, (out, seconds, frames) in zip(active, self._islands(active, context, timings), strict=True):  # line 11
+        clock = time.perf_counter()
+        stepped = self._islands(active, context, timings)  # line 11
+        timings["time/islands"] = time.perf_counter() - clock
+        for island, (out, seconds, frames) in zip(active, stepped, strict=True):
             self.frames += frames
             name = names[island.cls]
             timings[f"time/island/{name}/total"] = seconds
@@ -348,6 +355,8 @@ class DAIM(MainlandAlgorithm):
             self._learner_team_phi = None
         metrics["mainland/best_phi"] = float(last[keys.PHI].max())
         metrics["mainland/best_phi_so_far"] = self.best_phi
+        if self.islands_runner is not None:  # distributed/...: bytes moved, actor restarts
+            metrics.update(self.islands_runner.metrics())
         return metrics
 
     def _islands(self, islands: list[Island], context: EliteContext, timings: dict) -> list[tuple[dict, float, int]]:
@@ -356,16 +365,21 @@ class DAIM(MainlandAlgorithm):
         (``island.run_searches``; the islands' own phases stay one after the other, and ``time/islands/es`` is the
         shared search)."""
         out = []
+        # Every island's product uids, reserved in class order before any steps: the same numbering whichever
+        # island finishes first (``islands_runner``).
+        uids = self.lineage.new_uids(2 * len(islands)).view(-1, 2)
+        if self.islands_runner is not None:
+            return self.islands_runner.step(islands, context, uids)
         if not self.config.island_batching:
-            for island in islands:
+            for island, product_uids in zip(islands, uids, strict=True):
                 clock, before = time.perf_counter(), island.frames
-                metrics = island.step(context)
+                metrics = island.step(context, product_uids)
                 out.append((metrics, time.perf_counter() - clock, island.frames - before))
             return out
         begun = []
-        for island in islands:
+        for island, product_uids in zip(islands, uids, strict=True):
             clock, before = time.perf_counter(), island.frames
-            begun.append((island.begin_step(context), time.perf_counter() - clock, before))
+            begun.append((island.begin_step(context, product_uids), time.perf_counter() - clock, before))
         clock = time.perf_counter()
         run_searches([state.search for state, _, _ in begun if state.search is not None], self.es_batch_env,
                      workspace=self._batch_workspace)

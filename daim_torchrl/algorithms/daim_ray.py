@@ -1,0 +1,503 @@
+"""DA-IM's islands in Ray actors, stepping at once (issue 14; Algorithm 2 line 9, "do in parallel").
+
+:meth:`RayIslands.attach` hands line 11 of a :class:`~daim_torchrl.algorithms.daim.DAIM` to Ray: every island lives
+in an :class:`IslandWorker` actor and all of them step concurrently; the driver keeps the mainland, R_i, the
+alignment and the lineage, and reads the islands through :class:`RemoteIsland` stand-ins. The same seed gives the
+same metrics as the islands stepping in this process (``tests/algorithms/test_daim_ray.py``).
+
+What moves, per island and iteration (the tensors' bytes, ``distributed/bytes_sent`` and ``distributed/bytes_received``):
+
+* to the actor: the mainland's new rows of R_i and episodes of class i (experience), the elite teams' policies
+  (parameters), the line-12 archive additions, theta^pg's learner state and R_i's sampler generator (the driver
+  trains theta^pg under ``generation_learners``), the product uids reserved by the driver;
+* back: the step's metrics and frames, theta^pg's learner state and R_i's generator, the products (2 policies,
+  Phi, uids) and their lineage rows; the elite archive when the driver reads it (line 14's draw, the EAV).
+
+Fault tolerance: the driver holds each island's state at the last checkpoint and every message sent since. An
+actor that dies is replaced, restored from that state, sent the messages again, and the lost call is repeated,
+with a warning: the run goes on with the results it would have had.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+import time
+import warnings
+from collections import Counter
+from dataclasses import dataclass, fields, is_dataclass
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+
+from daim_torchrl.archives import draw_by_phi
+from daim_torchrl.buffers import (
+    EpisodeStore,
+    ReplayConfig,
+    buffer_state_dict,
+    load_buffer_state_dict,
+    make_buffer,
+)
+from daim_torchrl.config import ConfigError
+from daim_torchrl.envs import MiningConfig
+from daim_torchrl.island import EliteContext, Island, IslandConfig
+from daim_torchrl.lineage import Lineage
+from daim_torchrl.policies import ActorConfig, PolicyPool
+from daim_torchrl.ray_cluster import connect, require_ray
+from daim_torchrl.teams import TeamBatch
+
+
+@dataclass(frozen=True)
+class IslandSpec:
+    """What an actor needs to build an island of the run (everything else comes in its state)."""
+
+    island: IslandConfig
+    actor: ActorConfig
+    env: MiningConfig
+    replay: ReplayConfig
+    num_classes: int
+    device: str
+    threads: int = 1
+
+
+@dataclass
+class _Message:
+    """A call sent to an actor: its method, arguments and the reference to its reply."""
+
+    method: str
+    args: tuple
+    ref: Any
+
+
+def _nbytes(obj: Any) -> int:
+    """Bytes of the tensors in ``obj`` (nested dicts, lists, tuples, TensorDicts, dataclasses): the payload Ray
+    moves, without the few bytes of the containers' own pickles."""
+    if isinstance(obj, torch.Tensor):
+        return obj.element_size() * obj.numel()
+    if isinstance(obj, TensorDictBase):
+        return sum(_nbytes(v) for v in obj.values(True, True))
+    if isinstance(obj, dict):
+        return sum(_nbytes(v) for v in obj.values())
+    if isinstance(obj, list | tuple):
+        return sum(_nbytes(v) for v in obj)
+    if is_dataclass(obj) and not isinstance(obj, type):
+        return sum(_nbytes(getattr(obj, f.name)) for f in fields(obj))
+    return 0
+
+
+class IslandWorker:
+    """A Ray actor's body: islands of one run (one, or several when the cluster has fewer CPUs than islands),
+    each with its copies of R_i and of class i's episodes. Every method takes the island's class first."""
+
+    def __init__(self, spec: IslandSpec, states: dict[int, dict]) -> None:
+        torch.set_num_threads(spec.threads)
+        self.spec = spec
+        self.islands: dict[int, Island] = {}
+        for cls, state in states.items():
+            self.load(cls, state)
+
+    def ready(self) -> bool:
+        """True once built (the driver waits for it at start-up)."""
+        return True
+
+    def load(self, cls: int, state: dict) -> None:
+        """(Re)build island ``cls`` from :meth:`snapshot`'s state."""
+        spec = self.spec
+        replay = make_buffer(spec.replay.capacity, spec.replay.batch_size, spec.device, 0)
+        episodes = EpisodeStore(spec.num_classes, spec.replay, device=spec.device)
+        island = Island(cls, spec.island, actor=spec.actor, env_config=spec.env, replay=replay, episodes=episodes,
+                        lineage=Lineage(spec.device), device=spec.device)
+        island.load_state_dict(state["island"])
+        load_buffer_state_dict(replay, state["replay"])
+        load_buffer_state_dict(episodes[cls], state["episodes"])
+        island.es_env.set_layout(state["layout"])
+        self.islands[cls] = island
+
+    def snapshot(self, cls: int) -> dict:
+        """The island's whole state: its ``state_dict``, R_i, its class's episodes and its env's map."""
+        island = self.islands[cls]
+        return {"island": island.state_dict(), "replay": buffer_state_dict(island.replay),
+                "episodes": buffer_state_dict(island.episode_store[cls]), "layout": island.es_env.layout}
+
+    def step(self, cls: int, request: dict) -> dict:
+        """New experience and the driver's learner state in, one :meth:`Island.step`, its results out."""
+        island = self.islands[cls]
+        self._receive(island, request)
+        clock, before = time.perf_counter(), island.frames
+        lineage = island.lineage
+        start = len(lineage)
+        metrics = island.step(expand_context(request["context"], self.spec.actor, self.spec.device), request["product_uids"])
+        return {
+            "metrics": metrics, "seconds": time.perf_counter() - clock, "frames": island.frames - before,
+            "total_frames": island.frames, "iterations": island.iterations,
+            "learner": island.learner.state_dict(), "replay_rng": island.replay._rng.get_state(),
+            "lineage": lineage.rows(start), "last_product_params": island.last_product_params,
+            "last_product_phi": island.last_product_phi, "last_product_uids": island.last_product_uids,
+            "last_product_rd": getattr(island, "last_product_rd", None),
+        }
+
+    def receive(self, cls: int, request: dict) -> None:
+        """Experience and archive additions only (an island that does not step this iteration)."""
+        self._receive(self.islands[cls], request)
+
+    def _receive(self, island: Island, request: dict) -> None:
+        for rows in request["replay_rows"]:
+            island.replay.extend(rows)
+        store = island.episode_store[island.cls]
+        for rows in request["episode_rows"]:
+            store.extend(rows)
+        for args, kwargs in request["additions"]:
+            island.add_policies(*args, **kwargs)
+        if request.get("learner") is not None:
+            island.learner.load_state_dict(request["learner"])
+        if request.get("replay_rng") is not None:
+            island.replay._rng.set_state(request["replay_rng"])
+
+    def elite(self, cls: int, request: dict, full: bool) -> dict:
+        """Apply ``request`` (:meth:`receive`), then the elite archive's Phi and uids (and, if ``full``, its
+        parameter vectors and descriptors)."""
+        island = self.islands[cls]
+        self._receive(island, request)
+        archive = island.elite
+        out = {"phi": archive.phi.clone(), "uids": archive.uids.clone()}
+        if full:
+            out["flat"], out["descriptors"] = archive.flat.clone(), archive.descriptors.clone()
+        return out
+
+    def rows(self, cls: int, indices: torch.Tensor) -> torch.Tensor:
+        """(n, P) parameter vectors of elite entries ``indices``."""
+        return self.islands[cls].elite.flat[indices].clone()
+
+
+class EliteView:
+    """The elite archive A^E of a :class:`RemoteIsland`, as :class:`~daim_torchrl.alignment.EliteSource`: Phi
+    and uids fetched once per change, parameter vectors only as drawn (or all, for ``flat``)."""
+
+    def __init__(self, island: RemoteIsland) -> None:
+        self._island = island
+        self._data: dict | None = None
+
+    def invalidate(self) -> None:
+        self._data = None
+
+    def _get(self, full: bool = False) -> dict:
+        if self._data is None or (full and "flat" not in self._data):
+            self._data = self._island.runner.call(self._island, "elite", full=full)
+        return self._data
+
+    @property
+    def device(self) -> torch.device:
+        return self._island.device
+
+    def __len__(self) -> int:
+        return int(self._get()["phi"].numel())
+
+    @property
+    def phi(self) -> torch.Tensor:
+        return self._get()["phi"]
+
+    @property
+    def uids(self) -> torch.Tensor:
+        return self._get()["uids"]
+
+    @property
+    def flat(self) -> torch.Tensor:
+        return self._get(full=True)["flat"]
+
+    @property
+    def descriptors(self) -> torch.Tensor:
+        return self._get(full=True)["descriptors"]
+
+    def sample(self, n: int, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`EliteArchive.sample` (the same draw, here), the drawn vectors fetched."""
+        if len(self) == 0:
+            raise ValueError("EliteArchive.sample: the archive is empty; add policies first (Algorithm 2 line 12)")
+        indices = draw_by_phi(self.phi, n, generator)
+        data = self._get()
+        if "flat" in data:
+            return indices, data["flat"][indices]
+        unique, inverse = torch.unique(indices, return_inverse=True)  # draws repeat: fetch each entry once
+        return indices, self._island.runner.call(self._island, "rows", unique)[inverse]
+
+
+class RemoteIsland:
+    """Stands in for an :class:`Island` that lives in an actor: what DA-IM reads of it, from the step's reply or
+    the actor; line-12 additions are sent with the next message. Anything else (``behavior``, ``novelty``, ...)
+    is read from :attr:`local` after the actor's state is copied into it (:meth:`RayIslands.sync`)."""
+
+    def __init__(self, runner: RayIslands, local: Island) -> None:
+        self.runner, self.local = runner, local
+        self.cls, self.config, self.actor, self.device = local.cls, local.config, local.actor, local.device
+        self.learner = local.learner  # the driver's copy: trained here under generation_learners, synced per step
+        self.frames, self.iterations, self.ddpg_uid = local.frames, local.iterations, local.ddpg_uid
+        self.last_product_params = self.last_product_phi = self.last_product_uids = self.last_product_rd = None
+        self.elite = EliteView(self)
+        self.pending_replay: list = []
+        self.pending_episodes: list = []
+        self.pending_additions: list = []
+
+    @property
+    def reward_fn(self):
+        return self.local.reward_fn
+
+    def shaped_reward(self, batch):
+        return self.local.shaped_reward(batch)
+
+    def add_policies(self, *args, **kwargs) -> None:
+        """Algorithm 2 line 12 (:meth:`Island.add_policies`), sent with the next message."""
+        self.pending_additions.append((args, kwargs))
+        self.elite.invalidate()
+
+    def take_pending(self) -> dict:
+        request = {"replay_rows": self.pending_replay, "episode_rows": self.pending_episodes,
+                   "additions": self.pending_additions}
+        self.pending_replay, self.pending_episodes, self.pending_additions = [], [], []
+        return request
+
+    def state_dict(self) -> dict:
+        self.runner.sync(self)
+        return self.local.state_dict()
+
+    def load_state_dict(self, state: dict) -> None:
+        self.local.load_state_dict(state)
+        self.frames, self.iterations, self.ddpg_uid = self.local.frames, self.local.iterations, self.local.ddpg_uid
+        self.runner.restart_all = True  # rebuilt from the driver's state before the next message
+
+    def __getattr__(self, name: str):
+        if name.startswith("__") or name in ("runner", "local"):
+            raise AttributeError(name)
+        self.runner.sync(self)
+        return getattr(self.local, name)
+
+
+class RayIslands:
+    """Line 11 of a DA-IM run in Ray actors (:meth:`attach`); ``DAIM.islands_runner``.
+
+    Args:
+        daim: the run, built (and resumed from its checkpoint, if any).
+        address: a Ray cluster to join ("host:port"); "" starts a local one of this machine's CPUs on loopback
+            (or uses the one this process already runs).
+        threads: torch threads per actor.
+
+    Raises:
+        ConfigError: Ray missing (naming the extra), an address that does not answer, or ``island_batching``
+            (which evaluates every island in one env: one process).
+    """
+
+    def __init__(self, daim, *, address: str = "", threads: int = 1) -> None:
+        if daim.config.island_batching:
+            raise ConfigError("backend", "backend=ray runs every island in its own actor; island_batching=true "
+                              "evaluates them in one env of this process: set island_batching=false")
+        self.ray = require_ray()
+        self.daim = daim
+        islands = list(daim.islands)
+        n = len(islands)
+        cpus = connect(address, min(n, os.cpu_count() or 1))
+        if cpus < n:
+            warnings.warn(f"{n} islands on a Ray cluster of {cpus} CPUs: {cpus} actors, islands {{k, k + {cpus}, ...}} "
+                          "share actor k and step one after the other", stacklevel=2)
+        self.num_workers = min(n, cpus)
+        self.spec = IslandSpec(daim.config.island, islands[0].actor, daim.env.config, daim.config.replay,
+                               len(islands), str(daim.config.device), threads)
+        self.proxies = [RemoteIsland(self, island) for island in islands]
+        self.worker_of = {p.cls: k % self.num_workers for k, p in enumerate(self.proxies)}
+        options = {"num_cpus": 1, "max_concurrency": 1}
+        if torch.device(daim.config.device).type == "cuda":
+            options["num_gpus"] = 1.0 / self.num_workers
+        self._actor_class = self.ray.remote(**options)(IslandWorker)
+        self.workers: list = [None] * self.num_workers
+        #: Per island: its state when the driver last copied it, and the messages sent since (for a restart).
+        self.snapshots: dict[int, dict] = {}
+        self.logs: dict[int, list] = {}
+        self.restart_all = True
+        self.bytes_sent = self.bytes_received = 0
+        #: Bytes per direction and method over the run ("sent/step", "received/elite", ...).
+        self.bytes_by: Counter = Counter()
+        self.restarts = 0
+        #: Per island: sent messages whose replies nobody has read yet (``receive``); read before the next reply.
+        self.unchecked: dict[int, list] = {}
+        daim.buffers.listeners.append(lambda rows: self._queue("pending_replay", rows))
+        daim.episodes.listeners.append(lambda rows: self._queue("pending_episodes", rows))
+
+    @classmethod
+    def attach(cls, daim, **kwargs) -> RayIslands:
+        """Run ``daim``'s islands in Ray actors from now on (call after loading a checkpoint)."""
+        runner = cls(daim, **kwargs)
+        daim.islands = runner.proxies
+        daim.islands_runner = runner
+        return runner
+
+    def _queue(self, field: str, rows_per_class: list) -> None:
+        for proxy in self.proxies:
+            rows = rows_per_class[proxy.cls]
+            if rows.batch_size[0]:
+                getattr(proxy, field).append(rows)
+
+    # ------------------------------------------------------------------ actors
+    def _local_state(self, proxy: RemoteIsland) -> dict:
+        local, c = proxy.local, proxy.cls
+        return {"island": local.state_dict(), "replay": buffer_state_dict(self.daim.buffers[c]),
+                "episodes": buffer_state_dict(self.daim.episodes[c]), "layout": local.es_env.layout}
+
+    def start(self) -> None:
+        """(Re)start every actor from the driver's own state (new run, resume, ``load_state_dict``)."""
+        self.close()
+        for proxy in self.proxies:
+            proxy.pending_replay, proxy.pending_episodes = [], []  # already in the driver's R_i and episodes
+            self.snapshots[proxy.cls] = self._local_state(proxy)
+            self.logs[proxy.cls] = []
+        for k in range(self.num_workers):
+            self._spawn(k)
+        self.ray.get([worker.ready.remote() for worker in self.workers])  # processes started, islands built
+        self.restart_all = False
+
+    def _spawn(self, k: int) -> None:
+        states = {c: self.snapshots[c] for c, w in self.worker_of.items() if w == k}
+        self.bytes_sent += _nbytes(states)
+        self.workers[k] = self._actor_class.remote(self.spec, states)
+
+    def _recover(self, k: int, err: Exception) -> None:
+        """Replace dead actor ``k``: its islands from their snapshots, then every message logged since, sent
+        again in order (their new replies replace the lost ones)."""
+        self.restarts += 1
+        islands = [c for c, w in self.worker_of.items() if w == k]
+        warnings.warn(f"island actor {k} died ({type(err).__name__}); restarted from the driver's last state of "
+                      f"islands {islands}, with the {sum(len(self.logs[c]) for c in islands)} messages since sent "
+                      "again", stacklevel=4)
+        self._spawn(k)
+        worker = self.workers[k]
+        for c in islands:
+            for message in self.logs[c]:
+                self.bytes_sent += _nbytes(message.args)
+                message.ref = getattr(worker, message.method).remote(c, *message.args)
+
+    def _submit(self, proxy: RemoteIsland, method: str, *args, log: bool) -> _Message:
+        if self.restart_all:
+            self.start()
+        size = _nbytes(args)
+        self.bytes_sent += size
+        self.bytes_by[f"sent/{method}"] += size
+        message = _Message(method, args, getattr(self.workers[self.worker_of[proxy.cls]], method).remote(proxy.cls, *args))
+        if log:  # it changes the island: a restart sends it again
+            self.logs[proxy.cls].append(message)
+        return message
+
+    def _get(self, proxy: RemoteIsland, message: _Message):
+        """The reply to ``message``, after those of the island's earlier messages nobody waited for (an error
+        in any is raised here); if the actor died, :meth:`_recover` it (which sends the logged messages again)
+        and wait for the new reply (a read is sent again here)."""
+        unchecked, self.unchecked[proxy.cls] = self.unchecked.get(proxy.cls, []), []
+        for earlier in unchecked:
+            self._get(proxy, earlier)
+        k = self.worker_of[proxy.cls]
+        while True:
+            try:
+                out = self.ray.get(message.ref)
+                break
+            except self.ray.exceptions.RayActorError as err:
+                logged = any(m is message for m in self.logs[proxy.cls])
+                self._recover(k, err)
+                if not logged:
+                    message.ref = getattr(self.workers[k], message.method).remote(proxy.cls, *message.args)
+        size = _nbytes(out)
+        self.bytes_received += size
+        self.bytes_by[f"received/{message.method}"] += size
+        return out
+
+    def call(self, proxy: RemoteIsland, method: str, *args, full: bool = False):
+        """A message that reads the island: ``elite`` (after the pending additions, sent as a logged
+        ``receive``) or ``rows``."""
+        if method == "elite":
+            self._flush(proxy)
+            args = ({"replay_rows": [], "episode_rows": [], "additions": []}, full)
+        return self._get(proxy, self._submit(proxy, method, *args, log=False))
+
+    def _flush(self, proxy: RemoteIsland) -> None:
+        request = proxy.take_pending()
+        if request["replay_rows"] or request["episode_rows"] or request["additions"]:
+            self.unchecked.setdefault(proxy.cls, []).append(self._submit(proxy, "receive", request, log=True))
+
+    def sync(self, proxy: RemoteIsland) -> None:
+        """Copy the actor's island into :attr:`RemoteIsland.local` (a checkpoint, or an attribute only the
+        actor has); the copy is the state a restart starts from."""
+        self._flush(proxy)
+        state = self._get(proxy, self._submit(proxy, "snapshot", log=False))
+        self.snapshots[proxy.cls], self.logs[proxy.cls] = state, []
+        proxy.local.load_state_dict(state["island"])
+        proxy.elite.invalidate()
+
+    # ------------------------------------------------------------------ line 11
+    def step(self, islands: list[RemoteIsland], context: EliteContext, uids: torch.Tensor) -> list[tuple]:
+        """Every island of ``islands`` steps in its actor at once; per island (metrics, seconds, frames), as
+        ``DAIM._islands``."""
+        if self.restart_all:
+            self.start()
+        context = compact_context(context)
+        submitted = []
+        for proxy, product_uids in zip(islands, uids, strict=True):
+            request = proxy.take_pending()
+            # Copies: a logged message is sent again after a restart, with the values it had when first sent.
+            request.update(context=context, product_uids=product_uids,
+                           learner=copy.deepcopy(proxy.learner.state_dict()),
+                           replay_rng=self.daim.buffers[proxy.cls]._rng.get_state())
+            submitted.append((proxy, self._submit(proxy, "step", request, log=True)))
+        out = []
+        for proxy, message in submitted:
+            reply = self._get(proxy, message)
+            proxy.learner.load_state_dict(reply["learner"])
+            self.daim.buffers[proxy.cls]._rng.set_state(reply["replay_rng"])
+            self.daim.lineage.append(reply["lineage"])
+            proxy.frames, proxy.iterations = reply["total_frames"], reply["iterations"]
+            for name in ("last_product_params", "last_product_phi", "last_product_uids", "last_product_rd"):
+                setattr(proxy, name, reply[name])
+            proxy.elite.invalidate()
+            out.append((reply["metrics"], reply["seconds"], reply["frames"]))
+        return out
+
+    def metrics(self) -> dict[str, float]:
+        """Bytes each way since the last call, and actor restarts so far."""
+        out = {"distributed/bytes_sent": float(self.bytes_sent), "distributed/bytes_received": float(self.bytes_received),
+               "distributed/restarts": float(self.restarts)}
+        self.bytes_sent = self.bytes_received = 0
+        return out
+
+    def close(self) -> None:
+        """Stop the actors (the cluster keeps running)."""
+        for k, worker in enumerate(self.workers):
+            if worker is not None:
+                self.ray.kill(worker)
+                self.workers[k] = None
+
+
+def compact_context(context: EliteContext) -> dict:
+    """``context`` as a message: per class the parameter vectors its teams use (in pool order, so the islands' own
+    compaction, :meth:`Island._candidate_teams`, gives the same pools) and the teams' ids into them."""
+    teams = context.teams
+    ids = teams.policy_ids.clone()
+    flats = []
+    for c, pool in enumerate(context.pools):
+        mask = teams.classes == c
+        used = torch.unique(teams.policy_ids[mask])
+        remap = torch.full((len(pool),), -1, dtype=torch.long, device=ids.device)
+        remap[used] = torch.arange(used.numel(), device=ids.device)
+        ids[mask] = remap[ids[mask]]
+        flats.append(pool.get_flat(used))
+    learners = None if context.learners is None else [flat.clone() for flat in context.learners]
+    return {"classes": teams.classes.clone(), "policy_ids": ids, "flats": flats, "generation": context.generation,
+            "learners": learners}
+
+
+def expand_context(message: dict, actor: ActorConfig, device) -> EliteContext:
+    """The :class:`EliteContext` of :func:`compact_context`'s message."""
+    pools = []
+    for flat in message["flats"]:
+        pool = PolicyPool(actor, max(1, flat.shape[0]), device=device)
+        if flat.shape[0]:
+            pool.add(flat.to(device))
+        pools.append(pool)
+    return EliteContext(TeamBatch(message["classes"], message["policy_ids"]), pools, message["generation"],
+                        message["learners"])
+
+
+__all__ = ["EliteView", "IslandSpec", "IslandWorker", "RayIslands", "RemoteIsland", "compact_context", "expand_context"]

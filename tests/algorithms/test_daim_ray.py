@@ -1,0 +1,155 @@
+"""DA-IM's islands in Ray actors (issue 14) on a local 2-CPU cluster started and stopped here (loopback): the same
+tiny run as in this process, metric for metric; an island actor killed mid-run is restarted from the driver's
+state and the run ends as it would have; a checkpoint taken under Ray resumes under either backend."""
+
+from __future__ import annotations
+
+import math
+import os
+
+import pytest
+from test_contract import TINY
+
+from daim_torchrl.algorithms import ALGORITHMS, load_checkpoint, save_checkpoint
+from daim_torchrl.config import ConfigError, apply_overrides, merge
+
+ray = pytest.importorskip("ray")
+from daim_torchrl.algorithms.daim_ray import RayIslands  # noqa: E402
+
+pytestmark = pytest.mark.slow
+
+#: The learners' team (``laptop_learners``' structure) at tiny sizes: the driver trains theta^pg between steps.
+LEARNERS = {"generation_learners": 2, "generation_updates": 2, "island_map": "mainland",
+            "island": {"transition_bonus": 10.0}}
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, _node_ip_address="127.0.0.1")
+    yield
+    ray.shutdown()
+
+
+def make(extra: dict | None = None, seed: int = 0):
+    algo_cls, config_cls = ALGORITHMS["daim"]
+    return algo_cls(apply_overrides(config_cls(), merge(TINY["daim"], extra or {}, {"seed": seed})))
+
+
+def attach(algo):
+    with pytest.warns(UserWarning, match="3 islands on a Ray cluster of 2 CPUs: 2 actors"):
+        return RayIslands.attach(algo)
+
+
+def steady(metrics: dict) -> dict:
+    """Without wall-clock timings and the Ray-only counters; NaN (an undefined EAV) compared as a string."""
+    return {k: ("nan" if isinstance(v, float) and math.isnan(v) else v) for k, v in metrics.items()
+            if not k.startswith(("time/", "distributed/"))}
+
+
+@pytest.mark.parametrize("extra", [{}, LEARNERS], ids=["daim", "learners"])
+def test_ray_islands_give_the_local_run(cluster, extra):
+    local = make(extra)
+    expected = [steady(local.step()) for _ in range(4)]
+    remote = make(extra)
+    runner = attach(remote)
+    got = [remote.step() for _ in range(4)]
+    assert [steady(m) for m in got] == expected
+    assert any(k.startswith("island/") for k in expected[-1])  # the islands stepped and reported
+    assert all(m["distributed/bytes_sent"] > 0 and m["distributed/bytes_received"] > 0 for m in got)
+    assert remote.frames == local.frames and len(remote.lineage) == len(local.lineage)
+    assert (remote.lineage["uid"] == local.lineage["uid"]).all()
+    assert (remote.lineage["origin"] == local.lineage["origin"]).all()
+    runner.close()
+
+
+def test_a_killed_island_actor_is_restarted_and_the_run_ends_as_it_would(cluster, tmp_path):
+    """Actor 0 is killed twice: between messages (a generation hook, mid-iteration) and with its step in flight;
+    each time it is rebuilt from the driver's state plus the messages since, and the metrics are unchanged."""
+    local = make()
+    expected = [steady(local.step()) for _ in range(5)]
+    remote = make()
+    runner = attach(remote)
+    kills = []
+
+    def kill_in_iteration_two(algo, metrics):
+        if algo.iteration == 1 and not kills:
+            kills.append("between")
+            ray.kill(runner.workers[0])
+
+    remote.on_generation(kill_in_iteration_two)
+    submit = runner._submit
+
+    def kill_in_flight(proxy, method, *args, log):
+        message = submit(proxy, method, *args, log=log)
+        if method == "step" and remote.iteration == 3 and len(kills) == 1:
+            kills.append("in flight")
+            ray.kill(runner.workers[runner.worker_of[proxy.cls]])
+        return message
+
+    runner._submit = kill_in_flight
+    got = []
+    with pytest.warns(UserWarning, match="island actor 0 died"):
+        for _ in range(5):
+            got.append(remote.step())
+    assert kills == ["between", "in flight"] and runner.restarts == 2
+    assert got[-1]["distributed/restarts"] == 2.0
+    assert [steady(m) for m in got] == expected
+    runner.close()
+
+
+def test_a_checkpoint_under_ray_resumes_locally_and_under_ray(cluster, tmp_path):
+    whole = make()
+    expected = [steady(whole.step()) for _ in range(4)]
+    first = make()
+    runner = attach(first)
+    for _ in range(2):
+        first.step()
+    save_checkpoint(tmp_path / "checkpoint.pt", first)  # pulls the islands' states from the actors
+    runner.close()
+    here = make()
+    load_checkpoint(tmp_path / "checkpoint.pt", here)
+    assert [steady(here.step()) for _ in range(2)] == expected[2:]
+    there = make()
+    load_checkpoint(tmp_path / "checkpoint.pt", there)
+    runner = attach(there)
+    assert [steady(there.step()) for _ in range(2)] == expected[2:]
+    runner.close()
+
+
+def test_island_batching_is_refused_under_ray(cluster):
+    algo = make({"island_map": "mainland", "island_batching": True})
+    with pytest.raises(ConfigError, match="backend: backend=ray runs every island in its own actor"):
+        RayIslands.attach(algo)
+
+
+def recipe_config(out_dir, **run) -> dict:
+    return merge(TINY["daim"], {"name": "r", "out_dir": str(out_dir), "max_iterations": 3, "progress": False,
+                                "plots": False, "logger": "none", **run})
+
+
+def test_the_recipe_under_backend_ray_writes_the_local_metrics(cluster, tmp_path):
+    import csv
+
+    from daim_torchrl.recipe import run_recipe
+
+    def rows(run_dir):
+        with (run_dir / "metrics.csv").open(newline="") as fh:
+            return [{k: v for k, v in row.items() if not k.startswith(("time/", "distributed/"))}
+                    for row in csv.DictReader(fh)]
+
+    here = run_recipe("daim", recipe_config(tmp_path / "local"))
+    with pytest.warns(UserWarning, match="2 actors"):
+        there = run_recipe("daim", recipe_config(tmp_path / "ray", backend="ray"))
+    assert rows(there) == rows(here) and len(rows(here)) == 6  # 3 iterations, 1 generation each
+    assert "backend=ray: 3 islands in 2 Ray actors" in (there / "log.txt").read_text()
+
+
+def test_backend_ray_is_refused_before_any_work_where_it_has_no_islands(tmp_path):
+    from daim_torchrl.recipe import run_recipe
+
+    with pytest.raises(ConfigError, match="backend: backend=ray runs DA-IM's islands in Ray actors; the ccea recipe"):
+        run_recipe("ccea", {"out_dir": str(tmp_path), "backend": "ray"})
+    with pytest.raises(ConfigError, match="backend: expected one of 'local', 'ray', got 'mpi'"):
+        run_recipe("daim", recipe_config(tmp_path, backend="mpi"))
+    assert not any(tmp_path.iterdir())
