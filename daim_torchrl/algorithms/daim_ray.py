@@ -142,11 +142,11 @@ class IslandWorker:
         self._receive(self.islands[cls], request)
 
     def _receive(self, island: Island, request: dict) -> None:
-        for rows in request["replay_rows"]:
-            island.replay.extend(rows)
         store = island.episode_store[island.cls]
-        for rows in request["episode_rows"]:
-            store.extend(rows)
+        for buffer, name in ((island.replay, "replay"), (store, "episode")):
+            _skip(buffer, request.get(f"{name}_skip", 0))
+            for rows in request[f"{name}_rows"]:
+                buffer.extend(rows)
         for args, kwargs in request["additions"]:
             island.add_policies(*args, **kwargs)
         if request.get("learner") is not None:
@@ -168,6 +168,30 @@ class IslandWorker:
     def rows(self, cls: int, indices: torch.Tensor) -> torch.Tensor:
         """(n, P) parameter vectors of elite entries ``indices``."""
         return self.islands[cls].elite.flat[indices].clone()
+
+
+def _last_rows(chunks: list, capacity: int) -> tuple[list, int]:
+    """The last ``capacity`` rows of ``chunks`` (TensorDicts, rows along dim 0) and how many came before them."""
+    total = sum(chunk.batch_size[0] for chunk in chunks)
+    skip = max(0, total - capacity)
+    kept, drop = [], skip
+    for chunk in chunks:
+        n = chunk.batch_size[0]
+        if drop >= n:
+            drop -= n
+            continue
+        kept.append(chunk[drop:] if drop else chunk)
+        drop = 0
+    return kept, skip
+
+
+def _skip(buffer, n: int) -> None:
+    """Move ``buffer``'s round-robin write cursor by ``n`` rows, as writing ``n`` rows that later writes overwrite."""
+    if n:
+        writer = buffer._writer
+        state = writer.state_dict()
+        writer.load_state_dict({**state, "_cursor": (state["_cursor"] + n) % buffer.storage.max_size,
+                                "_write_count": state["_write_count"] + n})
 
 
 class EliteView:
@@ -250,8 +274,14 @@ class RemoteIsland:
         self.elite.invalidate()
 
     def take_pending(self) -> dict:
-        request = {"replay_rows": self.pending_replay, "episode_rows": self.pending_episodes,
-                   "additions": self.pending_additions}
+        """The next message's experience and additions. Rows a cyclic buffer would overwrite before anyone reads
+        them stay here: of ``n`` rows for a buffer of capacity ``C``, the last ``C`` go, with the count skipped
+        (the actor moves its write cursor by it: the same rows at the same positions)."""
+        replay = self.runner.spec.replay
+        replay_rows, replay_skip = _last_rows(self.pending_replay, replay.capacity)
+        episode_rows, episode_skip = _last_rows(self.pending_episodes, replay.episode_capacity)
+        request = {"replay_rows": replay_rows, "replay_skip": replay_skip, "episode_rows": episode_rows,
+                   "episode_skip": episode_skip, "additions": self.pending_additions}
         self.pending_replay, self.pending_episodes, self.pending_additions = [], [], []
         return request
 
@@ -410,7 +440,7 @@ class RayIslands:
         ``receive``) or ``rows``."""
         if method == "elite":
             self._flush(proxy)
-            args = ({"replay_rows": [], "episode_rows": [], "additions": []}, full)
+            args = ({"replay_rows": [], "episode_rows": [], "additions": []}, full)  # a read only
         return self._get(proxy, self._submit(proxy, method, *args, log=False))
 
     def _flush(self, proxy: RemoteIsland) -> None:

@@ -47,7 +47,11 @@ def steady(metrics: dict) -> dict:
             if not k.startswith(("time/", "distributed/"))}
 
 
-@pytest.mark.parametrize("extra", [{}, LEARNERS], ids=["daim", "learners"])
+#: Buffers smaller than an iteration's experience: the driver sends only the rows that survive (``_last_rows``).
+OVERWRITTEN = {"replay": {"capacity": 150, "episode_capacity": 3}}
+
+
+@pytest.mark.parametrize("extra", [{}, LEARNERS, OVERWRITTEN], ids=["daim", "learners", "overwritten"])
 def test_ray_islands_give_the_local_run(cluster, extra):
     local = make(extra)
     expected = [steady(local.step()) for _ in range(4)]
@@ -153,3 +157,31 @@ def test_backend_ray_is_refused_before_any_work_where_it_has_no_islands(tmp_path
     with pytest.raises(ConfigError, match="backend: expected one of 'local', 'ray', got 'mpi'"):
         run_recipe("daim", recipe_config(tmp_path, backend="mpi"))
     assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("sizes", [[3, 4], [5, 9, 2], [40, 1], [2, 2, 2]])
+def test_the_last_capacity_rows_after_a_cursor_skip_equal_writing_every_row(sizes):
+    """Against the obvious reference, every chunk extended in turn: same rows, cursor and length."""
+    import torch
+    from tensordict import TensorDict
+
+    from daim_torchrl.algorithms.daim_ray import _last_rows, _skip
+    from daim_torchrl.buffers import make_buffer
+
+    capacity, start = 7, 3
+    chunks, k = [], 0
+    for n in sizes:
+        chunks.append(TensorDict({"x": torch.arange(k, k + n, dtype=torch.float32)}, batch_size=[n]))
+        k += n
+    reference, fast = make_buffer(capacity, 2, "cpu", 0), make_buffer(capacity, 2, "cpu", 0)
+    for buffer in (reference, fast):  # a partly filled buffer, cursor mid-way
+        buffer.extend(TensorDict({"x": -torch.arange(1.0, start + 1)}, batch_size=[start]))
+    for chunk in chunks:
+        reference.extend(chunk)
+    kept, skip = _last_rows(chunks, capacity)
+    assert skip == max(0, k - capacity) and sum(c.batch_size[0] for c in kept) == min(k, capacity)
+    _skip(fast, skip)
+    for chunk in kept:
+        fast.extend(chunk)
+    assert len(fast) == len(reference) and fast._writer._cursor == reference._writer._cursor
+    assert torch.equal(fast[: len(fast)]["x"], reference[: len(reference)]["x"])
