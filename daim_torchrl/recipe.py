@@ -324,7 +324,7 @@ def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
     if run_cfg.backend == "ray":
         from daim_torchrl.algorithms.daim_ray import RayIslands
 
-        runner = RayIslands.attach(algo, address=run_cfg.ray_address, threads=run_cfg.threads)
+        runner = RayIslands.attach(algo, address=run_cfg.ray_address, threads=run_cfg.threads, notify=say)
         say(f"backend=ray: {len(algo.islands)} islands in {runner.num_workers} Ray actors")
     write_config(run_dir, saved)
     env_cfg = algo_cfg.env

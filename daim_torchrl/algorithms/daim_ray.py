@@ -309,13 +309,14 @@ class RayIslands:
         address: a Ray cluster to join ("host:port"); "" starts a local one of this machine's CPUs on loopback
             (or uses the one this process already runs).
         threads: torch threads per actor.
+        notify: also called with each warning's text (the recipe's run log).
 
     Raises:
         ConfigError: Ray missing (naming the extra), an address that does not answer, or ``island_batching``
             (which evaluates every island in one env: one process).
     """
 
-    def __init__(self, daim, *, address: str = "", threads: int = 1) -> None:
+    def __init__(self, daim, *, address: str = "", threads: int = 1, notify=None) -> None:
         if daim.config.island_batching:
             raise ConfigError("backend", "backend=ray runs every island in its own actor; island_batching=true "
                               "evaluates them in one env of this process: set island_batching=false")
@@ -324,9 +325,10 @@ class RayIslands:
         islands = list(daim.islands)
         n = len(islands)
         cpus = connect(address, min(n, os.cpu_count() or 1))
+        self.notify = notify
         if cpus < n:
-            warnings.warn(f"{n} islands on a Ray cluster of {cpus} CPUs: {cpus} actors, islands {{k, k + {cpus}, ...}} "
-                          "share actor k and step one after the other", stacklevel=2)
+            self._warn(f"{n} islands on a Ray cluster of {cpus} CPUs: {cpus} actors, islands {{k, k + {cpus}, ...}} "
+                       "share actor k and step one after the other")
         self.num_workers = min(n, cpus)
         self.spec = IslandSpec(daim.config.island, islands[0].actor, daim.env.config, daim.config.replay,
                                len(islands), str(daim.config.device), threads)
@@ -349,6 +351,11 @@ class RayIslands:
         self.unchecked: dict[int, list] = {}
         daim.buffers.listeners.append(lambda rows: self._queue("pending_replay", rows))
         daim.episodes.listeners.append(lambda rows: self._queue("pending_episodes", rows))
+
+    def _warn(self, message: str) -> None:
+        warnings.warn(message, stacklevel=3)
+        if self.notify is not None:
+            self.notify(f"warning: {message}")
 
     @classmethod
     def attach(cls, daim, **kwargs) -> RayIslands:
@@ -392,9 +399,8 @@ class RayIslands:
         again in order (their new replies replace the lost ones)."""
         self.restarts += 1
         islands = [c for c, w in self.worker_of.items() if w == k]
-        warnings.warn(f"island actor {k} died ({type(err).__name__}); restarted from the driver's last state of "
-                      f"islands {islands}, with the {sum(len(self.logs[c]) for c in islands)} messages since sent "
-                      "again", stacklevel=4)
+        self._warn(f"island actor {k} died ({type(err).__name__}); restarted from the driver's last state of "
+                   f"islands {islands}, with the {sum(len(self.logs[c]) for c in islands)} messages since sent again")
         self._spawn(k)
         worker = self.workers[k]
         for c in islands:

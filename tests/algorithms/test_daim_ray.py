@@ -74,6 +74,8 @@ def test_a_killed_island_actor_is_restarted_and_the_run_ends_as_it_would(cluster
     expected = [steady(local.step()) for _ in range(5)]
     remote = make()
     runner = attach(remote)
+    notes = []
+    runner.notify = notes.append  # the recipe's run log
     kills = []
 
     def kill_in_iteration_two(algo, metrics):
@@ -97,6 +99,7 @@ def test_a_killed_island_actor_is_restarted_and_the_run_ends_as_it_would(cluster
         for _ in range(5):
             got.append(remote.step())
     assert kills == ["between", "in flight"] and runner.restarts == 2
+    assert sum(note.startswith("warning: island actor 0 died") for note in notes) == 2
     assert got[-1]["distributed/restarts"] == 2.0
     assert [steady(m) for m in got] == expected
     runner.close()
@@ -146,7 +149,8 @@ def test_the_recipe_under_backend_ray_writes_the_local_metrics(cluster, tmp_path
     with pytest.warns(UserWarning, match="2 actors"):
         there = run_recipe("daim", recipe_config(tmp_path / "ray", backend="ray"))
     assert rows(there) == rows(here) and len(rows(here)) == 6  # 3 iterations, 1 generation each
-    assert "backend=ray: 3 islands in 2 Ray actors" in (there / "log.txt").read_text()
+    log = (there / "log.txt").read_text()
+    assert "backend=ray: 3 islands in 2 Ray actors" in log and "warning: 3 islands on a Ray cluster of 2 CPUs" in log
 
 
 def test_backend_ray_is_refused_before_any_work_where_it_has_no_islands(tmp_path):
