@@ -99,6 +99,13 @@ class DAIMConfig:
     issue 14) instead of island after island. The same search up to the candidates' episodes' spawns, which come
     from one shared env (a different random stream: docs/deviations.md). Needs ``island_map="mainland"`` (one env,
     one map)."""
+    schedule: Literal["sequential", "parallel"] = "sequential"
+    """When line 11 runs. "sequential": after line 10, on the experience the mainland has just collected (the code
+    before issue 14). "parallel": Algorithm 2's "do in parallel" read literally: the islands of iteration k work on
+    R_i, the episodes, the archives and the elite teams as they stand when iteration k starts, while the mainland
+    runs its N generations (at the same time under ``backend=ray``); the first iteration is line 7's initial mainland
+    run (no elite teams yet), and the islands' frames count when both are done. Other results than "sequential".
+    Needs ``generation_learners=0`` (the mainland would train theta^pg while its island does)."""
     seed: int = 0
     """Root seed, split into one seed per component (``split_seeds``): same seed, same run on CPU."""
     device: str = "cpu"
@@ -122,6 +129,11 @@ class DAIMConfig:
         if self.island_batching and self.island_map != "mainland":
             raise ConfigError("island_batching", "evaluates every island's candidates in one env, on one map: needs "
                               f"island_map='mainland', got island_map={self.island_map!r}")
+        if self.schedule not in ("sequential", "parallel"):
+            raise ConfigError("schedule", f"must be 'sequential' or 'parallel', got {self.schedule!r}")
+        if self.schedule == "parallel" and self.generation_learners:
+            raise ConfigError("schedule", "'parallel' runs the islands while the mainland trains their learners under "
+                              f"generation_learners={self.generation_learners}: set generation_learners=0")
         if self.class_fitness not in ("cumulative", "last_elites"):
             raise ConfigError("class_fitness", f"must be 'cumulative' or 'last_elites', got {self.class_fitness!r}")
         if self.mainland.num_elites < 1:
@@ -202,6 +214,10 @@ LEARNERS: dict[str, Any] = {
     "island_map": "mainland", "generation_learners": 16, "island": {"transition_bonus": 10.0},  # generation_updates: 100
 }
 PRESETS["laptop_learners"] = merge(PRESETS["laptop_fixes"], LEARNERS)
+
+
+#: What an island's step leaves for the diagnostics (``Island.last_product_*``).
+_PRODUCT_FIELDS = ("last_product_params", "last_product_phi", "last_product_uids", "last_product_rd")
 
 
 class DAIM(MainlandAlgorithm):
@@ -285,6 +301,8 @@ class DAIM(MainlandAlgorithm):
         self._class_fitness_sum = torch.zeros(num_classes, dtype=torch.float64, device=device)
         #: phi of the migrated learner team in this iteration's first generation (``migrate_learners``), or None.
         self._learner_team_phi: float | None = None
+        #: schedule="parallel": the islands' (class, (metrics, seconds, frames)) of a cut iteration, or None.
+        self._island_results: list | None = None
         #: Who runs line 11 instead of this process (``algorithms.daim_ray.RayIslands``: the islands in Ray
         #: actors); None: the islands run here.
         self.islands_runner = None
@@ -293,26 +311,36 @@ class DAIM(MainlandAlgorithm):
     def _step(self) -> dict[str, float]:
         cfg = self.config
         timings = {}
+        started = None  # schedule="parallel": line 11 begun on the iteration's start state
+        if cfg.schedule == "parallel" and self._generations_done == 0 and self.mainland.elites is not None:
+            started = self._start_islands(timings)
         t0 = time.perf_counter()
-        self._mainland(cfg.generations - self._generations_done)  # line 10 (the rest of a cut iteration)
+        try:
+            self._mainland(cfg.generations - self._generations_done)  # line 10 (the rest of a cut iteration)
+            if self.should_stop():  # the N generations are kept; the next step starts at the islands
+                raise StopRequested
+        except StopRequested:
+            if started is not None:  # the islands' results are kept with the cut iteration
+                self._island_results = self._finish_islands(started, timings)
+            raise
         timings["time/mainland"] = time.perf_counter() - t0
-        if self.should_stop():  # the N generations are kept; the next step starts at the islands
-            raise StopRequested
         last, told = self._last
         last_pools = told.pools
         self._generations_done, self._last = 0, None
         class_fitness_sum = self._class_fitness_sum
         self._class_fitness_sum = torch.zeros_like(class_fitness_sum)
-        elites = self.mainland.elites
-        learners = [i.learner.actor_flat() for i in self.islands] if cfg.island.pg_teammates == "learners" else None
-        context = EliteContext(elites, self.mainland.pools, self.mainland.generation, learners)
         metrics: dict[str, float] = {}
         names = self.env.config.class_names
-        active = [island for island in self.islands if bool((elites.classes == island.cls).any())]
-        clock = time.perf_counter()
-        stepped = self._islands(active, context, timings)  # line 11
-        timings["time/islands"] = time.perf_counter() - clock
-        for island, (out, seconds, frames) in zip(active, stepped, strict=True):
+        if cfg.schedule == "sequential":
+            stepped = self._finish_islands(self._start_islands(timings), timings)  # line 11
+        elif started is not None:
+            stepped = self._finish_islands(started, timings)
+        else:  # a cut iteration's islands, or line 7's initial mainland run (none)
+            stepped = self._island_results or []
+        self._island_results = None
+        islands = {island.cls: island for island in self.islands}
+        for cls, (out, seconds, frames) in stepped:
+            island = islands[cls]
             self.frames += frames
             name = names[island.cls]
             timings[f"time/island/{name}/total"] = seconds
@@ -359,6 +387,26 @@ class DAIM(MainlandAlgorithm):
             metrics.update(self.islands_runner.metrics())
         return metrics
 
+    def _start_islands(self, timings: dict):
+        """Line 11 begun on the current elite teams: run here (``_islands``) or submitted to the Ray actors."""
+        elites = self.mainland.elites
+        learners = [i.learner.actor_flat() for i in self.islands] if self.config.island.pg_teammates == "learners" else None
+        context = EliteContext(elites, self.mainland.pools, self.mainland.generation, learners)
+        active = [island for island in self.islands if bool((elites.classes == island.cls).any())]
+        clock = time.perf_counter()
+        if self.islands_runner is not None:
+            uids = self.lineage.new_uids(2 * len(active)).view(-1, 2)
+            return active, self.islands_runner.submit(active, context, uids), clock
+        return active, self._islands(active, context, timings), clock
+
+    def _finish_islands(self, started, timings: dict) -> list[tuple[int, tuple[dict, float, int]]]:
+        """Per stepped island, its class and (metrics, seconds, frames), once line 11 is done."""
+        active, out, clock = started
+        if self.islands_runner is not None:
+            out = self.islands_runner.gather(out)
+        timings["time/islands"] = time.perf_counter() - clock
+        return [(island.cls, o) for island, o in zip(active, out, strict=True)]
+
     def _islands(self, islands: list[Island], context: EliteContext, timings: dict) -> list[tuple[dict, float, int]]:
         """Line 11 for ``islands``: per island its step's metrics, seconds and frames. One after the other
         (``Island.step``), or with ``island_batching`` every island's ES candidates in one env call per ES step
@@ -368,8 +416,6 @@ class DAIM(MainlandAlgorithm):
         # Every island's product uids, reserved in class order before any steps: the same numbering whichever
         # island finishes first (``islands_runner``).
         uids = self.lineage.new_uids(2 * len(islands)).view(-1, 2)
-        if self.islands_runner is not None:
-            return self.islands_runner.step(islands, context, uids)
         if not self.config.island_batching:
             for island, product_uids in zip(islands, uids, strict=True):
                 clock, before = time.perf_counter(), island.frames
@@ -557,6 +603,10 @@ class DAIM(MainlandAlgorithm):
             "class_fitness_sum": self._class_fitness_sum.clone(),
             "learner_team_phi": self._learner_team_phi,
             "learner_log": {k: list(v) for k, v in self._learner_log.items()},
+            "island_results": self._island_results,
+            # schedule="parallel": the stepped islands' products, read by the diagnostics when the iteration ends
+            "island_products": None if self._island_results is None else [
+                {name: getattr(i, name, None) for name in _PRODUCT_FIELDS} for i in self.islands],
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -582,7 +632,7 @@ class DAIM(MainlandAlgorithm):
         if self.es_batch_env is not None:
             self.es_batch_env.set_rng_state(state["es_batch_env"])
         cut = state.get("cut_iteration")
-        self._generations_done, self._last, self._learner_team_phi = 0, None, None
+        self._generations_done, self._last, self._learner_team_phi, self._island_results = 0, None, None, None
         self._learner_log = {"phi": [], "rank": []}
         self._class_fitness_sum = torch.zeros_like(self._class_fitness_sum)
         if cut is not None:
@@ -605,3 +655,7 @@ class DAIM(MainlandAlgorithm):
             self._class_fitness_sum = cut["class_fitness_sum"].to(self.env.device)
             self._learner_team_phi = cut.get("learner_team_phi")
             self._learner_log = {k: list(v) for k, v in cut.get("learner_log", self._learner_log).items()}
+            self._island_results = cut.get("island_results")
+            for island, products in zip(self.islands, cut.get("island_products") or [], strict=False):
+                for name, value in products.items():
+                    setattr(island, name, value)

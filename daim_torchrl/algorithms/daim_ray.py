@@ -450,6 +450,8 @@ class RayIslands:
         return self._get(proxy, self._submit(proxy, method, *args, log=False))
 
     def _flush(self, proxy: RemoteIsland) -> None:
+        if self.restart_all:  # before taking the pending rows: a start copies the driver's buffers, rows included
+            self.start()
         request = proxy.take_pending()
         if request["replay_rows"] or request["episode_rows"] or request["additions"]:
             self.unchecked.setdefault(proxy.cls, []).append(self._submit(proxy, "receive", request, log=True))
@@ -467,6 +469,11 @@ class RayIslands:
     def step(self, islands: list[RemoteIsland], context: EliteContext, uids: torch.Tensor) -> list[tuple]:
         """Every island of ``islands`` steps in its actor at once; per island (metrics, seconds, frames), as
         ``DAIM._islands``."""
+        return self.gather(self.submit(islands, context, uids))
+
+    def submit(self, islands: list[RemoteIsland], context: EliteContext, uids: torch.Tensor) -> list:
+        """Send every island of ``islands`` its step (``uids``: (n, 2) reserved product uids) and return at once;
+        :meth:`gather` waits for them."""
         if self.restart_all:
             self.start()
         context = compact_context(context)
@@ -478,6 +485,10 @@ class RayIslands:
                            learner=copy.deepcopy(proxy.learner.state_dict()),
                            replay_rng=self.daim.buffers[proxy.cls]._rng.get_state())
             submitted.append((proxy, self._submit(proxy, "step", request, log=True)))
+        return submitted
+
+    def gather(self, submitted: list) -> list[tuple]:
+        """The replies of :meth:`submit`'s steps applied to the driver; per island (metrics, seconds, frames)."""
         out = []
         for proxy, message in submitted:
             reply = self._get(proxy, message)

@@ -8,6 +8,7 @@ import math
 import os
 
 import pytest
+import torch
 from test_contract import TINY
 
 from daim_torchrl.algorithms import ALGORITHMS, load_checkpoint, save_checkpoint
@@ -51,7 +52,11 @@ def steady(metrics: dict) -> dict:
 OVERWRITTEN = {"replay": {"capacity": 150, "episode_capacity": 3}}
 
 
-@pytest.mark.parametrize("extra", [{}, LEARNERS, OVERWRITTEN], ids=["daim", "learners", "overwritten"])
+#: Algorithm 2's line 9 read literally: the islands step in their actors while the driver runs the mainland.
+PARALLEL = {"schedule": "parallel", "generations": 2}
+
+
+@pytest.mark.parametrize("extra", [{}, LEARNERS, OVERWRITTEN, PARALLEL], ids=["daim", "learners", "overwritten", "parallel"])
 def test_ray_islands_give_the_local_run(cluster, extra):
     local = make(extra)
     expected = [steady(local.step()) for _ in range(4)]
@@ -60,10 +65,15 @@ def test_ray_islands_give_the_local_run(cluster, extra):
     got = [remote.step() for _ in range(4)]
     assert [steady(m) for m in got] == expected
     assert any(k.startswith("island/") for k in expected[-1])  # the islands stepped and reported
-    assert all(m["distributed/bytes_sent"] > 0 and m["distributed/bytes_received"] > 0 for m in got)
+    assert all(m["distributed/bytes_sent"] > 0 for m in got)  # (parallel: nothing comes back in line 7's iteration)
+    assert all(m["distributed/bytes_received"] > 0 for m in got[1:])
     assert remote.frames == local.frames and len(remote.lineage) == len(local.lineage)
-    assert (remote.lineage["uid"] == local.lineage["uid"]).all()
-    assert (remote.lineage["origin"] == local.lineage["origin"]).all()
+    # The same phylogeny; under schedule="parallel" the islands' rows are recorded after the mainland's of the
+    # iteration (here: before), so rows are compared by uid.
+    for lineage in (remote.lineage, local.lineage):
+        lineage.order = torch.argsort(lineage["uid"])
+    for field in ("uid", "parent_uid", "cls", "generation", "origin"):
+        assert torch.equal(remote.lineage[field][remote.lineage.order], local.lineage[field][local.lineage.order]), field
     runner.close()
 
 
