@@ -328,6 +328,25 @@ def run_searches(searches: Sequence[DiversitySearch], env: MiningEnv, *, workspa
             search.tell(result[rows[k] : rows[k + 1]])
 
 
+def compact_teams(teams: TeamBatch, pools: Sequence[PolicyPool]) -> tuple[TeamBatch, list[PolicyPool]]:
+    """``teams`` (n, S) with each class's pool cut to the entries they use, in pool order (``PolicyPool.subset``;
+    an empty pool where the class is absent), and the teams' ids remapped into the cut pools."""
+    ids = teams.policy_ids.clone()
+    local = []
+    for c, pool in enumerate(pools):
+        mask = teams.classes == c
+        used = torch.unique(teams.policy_ids[mask])  # may be empty: the class is absent from these teams
+        remap = torch.full((len(pool),), -1, dtype=torch.long, device=ids.device)
+        remap[used] = torch.arange(used.numel(), device=ids.device)
+        ids[mask] = remap[ids[mask]]  # masked: the pool may be empty
+        local.append(pool.subset(used.to(pool.device)))
+    return TeamBatch(teams.classes, ids), local
+
+
+#: What an island's step leaves for the diagnostics (its products' parameters, Phi, uids and r_d).
+PRODUCT_FIELDS = ("last_product_params", "last_product_phi", "last_product_uids", "last_product_rd")
+
+
 class IslandError(RuntimeError):
     """A component of an island produced non-finite values; nothing was written to the archives."""
 
@@ -554,15 +573,8 @@ class Island:
         if self.config.candidate_slots == "team_policy":
             played = (chosen.classes == self.cls) & (chosen.policy_ids == chosen.policy_ids[rows, slot].unsqueeze(1))
         played[rows, slot] = True
-        local_pools, ids = [], chosen.policy_ids.clone()
-        for c, pool in enumerate(pools):
-            mask = chosen.classes == c
-            used = torch.unique(chosen.policy_ids[mask])  # may be empty: the class is absent from these teams
-            local = pool.subset(used.to(pool.device))
-            remap = torch.full((len(pool),), -1, dtype=torch.long, device=self.device)
-            remap[used.to(self.device)] = torch.arange(used.numel(), device=self.device)
-            ids[mask] = remap[ids[mask]]  # masked: the pool may be empty
-            local_pools.append(local)
+        compact, local_pools = compact_teams(chosen, pools)
+        ids = compact.policy_ids
         candidates = local_pools[self.cls]
         first = len(candidates)
         candidates.add(torch.zeros(n, candidates.num_params, device=self.device))
@@ -714,5 +726,6 @@ class Island:
         self.ddpg_uid = state["ddpg_uid"]
 
 
-__all__ = ["DiversitySearch", "EliteContext", "Island", "IslandConfig", "IslandError", "IslandStep", "run_searches"]
+__all__ = ["PRODUCT_FIELDS", "DiversitySearch", "EliteContext", "Island", "IslandConfig", "IslandError", "IslandStep",
+           "compact_teams", "run_searches"]
 

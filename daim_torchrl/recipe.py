@@ -293,9 +293,9 @@ def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
             raise ConfigError("backend", f"backend=ray runs DA-IM's islands in Ray actors; the {algorithm} recipe "
                               "has no islands to distribute: use backend=local (compare.py backend=ray spreads "
                               "whole runs over a cluster)")
-        if algo_cfg.island_batching:
-            raise ConfigError("backend", "backend=ray runs every island in its own actor; island_batching=true "
-                              "evaluates them in one env of this process: set island_batching=false")
+        from daim_torchrl.algorithms.daim_ray import RayIslands
+
+        RayIslands.check(algo_cfg)
     seed = algo_cfg.seed
     own_dir = run_directory(run_cfg.out_dir, name, seed)
     resume_dir = resolve_resume(run_cfg.resume, own_dir) if run_cfg.resume else None
@@ -322,8 +322,6 @@ def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
         say(f"new run in {run_dir}")
     runner = None
     if run_cfg.backend == "ray":
-        from daim_torchrl.algorithms.daim_ray import RayIslands
-
         runner = RayIslands.attach(algo, address=run_cfg.ray_address, threads=run_cfg.threads, notify=say)
         say(f"backend=ray: {len(algo.islands)} islands in {runner.num_workers} Ray actors")
     write_config(run_dir, saved)

@@ -30,7 +30,7 @@ from daim_torchrl.alignment import AlignmentConfig, TeamComposition
 from daim_torchrl.buffers import ClassReplayBuffers, EpisodeStore, ReplayConfig
 from daim_torchrl.config import ConfigError, apply_overrides, check_device, merge
 from daim_torchrl.envs import EnvConfig, MiningEnv
-from daim_torchrl.island import EliteContext, Island, IslandConfig, run_searches
+from daim_torchrl.island import PRODUCT_FIELDS, EliteContext, Island, IslandConfig, run_searches
 from daim_torchrl.lineage import Lineage
 from daim_torchrl.mainland import Generation, Mainland, MainlandConfig
 from daim_torchrl.metrics import eav_per_class, states_from_trajectories
@@ -216,10 +216,6 @@ LEARNERS: dict[str, Any] = {
 PRESETS["laptop_learners"] = merge(PRESETS["laptop_fixes"], LEARNERS)
 
 
-#: What an island's step leaves for the diagnostics (``Island.last_product_*``).
-_PRODUCT_FIELDS = ("last_product_params", "last_product_phi", "last_product_uids", "last_product_rd")
-
-
 class DAIM(MainlandAlgorithm):
     """DA-IM (Algorithm 2). ``step()`` is one iteration: N generations, the islands, alignment.
 
@@ -393,11 +389,13 @@ class DAIM(MainlandAlgorithm):
         learners = [i.learner.actor_flat() for i in self.islands] if self.config.island.pg_teammates == "learners" else None
         context = EliteContext(elites, self.mainland.pools, self.mainland.generation, learners)
         active = [island for island in self.islands if bool((elites.classes == island.cls).any())]
+        # Every island's product uids, reserved in class order before any steps: the same numbering whichever
+        # island finishes first (``islands_runner``).
+        uids = self.lineage.new_uids(2 * len(active)).view(-1, 2)
         clock = time.perf_counter()
         if self.islands_runner is not None:
-            uids = self.lineage.new_uids(2 * len(active)).view(-1, 2)
             return active, self.islands_runner.submit(active, context, uids), clock
-        return active, self._islands(active, context, timings), clock
+        return active, self._islands(active, context, uids, timings), clock
 
     def _finish_islands(self, started, timings: dict) -> list[tuple[int, tuple[dict, float, int]]]:
         """Per stepped island, its class and (metrics, seconds, frames), once line 11 is done."""
@@ -407,15 +405,14 @@ class DAIM(MainlandAlgorithm):
         timings["time/islands"] = time.perf_counter() - clock
         return [(island.cls, o) for island, o in zip(active, out, strict=True)]
 
-    def _islands(self, islands: list[Island], context: EliteContext, timings: dict) -> list[tuple[dict, float, int]]:
-        """Line 11 for ``islands``: per island its step's metrics, seconds and frames. One after the other
+    def _islands(self, islands: list[Island], context: EliteContext, uids: torch.Tensor,
+                 timings: dict) -> list[tuple[dict, float, int]]:
+        """Line 11 for ``islands`` (``uids``: (n, 2) their products' reserved uids): per island its step's metrics,
+        seconds and frames. One after the other
         (``Island.step``), or with ``island_batching`` every island's ES candidates in one env call per ES step
         (``island.run_searches``; the islands' own phases stay one after the other, and ``time/islands/es`` is the
         shared search)."""
         out = []
-        # Every island's product uids, reserved in class order before any steps: the same numbering whichever
-        # island finishes first (``islands_runner``).
-        uids = self.lineage.new_uids(2 * len(islands)).view(-1, 2)
         if not self.config.island_batching:
             for island, product_uids in zip(islands, uids, strict=True):
                 clock, before = time.perf_counter(), island.frames
@@ -606,7 +603,7 @@ class DAIM(MainlandAlgorithm):
             "island_results": self._island_results,
             # schedule="parallel": the stepped islands' products, read by the diagnostics when the iteration ends
             "island_products": None if self._island_results is None else [
-                {name: getattr(i, name, None) for name in _PRODUCT_FIELDS} for i in self.islands],
+                {name: getattr(i, name, None) for name in PRODUCT_FIELDS} for i in self.islands],
         }
 
     def load_state_dict(self, state: dict) -> None:

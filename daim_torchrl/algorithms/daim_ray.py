@@ -25,7 +25,7 @@ import os
 import time
 import warnings
 from collections import Counter
-from dataclasses import dataclass, fields, is_dataclass
+from dataclasses import dataclass
 from typing import Any
 
 import torch
@@ -41,7 +41,7 @@ from daim_torchrl.buffers import (
 )
 from daim_torchrl.config import ConfigError
 from daim_torchrl.envs import MiningConfig
-from daim_torchrl.island import EliteContext, Island, IslandConfig
+from daim_torchrl.island import PRODUCT_FIELDS, EliteContext, Island, IslandConfig, compact_teams
 from daim_torchrl.lineage import Lineage
 from daim_torchrl.policies import ActorConfig, PolicyPool
 from daim_torchrl.ray_cluster import connect, require_ray
@@ -71,7 +71,7 @@ class _Message:
 
 
 def _nbytes(obj: Any) -> int:
-    """Bytes of the tensors in ``obj`` (nested dicts, lists, tuples, TensorDicts, dataclasses): the payload Ray
+    """Bytes of the tensors in ``obj`` (nested dicts, lists, tuples, TensorDicts): the payload Ray
     moves, without the few bytes of the containers' own pickles."""
     if isinstance(obj, torch.Tensor):
         return obj.element_size() * obj.numel()
@@ -81,8 +81,6 @@ def _nbytes(obj: Any) -> int:
         return sum(_nbytes(v) for v in obj.values())
     if isinstance(obj, list | tuple):
         return sum(_nbytes(v) for v in obj)
-    if is_dataclass(obj) and not isinstance(obj, type):
-        return sum(_nbytes(getattr(obj, f.name)) for f in fields(obj))
     return 0
 
 
@@ -132,9 +130,7 @@ class IslandWorker:
             "metrics": metrics, "seconds": time.perf_counter() - clock, "frames": island.frames - before,
             "total_frames": island.frames, "iterations": island.iterations,
             "learner": island.learner.state_dict(), "replay_rng": island.replay._rng.get_state(),
-            "lineage": lineage.rows(start), "last_product_params": island.last_product_params,
-            "last_product_phi": island.last_product_phi, "last_product_uids": island.last_product_uids,
-            "last_product_rd": getattr(island, "last_product_rd", None),
+            "lineage": lineage.rows(start), **{name: getattr(island, name, None) for name in PRODUCT_FIELDS},
         }
 
     def receive(self, cls: int, request: dict) -> None:
@@ -154,12 +150,9 @@ class IslandWorker:
         if request.get("replay_rng") is not None:
             island.replay._rng.set_state(request["replay_rng"])
 
-    def elite(self, cls: int, request: dict, full: bool) -> dict:
-        """Apply ``request`` (:meth:`receive`), then the elite archive's Phi and uids (and, if ``full``, its
-        parameter vectors and descriptors)."""
-        island = self.islands[cls]
-        self._receive(island, request)
-        archive = island.elite
+    def elite(self, cls: int, full: bool) -> dict:
+        """The elite archive's Phi and uids (and, if ``full``, its parameter vectors and descriptors)."""
+        archive = self.islands[cls].elite
         out = {"phi": archive.phi.clone(), "uids": archive.uids.clone()}
         if full:
             out["flat"], out["descriptors"] = archive.flat.clone(), archive.descriptors.clone()
@@ -255,7 +248,8 @@ class RemoteIsland:
         self.cls, self.config, self.actor, self.device = local.cls, local.config, local.actor, local.device
         self.learner = local.learner  # the driver's copy: trained here under generation_learners, synced per step
         self.frames, self.iterations, self.ddpg_uid = local.frames, local.iterations, local.ddpg_uid
-        self.last_product_params = self.last_product_phi = self.last_product_uids = self.last_product_rd = None
+        for name in PRODUCT_FIELDS:
+            setattr(self, name, None)
         self.elite = EliteView(self)
         self.pending_replay: list = []
         self.pending_episodes: list = []
@@ -317,9 +311,7 @@ class RayIslands:
     """
 
     def __init__(self, daim, *, address: str = "", threads: int = 1, notify=None) -> None:
-        if daim.config.island_batching:
-            raise ConfigError("backend", "backend=ray runs every island in its own actor; island_batching=true "
-                              "evaluates them in one env of this process: set island_batching=false")
+        self.check(daim.config)
         self.ray = require_ray()
         self.daim = daim
         islands = list(daim.islands)
@@ -351,6 +343,13 @@ class RayIslands:
         self.unchecked: dict[int, list] = {}
         daim.buffers.listeners.append(lambda rows: self._queue("pending_replay", rows))
         daim.episodes.listeners.append(lambda rows: self._queue("pending_episodes", rows))
+
+    @staticmethod
+    def check(config) -> None:
+        """Raise :class:`ConfigError` if DA-IM ``config`` cannot run under Ray (``island_batching``)."""
+        if config.island_batching:
+            raise ConfigError("backend", "backend=ray runs every island in its own actor; island_batching=true "
+                              "evaluates them in one env of this process: set island_batching=false")
 
     def _warn(self, message: str) -> None:
         warnings.warn(message, stacklevel=3)
@@ -446,7 +445,7 @@ class RayIslands:
         ``receive``) or ``rows``."""
         if method == "elite":
             self._flush(proxy)
-            args = ({"replay_rows": [], "episode_rows": [], "additions": []}, full)  # a read only
+            args = (full,)
         return self._get(proxy, self._submit(proxy, method, *args, log=False))
 
     def _flush(self, proxy: RemoteIsland) -> None:
@@ -466,11 +465,6 @@ class RayIslands:
         proxy.elite.invalidate()
 
     # ------------------------------------------------------------------ line 11
-    def step(self, islands: list[RemoteIsland], context: EliteContext, uids: torch.Tensor) -> list[tuple]:
-        """Every island of ``islands`` steps in its actor at once; per island (metrics, seconds, frames), as
-        ``DAIM._islands``."""
-        return self.gather(self.submit(islands, context, uids))
-
     def submit(self, islands: list[RemoteIsland], context: EliteContext, uids: torch.Tensor) -> list:
         """Send every island of ``islands`` its step (``uids``: (n, 2) reserved product uids) and return at once;
         :meth:`gather` waits for them."""
@@ -496,7 +490,7 @@ class RayIslands:
             self.daim.buffers[proxy.cls]._rng.set_state(reply["replay_rng"])
             self.daim.lineage.append(reply["lineage"])
             proxy.frames, proxy.iterations = reply["total_frames"], reply["iterations"]
-            for name in ("last_product_params", "last_product_phi", "last_product_uids", "last_product_rd"):
+            for name in PRODUCT_FIELDS:
                 setattr(proxy, name, reply[name])
             proxy.elite.invalidate()
             out.append((reply["metrics"], reply["seconds"], reply["frames"]))
@@ -520,19 +514,10 @@ class RayIslands:
 def compact_context(context: EliteContext) -> dict:
     """``context`` as a message: per class the parameter vectors its teams use (in pool order, so the islands' own
     compaction, :meth:`Island._candidate_teams`, gives the same pools) and the teams' ids into them."""
-    teams = context.teams
-    ids = teams.policy_ids.clone()
-    flats = []
-    for c, pool in enumerate(context.pools):
-        mask = teams.classes == c
-        used = torch.unique(teams.policy_ids[mask])
-        remap = torch.full((len(pool),), -1, dtype=torch.long, device=ids.device)
-        remap[used] = torch.arange(used.numel(), device=ids.device)
-        ids[mask] = remap[ids[mask]]
-        flats.append(pool.get_flat(used))
+    teams, pools = compact_teams(context.teams, context.pools)
     learners = None if context.learners is None else [flat.clone() for flat in context.learners]
-    return {"classes": teams.classes.clone(), "policy_ids": ids, "flats": flats, "generation": context.generation,
-            "learners": learners}
+    return {"classes": teams.classes.clone(), "policy_ids": teams.policy_ids, "flats": [pool.flat for pool in pools],
+            "generation": context.generation, "learners": learners}
 
 
 def expand_context(message: dict, actor: ActorConfig, device) -> EliteContext:
