@@ -68,6 +68,10 @@ def to_dict(obj: Any) -> Any:
 def from_dict(cls: type[T], data: Mapping[str, Any] | None, *, path: str = "") -> T:
     """Build dataclass ``cls`` from ``data``; missing keys take the dataclass defaults.
 
+    A nested dict fills its missing keys from the enclosing field's default (``IslandConfig.es``'s centred ranks
+    and antithetic pairs survive ``{"es": {"num_perturbations": 8}}``), as :func:`apply_overrides` and the
+    recipes' hydra schema do.
+
     Every value is checked against its field's type hint (``int``, ``float``, ``bool``, ``str``,
     ``Literal[...]``, ``tuple[...]``, ``X | None``, nested dataclasses) before the dataclass is built; ints are
     accepted for floats, nothing else is coerced (a bool is not an int, ``2.5`` is not an int).
@@ -91,13 +95,31 @@ def from_dict(cls: type[T], data: Mapping[str, Any] | None, *, path: str = "") -
         also = f" (also unknown: {', '.join(f'{path}{k}' for k in unknown[1:])})" if len(unknown) > 1 else ""
         raise ConfigError(f"{path}{unknown[0]}", f"unknown key{also}; allowed under {where}: {', '.join(sorted(fields))}")
     hints = typing.get_type_hints(cls)
-    kwargs = {name: _convert(hints[name], value, f"{path}{name}") for name, value in data.items()}
+    kwargs = {name: _convert(hints[name], _onto_default(fields[name], value), f"{path}{name}")
+              for name, value in data.items()}
     try:
         return cls(**kwargs)
     except ConfigError as err:
         raise err.within(path) from None
     except (TypeError, ValueError) as err:
         raise _field_error(str(err), cls, fields, path) from None
+
+
+def _onto_default(f: dataclasses.Field, value: Any) -> Any:
+    """A mapping given for a nested-dataclass field, its missing keys filled from that field's own default.
+
+    ``IslandConfig.es`` defaults to ``ESConfig(rank_normalize=True, antithetic=True)``: ``{"num_perturbations": 8}``
+    keeps those two, where ``ESConfig(num_perturbations=8)`` would reset them to ESConfig's defaults.
+    """
+    if not isinstance(value, Mapping):
+        return value
+    if f.default is not dataclasses.MISSING:
+        default = f.default
+    elif f.default_factory is not dataclasses.MISSING:
+        default = f.default_factory()
+    else:
+        return value
+    return merge(to_dict(default), value) if dataclasses.is_dataclass(default) else value
 
 
 def apply_overrides(cfg: T, overrides: Mapping[str, Any]) -> T:

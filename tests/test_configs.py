@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import subprocess
 import sys
@@ -15,6 +16,7 @@ import yaml
 from daim_torchrl.algorithms import ALGORITHMS, PRESETS, CCEAConfig, DAIMConfig, EnvConfig
 from daim_torchrl.config import ConfigError, apply_overrides, check_device, field_docs, from_dict, to_dict
 from daim_torchrl.envs import ENVS
+from daim_torchrl.es import ESConfig
 from daim_torchrl.island import IslandConfig
 from daim_torchrl.recipe import RunConfig, help_text, parse
 
@@ -153,6 +155,23 @@ def test_laptop_keeps_the_islands_es_settings():
     es = DAIMConfig.laptop().island.es
     assert es.num_perturbations == 8
     assert (es.rank_normalize, es.antithetic) == (IslandConfig().es.rank_normalize, IslandConfig().es.antithetic)
+
+
+@pytest.mark.parametrize("preset", sorted(PRESETS))
+def test_a_preset_as_a_flat_dict_builds_the_presets_config(preset):
+    """``compare.py`` passes a method's preset to ``parse`` as a dict: it must build what ``DAIMConfig.preset``
+    and the recipes build. It used to build ``ESConfig(num_perturbations=8)`` afresh, resetting the island ES's
+    centred ranks and antithetic pairs in every compared laptop-preset run."""
+    _, algo, _ = parse("daim", PRESETS[preset])
+    assert algo == DAIMConfig.preset(preset)
+    assert algo.island.es.rank_normalize is True and algo.island.es.antithetic is True
+
+
+def test_a_nested_dict_fills_its_gaps_from_the_fields_default():
+    island = from_dict(IslandConfig, {"es": {"num_perturbations": 6}})
+    assert island.es == dataclasses.replace(IslandConfig().es, num_perturbations=6)
+    assert from_dict(IslandConfig, {"es": {"antithetic": False}}).es.antithetic is False  # a named key still wins
+    assert from_dict(IslandConfig, {"es": ESConfig(num_perturbations=6)}).es == ESConfig(num_perturbations=6)
 
 
 def test_apply_overrides_changes_only_the_named_fields():

@@ -265,20 +265,21 @@ def test_presets_compose(tmp_path):
 
 
 @pytest.mark.parametrize("recipe", ["daim_cim", "daim_cm"])
-def test_daim_recipes_default_to_laptop_fixes(tmp_path, recipe):
-    """With no preset= the daim recipes compose ``laptop_fixes`` (issue 11's fixes), not ``laptop``."""
+def test_daim_recipes_default_to_laptop_learners(tmp_path, recipe):
+    """With no preset= the daim recipes compose ``laptop_learners`` (issue 11's fixes and MERL's structure)."""
     import yaml
 
     from daim_torchrl.algorithms.daim import PRESETS
     from daim_torchrl.config import leaves
 
     cfg = yaml.safe_load(run_script(recipe, tmp_path, "--cfg", "job").stdout)
-    for key, value in leaves(PRESETS["laptop_fixes"]):
+    for key, value in leaves(PRESETS["laptop_learners"]):
         node = cfg
         for part in key.split("."):
             node = node[part]
         assert node == value, key
     assert cfg["island"]["pg_rollouts"] > 0 and cfg["mainland"]["crossover"] == "class_blocks"  # not laptop's
+    assert cfg["generation_learners"] == 16 and cfg["island_map"] == "mainland"  # not laptop_fixes'
 
 
 def test_compile_is_a_recipe_key():
