@@ -200,6 +200,23 @@ def learner_reward(
     return reward
 
 
+@dataclass(frozen=True)
+class LearnerReward:
+    """:func:`learner_reward` of class ``cls`` times ``scale``, as a callable ``batch -> (N, 1)`` that pickles (a
+    learner in a Ray actor gets it with its update, ``algorithms.learners_ray``)."""
+
+    cls: int
+    config: IslandConfig
+    actable: torch.Tensor
+    ore_values: torch.Tensor
+    interaction_radius: float
+    scale: float = 1.0
+
+    def __call__(self, batch: TensorDict) -> torch.Tensor:
+        return self.scale * learner_reward(batch, self.cls, self.config, self.actable, self.ore_values,
+                                           self.interaction_radius)
+
+
 @dataclass
 class DiversitySearch:
     """One island step's OpenAI-ES on novelty (Algorithm 4 lines 4-5) as ask/tell, as pyribs' emitters.

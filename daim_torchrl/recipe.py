@@ -86,8 +86,9 @@ class RunConfig:
     threads: int = 2
     """torch intra-op threads (of this process, and of each island actor under ``backend=ray``)."""
     backend: Literal["local", "ray"] = "local"
-    """"local": everything in this process. "ray": DA-IM's islands in Ray actors, stepping at once, with the same
-    results (``algorithms.daim_ray``; ``pip install 'daim-torchrl[distributed]'``; docs/distributed.md)."""
+    """"local": everything in this process. "ray": DA-IM's islands (``algorithms.daim_ray``), or IM's, MERL's and
+    MRL's learners (``algorithms.learners_ray``), in Ray actors, all at once, with the same results (``pip install
+    'daim-torchrl[distributed]'``; docs/distributed.md). CCEA has nothing to distribute."""
     ray_address: str = ""
     """``backend=ray``: a running cluster's "host:port" (``ray start --head``); "": a local cluster on loopback."""
     progress: bool = True
@@ -289,13 +290,14 @@ def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
     """
     name, algo_cfg, run_cfg = parse(algorithm, data)
     if run_cfg.backend == "ray":
-        if algorithm != "daim":
-            raise ConfigError("backend", f"backend=ray runs DA-IM's islands in Ray actors; the {algorithm} recipe "
-                              "has no islands to distribute: use backend=local (compare.py backend=ray spreads "
-                              "whole runs over a cluster)")
-        from daim_torchrl.algorithms.daim_ray import RayIslands
+        if algorithm == "ccea":
+            raise ConfigError("backend", "backend=ray runs DA-IM's islands and the baselines' learners in Ray "
+                              "actors; the ccea recipe has neither (one mainland, one batched rollout): use "
+                              "backend=local (compare.py backend=ray spreads whole runs over a cluster)")
+        if algorithm == "daim":
+            from daim_torchrl.algorithms.daim_ray import RayIslands
 
-        RayIslands.check(algo_cfg)
+            RayIslands.check(algo_cfg)
     seed = algo_cfg.seed
     own_dir = run_directory(run_cfg.out_dir, name, seed)
     resume_dir = resolve_resume(run_cfg.resume, own_dir) if run_cfg.resume else None
@@ -321,9 +323,14 @@ def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
     else:
         say(f"new run in {run_dir}")
     runner = None
-    if run_cfg.backend == "ray":
+    if run_cfg.backend == "ray" and algorithm == "daim":
         runner = RayIslands.attach(algo, address=run_cfg.ray_address, threads=run_cfg.threads, notify=say)
         say(f"backend=ray: {len(algo.islands)} islands in {runner.num_workers} Ray actors")
+    elif run_cfg.backend == "ray":
+        from daim_torchrl.algorithms.learners_ray import RayLearners
+
+        runner = RayLearners.attach(algo, address=run_cfg.ray_address, threads=run_cfg.threads, notify=say)
+        say(f"backend=ray: {len(runner.proxies)} learners in {runner.num_workers} Ray actors")
     write_config(run_dir, saved)
     env_cfg = algo_cfg.env
     wandb = {**to_dict(run_cfg.wandb)}
@@ -342,6 +349,8 @@ def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
             write_plots(algo, name, run_dir, logger, video=final or run_cfg.logger in ("wandb", "tensorboard"))
 
     def on_iteration(a, metrics: dict) -> None:
+        if runner is not None and algorithm != "daim":  # DA-IM logs its islands' bytes itself
+            metrics = {**metrics, **runner.metrics()}
         row("iteration", a, metrics)
         if run_cfg.media_every and a.iteration % run_cfg.media_every == 0:
             media()

@@ -13,23 +13,18 @@ What moves, per island and iteration (the tensors' bytes, ``distributed/bytes_se
 * back: the step's metrics and frames, theta^pg's learner state and R_i's generator, the products (2 policies,
   Phi, uids) and their lineage rows; the elite archive when the driver reads it (line 14's draw, the EAV).
 
-Fault tolerance: the driver holds each island's state at the last checkpoint and every message sent since. An
-actor that dies is replaced, restored from that state, sent the messages again, and the lost call is repeated,
-with a warning: the run goes on with the results it would have had.
+Fault tolerance (``ray_actors.ActorGroup``): the driver holds each island's state at the last checkpoint and every
+message sent since. An actor that dies is replaced, restored from that state, sent the messages again, and the
+lost call is repeated, with a warning: the run goes on with the results it would have had.
 """
 
 from __future__ import annotations
 
 import copy
-import os
 import time
-import warnings
-from collections import Counter
 from dataclasses import dataclass
-from typing import Any
 
 import torch
-from tensordict import TensorDictBase
 
 from daim_torchrl.archives import draw_by_phi
 from daim_torchrl.buffers import (
@@ -44,7 +39,7 @@ from daim_torchrl.envs import MiningConfig
 from daim_torchrl.island import PRODUCT_FIELDS, EliteContext, Island, IslandConfig, compact_teams
 from daim_torchrl.lineage import Lineage
 from daim_torchrl.policies import ActorConfig, PolicyPool
-from daim_torchrl.ray_cluster import connect, require_ray
+from daim_torchrl.ray_actors import ActorGroup, last_rows, skip_rows
 from daim_torchrl.teams import TeamBatch
 
 
@@ -59,29 +54,6 @@ class IslandSpec:
     num_classes: int
     device: str
     threads: int = 1
-
-
-@dataclass
-class _Message:
-    """A call sent to an actor: its method, arguments and the reference to its reply."""
-
-    method: str
-    args: tuple
-    ref: Any
-
-
-def _nbytes(obj: Any) -> int:
-    """Bytes of the tensors in ``obj`` (nested dicts, lists, tuples, TensorDicts): the payload Ray
-    moves, without the few bytes of the containers' own pickles."""
-    if isinstance(obj, torch.Tensor):
-        return obj.element_size() * obj.numel()
-    if isinstance(obj, TensorDictBase):
-        return sum(_nbytes(v) for v in obj.values(True, True))
-    if isinstance(obj, dict):
-        return sum(_nbytes(v) for v in obj.values())
-    if isinstance(obj, list | tuple):
-        return sum(_nbytes(v) for v in obj)
-    return 0
 
 
 class IslandWorker:
@@ -140,7 +112,7 @@ class IslandWorker:
     def _receive(self, island: Island, request: dict) -> None:
         store = island.episode_store[island.cls]
         for buffer, name in ((island.replay, "replay"), (store, "episode")):
-            _skip(buffer, request.get(f"{name}_skip", 0))
+            skip_rows(buffer, request.get(f"{name}_skip", 0))
             for rows in request[f"{name}_rows"]:
                 buffer.extend(rows)
         for args, kwargs in request["additions"]:
@@ -161,30 +133,6 @@ class IslandWorker:
     def rows(self, cls: int, indices: torch.Tensor) -> torch.Tensor:
         """(n, P) parameter vectors of elite entries ``indices``."""
         return self.islands[cls].elite.flat[indices].clone()
-
-
-def _last_rows(chunks: list, capacity: int) -> tuple[list, int]:
-    """The last ``capacity`` rows of ``chunks`` (TensorDicts, rows along dim 0) and how many came before them."""
-    total = sum(chunk.batch_size[0] for chunk in chunks)
-    skip = max(0, total - capacity)
-    kept, drop = [], skip
-    for chunk in chunks:
-        n = chunk.batch_size[0]
-        if drop >= n:
-            drop -= n
-            continue
-        kept.append(chunk[drop:] if drop else chunk)
-        drop = 0
-    return kept, skip
-
-
-def _skip(buffer, n: int) -> None:
-    """Move ``buffer``'s round-robin write cursor by ``n`` rows, as writing ``n`` rows that later writes overwrite."""
-    if n:
-        writer = buffer._writer
-        state = writer.state_dict()
-        writer.load_state_dict({**state, "_cursor": (state["_cursor"] + n) % buffer.storage.max_size,
-                                "_write_count": state["_write_count"] + n})
 
 
 class EliteView:
@@ -272,8 +220,8 @@ class RemoteIsland:
         them stay here: of ``n`` rows for a buffer of capacity ``C``, the last ``C`` go, with the count skipped
         (the actor moves its write cursor by it: the same rows at the same positions)."""
         replay = self.runner.spec.replay
-        replay_rows, replay_skip = _last_rows(self.pending_replay, replay.capacity)
-        episode_rows, episode_skip = _last_rows(self.pending_episodes, replay.episode_capacity)
+        replay_rows, replay_skip = last_rows(self.pending_replay, replay.capacity)
+        episode_rows, episode_skip = last_rows(self.pending_episodes, replay.episode_capacity)
         request = {"replay_rows": replay_rows, "replay_skip": replay_skip, "episode_rows": episode_rows,
                    "episode_skip": episode_skip, "additions": self.pending_additions}
         self.pending_replay, self.pending_episodes, self.pending_additions = [], [], []
@@ -295,8 +243,9 @@ class RemoteIsland:
         return getattr(self.local, name)
 
 
-class RayIslands:
-    """Line 11 of a DA-IM run in Ray actors (:meth:`attach`); ``DAIM.islands_runner``.
+class RayIslands(ActorGroup):
+    """Line 11 of a DA-IM run in Ray actors (:meth:`attach`); ``DAIM.islands_runner``. The actors, restarts and
+    bytes are :class:`~daim_torchrl.ray_actors.ActorGroup`'s, one member per island (its class).
 
     Args:
         daim: the run, built (and resumed from its checkpoint, if any).
@@ -312,35 +261,14 @@ class RayIslands:
 
     def __init__(self, daim, *, address: str = "", threads: int = 1, notify=None) -> None:
         self.check(daim.config)
-        self.ray = require_ray()
         self.daim = daim
         islands = list(daim.islands)
-        n = len(islands)
-        cpus = connect(address, min(n, os.cpu_count() or 1))
-        self.notify = notify
-        if cpus < n:
-            self._warn(f"{n} islands on a Ray cluster of {cpus} CPUs: {cpus} actors, islands {{k, k + {cpus}, ...}} "
-                       "share actor k and step one after the other")
-        self.num_workers = min(n, cpus)
         self.spec = IslandSpec(daim.config.island, islands[0].actor, daim.env.config, daim.config.replay,
                                len(islands), str(daim.config.device), threads)
         self.proxies = [RemoteIsland(self, island) for island in islands]
-        self.worker_of = {p.cls: k % self.num_workers for k, p in enumerate(self.proxies)}
-        options = {"num_cpus": 1, "max_concurrency": 1}
-        if torch.device(daim.config.device).type == "cuda":
-            options["num_gpus"] = 1.0 / self.num_workers
-        self._actor_class = self.ray.remote(**options)(IslandWorker)
-        self.workers: list = [None] * self.num_workers
-        #: Per island: its state when the driver last copied it, and the messages sent since (for a restart).
-        self.snapshots: dict[int, dict] = {}
-        self.logs: dict[int, list] = {}
-        self.restart_all = True
-        self.bytes_sent = self.bytes_received = 0
-        #: Bytes per direction and method over the run ("sent/step", "received/elite", ...).
-        self.bytes_by: Counter = Counter()
-        self.restarts = 0
-        #: Per island: sent messages whose replies nobody has read yet (``receive``); read before the next reply.
-        self.unchecked: dict[int, list] = {}
+        self._by_cls = {p.cls: p for p in self.proxies}
+        super().__init__(IslandWorker, self.spec, [p.cls for p in self.proxies], self._local_state, what="island",
+                         address=address, device=str(daim.config.device), notify=notify)
         daim.buffers.listeners.append(lambda rows: self._queue("pending_replay", rows))
         daim.episodes.listeners.append(lambda rows: self._queue("pending_episodes", rows))
 
@@ -350,11 +278,6 @@ class RayIslands:
         if config.island_batching:
             raise ConfigError("backend", "backend=ray runs every island in its own actor; island_batching=true "
                               "evaluates them in one env of this process: set island_batching=false")
-
-    def _warn(self, message: str) -> None:
-        warnings.warn(message, stacklevel=3)
-        if self.notify is not None:
-            self.notify(f"warning: {message}")
 
     @classmethod
     def attach(cls, daim, **kwargs) -> RayIslands:
@@ -370,75 +293,14 @@ class RayIslands:
             if rows.batch_size[0]:
                 getattr(proxy, field).append(rows)
 
-    # ------------------------------------------------------------------ actors
-    def _local_state(self, proxy: RemoteIsland) -> dict:
-        local, c = proxy.local, proxy.cls
-        return {"island": local.state_dict(), "replay": buffer_state_dict(self.daim.buffers[c]),
-                "episodes": buffer_state_dict(self.daim.episodes[c]), "layout": local.es_env.layout}
-
-    def start(self) -> None:
-        """(Re)start every actor from the driver's own state (new run, resume, ``load_state_dict``)."""
-        self.close()
-        for proxy in self.proxies:
-            proxy.pending_replay, proxy.pending_episodes = [], []  # already in the driver's R_i and episodes
-            self.snapshots[proxy.cls] = self._local_state(proxy)
-            self.logs[proxy.cls] = []
-        for k in range(self.num_workers):
-            self._spawn(k)
-        self.ray.get([worker.ready.remote() for worker in self.workers])  # processes started, islands built
-        self.restart_all = False
-
-    def _spawn(self, k: int) -> None:
-        states = {c: self.snapshots[c] for c, w in self.worker_of.items() if w == k}
-        self.bytes_sent += _nbytes(states)
-        self.workers[k] = self._actor_class.remote(self.spec, states)
-
-    def _recover(self, k: int, err: Exception) -> None:
-        """Replace dead actor ``k``: its islands from their snapshots, then every message logged since, sent
-        again in order (their new replies replace the lost ones)."""
-        self.restarts += 1
-        islands = [c for c, w in self.worker_of.items() if w == k]
-        self._warn(f"island actor {k} died ({type(err).__name__}); restarted from the driver's last state of "
-                   f"islands {islands}, with the {sum(len(self.logs[c]) for c in islands)} messages since sent again")
-        self._spawn(k)
-        worker = self.workers[k]
-        for c in islands:
-            for message in self.logs[c]:
-                self.bytes_sent += _nbytes(message.args)
-                message.ref = getattr(worker, message.method).remote(c, *message.args)
-
-    def _submit(self, proxy: RemoteIsland, method: str, *args, log: bool) -> _Message:
-        if self.restart_all:
-            self.start()
-        size = _nbytes(args)
-        self.bytes_sent += size
-        self.bytes_by[f"sent/{method}"] += size
-        message = _Message(method, args, getattr(self.workers[self.worker_of[proxy.cls]], method).remote(proxy.cls, *args))
-        if log:  # it changes the island: a restart sends it again
-            self.logs[proxy.cls].append(message)
-        return message
-
-    def _get(self, proxy: RemoteIsland, message: _Message):
-        """The reply to ``message``, after those of the island's earlier messages nobody waited for (an error
-        in any is raised here); if the actor died, :meth:`_recover` it (which sends the logged messages again)
-        and wait for the new reply (a read is sent again here)."""
-        unchecked, self.unchecked[proxy.cls] = self.unchecked.get(proxy.cls, []), []
-        for earlier in unchecked:
-            self._get(proxy, earlier)
-        k = self.worker_of[proxy.cls]
-        while True:
-            try:
-                out = self.ray.get(message.ref)
-                break
-            except self.ray.exceptions.RayActorError as err:
-                logged = any(m is message for m in self.logs[proxy.cls])
-                self._recover(k, err)
-                if not logged:
-                    message.ref = getattr(self.workers[k], message.method).remote(proxy.cls, *message.args)
-        size = _nbytes(out)
-        self.bytes_received += size
-        self.bytes_by[f"received/{message.method}"] += size
-        return out
+    def _local_state(self, cls: int) -> dict:
+        """The driver's state of island ``cls`` (a (re)start); its pending rows are in the driver's buffers, so
+        they are dropped from the next message."""
+        proxy = self._by_cls[cls]
+        proxy.pending_replay, proxy.pending_episodes = [], []
+        local = proxy.local
+        return {"island": local.state_dict(), "replay": buffer_state_dict(self.daim.buffers[cls]),
+                "episodes": buffer_state_dict(self.daim.episodes[cls]), "layout": local.es_env.layout}
 
     def call(self, proxy: RemoteIsland, method: str, *args, full: bool = False):
         """A message that reads the island: ``elite`` (after the pending additions, sent as a logged
@@ -446,21 +308,20 @@ class RayIslands:
         if method == "elite":
             self._flush(proxy)
             args = (full,)
-        return self._get(proxy, self._submit(proxy, method, *args, log=False))
+        return self.reply(proxy.cls, self.request(proxy.cls, method, *args, log=False))
 
     def _flush(self, proxy: RemoteIsland) -> None:
         if self.restart_all:  # before taking the pending rows: a start copies the driver's buffers, rows included
             self.start()
         request = proxy.take_pending()
         if request["replay_rows"] or request["episode_rows"] or request["additions"]:
-            self.unchecked.setdefault(proxy.cls, []).append(self._submit(proxy, "receive", request, log=True))
+            self.send(proxy.cls, "receive", request)
 
     def sync(self, proxy: RemoteIsland) -> None:
         """Copy the actor's island into :attr:`RemoteIsland.local` (a checkpoint, or an attribute only the
         actor has); the copy is the state a restart starts from."""
         self._flush(proxy)
-        state = self._get(proxy, self._submit(proxy, "snapshot", log=False))
-        self.snapshots[proxy.cls], self.logs[proxy.cls] = state, []
+        state = self.snapshot(proxy.cls)
         proxy.local.load_state_dict(state["island"])
         proxy.elite.invalidate()
 
@@ -478,14 +339,14 @@ class RayIslands:
             request.update(context=context, product_uids=product_uids,
                            learner=copy.deepcopy(proxy.learner.state_dict()),
                            replay_rng=self.daim.buffers[proxy.cls]._rng.get_state())
-            submitted.append((proxy, self._submit(proxy, "step", request, log=True)))
+            submitted.append((proxy, self.request(proxy.cls, "step", request, log=True)))
         return submitted
 
     def gather(self, submitted: list) -> list[tuple]:
         """The replies of :meth:`submit`'s steps applied to the driver; per island (metrics, seconds, frames)."""
         out = []
         for proxy, message in submitted:
-            reply = self._get(proxy, message)
+            reply = self.reply(proxy.cls, message)
             proxy.learner.load_state_dict(reply["learner"])
             self.daim.buffers[proxy.cls]._rng.set_state(reply["replay_rng"])
             self.daim.lineage.append(reply["lineage"])
@@ -495,20 +356,6 @@ class RayIslands:
             proxy.elite.invalidate()
             out.append((reply["metrics"], reply["seconds"], reply["frames"]))
         return out
-
-    def metrics(self) -> dict[str, float]:
-        """Bytes each way since the last call, and actor restarts so far."""
-        out = {"distributed/bytes_sent": float(self.bytes_sent), "distributed/bytes_received": float(self.bytes_received),
-               "distributed/restarts": float(self.restarts)}
-        self.bytes_sent = self.bytes_received = 0
-        return out
-
-    def close(self) -> None:
-        """Stop the actors (the cluster keeps running)."""
-        for k, worker in enumerate(self.workers):
-            if worker is not None:
-                self.ray.kill(worker)
-                self.workers[k] = None
 
 
 def compact_context(context: EliteContext) -> dict:

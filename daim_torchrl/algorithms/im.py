@@ -29,7 +29,7 @@ from daim_torchrl.algorithms.mainland_based import MainlandAlgorithm
 from daim_torchrl.config import ConfigError, check_device
 from daim_torchrl.diagnostics import actable_kinds, migration_counts
 from daim_torchrl.envs import EnvConfig
-from daim_torchrl.island import IslandConfig, learner_reward
+from daim_torchrl.island import IslandConfig, LearnerReward
 from daim_torchrl.learners import PPOConfig, PPOLearner
 from daim_torchrl.mainland import MainlandConfig
 from daim_torchrl.operators import perturb
@@ -144,7 +144,7 @@ class IM(MainlandAlgorithm):
         config, radius = self._reward_config, float(self.env.config.interaction_radius)
         if config.fire != "shaped" and config.transition_bonus == 0:
             return None
-        return lambda episodes: learner_reward(episodes, cls, config, self._actable, self._ore_values, radius)
+        return LearnerReward(cls, config, self._actable, self._ore_values, radius)
 
     def _step(self) -> dict[str, float]:
         metrics: dict[str, float] = {}
@@ -182,17 +182,18 @@ class IM(MainlandAlgorithm):
         trajectories = result[keys.TRAJECTORIES][:, 0]  # (R, S, T)
         metrics = {"island/phi_mean": float(result[keys.PHI].mean()), "island/phi_best": float(result[keys.PHI].max())}
         names = self.env.config.class_names
+        updates = []  # every island's update sent before any is read (learners in Ray actors update at once)
         for c, learner in enumerate(self.learners):
             slots = (self._composition == c).nonzero().squeeze(1)
             if slots.numel() == 0:
                 continue
             episodes = trajectories[:, slots].reshape(-1, trajectories.shape[-1])  # (R * m_c, T)
-            stats = learner.update(episodes, reward_fn=self.reward(c))
-            valid = episodes.get(keys.VALID)
             rd = episodes.get(keys.NEXT_AGENT_REWARD).squeeze(-1)
+            updates.append((c, learner.update(episodes, reward_fn=self.reward(c)), rd[episodes.get(keys.VALID)]))
+        for c, stats, rd in updates:
             metrics[f"island/{names[c]}/loss_objective"] = stats["loss_objective"]
             metrics[f"island/{names[c]}/loss_critic"] = stats["loss_critic"]
-            metrics[f"island/{names[c]}/rd_mean"] = float(rd[valid].mean())
+            metrics[f"island/{names[c]}/rd_mean"] = float(rd.mean())
         return metrics
 
     def _migrate(self) -> None:

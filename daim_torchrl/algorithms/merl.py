@@ -27,7 +27,7 @@ from daim_torchrl.buffers import ClassReplayBuffers, ReplayConfig
 from daim_torchrl.config import ConfigError, check_device
 from daim_torchrl.diagnostics import actable_kinds, migration_counts
 from daim_torchrl.envs import EnvConfig
-from daim_torchrl.island import IslandConfig, learner_reward
+from daim_torchrl.island import IslandConfig, LearnerReward
 from daim_torchrl.learners import TD3Config, TD3Learner
 from daim_torchrl.lineage import Lineage
 from daim_torchrl.mainland import Mainland, MainlandConfig
@@ -161,7 +161,7 @@ class MERL(MainlandAlgorithm):
         transitions), as ``island.learner_reward``."""
         scale, config = self.config.reward_scale, self._reward_config
         radius = float(self.env.config.interaction_radius)
-        return lambda batch: scale * learner_reward(batch, cls, config, self._actable, self._ore_values, radius)
+        return LearnerReward(cls, config, self._actable, self._ore_values, radius, scale)
 
     def _step(self) -> dict[str, float]:
         cfg = self.config
@@ -181,11 +181,12 @@ class MERL(MainlandAlgorithm):
         steps = int(self._step_credit)
         self._step_credit -= steps
         names = self.env.config.class_names
+        updates = {c: learner.update(self.buffers[c], steps, reward_fn=self.reward(c))  # all sent, then read
+                   for c, learner in enumerate(self.learners) if steps > 0 and len(self.buffers[c]) >= cfg.burn_in}
         for c, learner in enumerate(self.learners):
-            if steps > 0 and len(self.buffers[c]) >= cfg.burn_in:
-                stats = learner.update(self.buffers[c], steps, reward_fn=self.reward(c))
-                metrics[f"learner/{names[c]}/loss_value"] = stats["loss_value"]
-                metrics[f"learner/{names[c]}/loss_actor"] = stats["loss_actor"]
+            if c in updates:
+                metrics[f"learner/{names[c]}/loss_value"] = updates[c]["loss_value"]
+                metrics[f"learner/{names[c]}/loss_actor"] = updates[c]["loss_actor"]
             metrics[f"learner/{names[c]}/updates"] = float(learner.num_updates)
         phi = result[keys.PHI]
         team_uids = self.mainland.team_uids(teams)  # (P, S), before tell renumbers the pools

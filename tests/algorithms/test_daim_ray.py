@@ -48,7 +48,7 @@ def steady(metrics: dict) -> dict:
             if not k.startswith(("time/", "distributed/"))}
 
 
-#: Buffers smaller than an iteration's experience: the driver sends only the rows that survive (``_last_rows``).
+#: Buffers smaller than an iteration's experience: the driver sends only the rows that survive (``ray_actors.last_rows``).
 OVERWRITTEN = {"replay": {"capacity": 150, "episode_capacity": 3}}
 
 
@@ -94,16 +94,16 @@ def test_a_killed_island_actor_is_restarted_and_the_run_ends_as_it_would(cluster
             ray.kill(runner.workers[0])
 
     remote.on_generation(kill_in_iteration_two)
-    submit = runner._submit
+    request = runner.request
 
-    def kill_in_flight(proxy, method, *args, log):
-        message = submit(proxy, method, *args, log=log)
+    def kill_in_flight(cls, method, *args, log):
+        message = request(cls, method, *args, log=log)
         if method == "step" and remote.iteration == 3 and len(kills) == 1:
             kills.append("in flight")
-            ray.kill(runner.workers[runner.worker_of[proxy.cls]])
+            ray.kill(runner.workers[runner.worker_of[cls]])
         return message
 
-    runner._submit = kill_in_flight
+    runner.request = kill_in_flight
     got = []
     with pytest.warns(UserWarning, match="island actor 0 died"):
         for _ in range(5):
@@ -163,10 +163,11 @@ def test_the_recipe_under_backend_ray_writes_the_local_metrics(cluster, tmp_path
     assert "backend=ray: 3 islands in 2 Ray actors" in log and "warning: 3 islands on a Ray cluster of 2 CPUs" in log
 
 
-def test_backend_ray_is_refused_before_any_work_where_it_has_no_islands(tmp_path):
+def test_backend_ray_is_refused_before_any_work_where_it_has_nothing_to_distribute(tmp_path):
     from daim_torchrl.recipe import run_recipe
 
-    with pytest.raises(ConfigError, match="backend: backend=ray runs DA-IM's islands in Ray actors; the ccea recipe"):
+    with pytest.raises(ConfigError, match="backend: backend=ray runs DA-IM's islands and the baselines' learners in "
+                                          "Ray actors; the ccea recipe has neither"):
         run_recipe("ccea", {"out_dir": str(tmp_path), "backend": "ray"})
     with pytest.raises(ConfigError, match="backend: expected one of 'local', 'ray', got 'mpi'"):
         run_recipe("daim", recipe_config(tmp_path, backend="mpi"))
@@ -179,8 +180,8 @@ def test_the_last_capacity_rows_after_a_cursor_skip_equal_writing_every_row(size
     import torch
     from tensordict import TensorDict
 
-    from daim_torchrl.algorithms.daim_ray import _last_rows, _skip
     from daim_torchrl.buffers import make_buffer
+    from daim_torchrl.ray_actors import last_rows, skip_rows
 
     capacity, start = 7, 3
     chunks, k = [], 0
@@ -192,9 +193,9 @@ def test_the_last_capacity_rows_after_a_cursor_skip_equal_writing_every_row(size
         buffer.extend(TensorDict({"x": -torch.arange(1.0, start + 1)}, batch_size=[start]))
     for chunk in chunks:
         reference.extend(chunk)
-    kept, skip = _last_rows(chunks, capacity)
+    kept, skip = last_rows(chunks, capacity)
     assert skip == max(0, k - capacity) and sum(c.batch_size[0] for c in kept) == min(k, capacity)
-    _skip(fast, skip)
+    skip_rows(fast, skip)
     for chunk in kept:
         fast.extend(chunk)
     assert len(fast) == len(reference) and fast._writer._cursor == reference._writer._cursor
