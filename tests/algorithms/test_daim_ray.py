@@ -5,7 +5,6 @@ state and the run ends as it would have; a checkpoint taken under Ray resumes un
 from __future__ import annotations
 
 import math
-import os
 
 import pytest
 import torch
@@ -22,14 +21,6 @@ pytestmark = pytest.mark.slow
 #: The learners' team (``laptop_learners``' structure) at tiny sizes: the driver trains theta^pg between steps.
 LEARNERS = {"generation_learners": 2, "generation_updates": 2, "island_map": "mainland",
             "island": {"transition_bonus": 10.0}}
-
-
-@pytest.fixture(scope="module")
-def cluster():
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, _node_ip_address="127.0.0.1")
-    yield
-    ray.shutdown()
 
 
 def make(extra: dict | None = None, seed: int = 0):
@@ -140,25 +131,27 @@ def test_island_batching_is_refused_under_ray(cluster):
         RayIslands.attach(algo)
 
 
-def recipe_config(out_dir, **run) -> dict:
-    return merge(TINY["daim"], {"name": "r", "out_dir": str(out_dir), "max_iterations": 3, "progress": False,
-                                "plots": False, "logger": "none", **run})
+def recipe_config(out_dir, algorithm: str = "daim", **run) -> dict:
+    return merge(TINY[algorithm], {"name": "r", "out_dir": str(out_dir), "max_iterations": 3, "progress": False,
+                                   "plots": False, "logger": "none", **run})
+
+
+def metric_rows(run_dir) -> list[dict]:
+    """metrics.csv's rows without wall-clock timings and the Ray-only counters."""
+    import csv
+
+    with (run_dir / "metrics.csv").open(newline="") as fh:
+        return [{k: v for k, v in row.items() if not k.startswith(("time/", "distributed/"))}
+                for row in csv.DictReader(fh)]
 
 
 def test_the_recipe_under_backend_ray_writes_the_local_metrics(cluster, tmp_path):
-    import csv
-
     from daim_torchrl.recipe import run_recipe
-
-    def rows(run_dir):
-        with (run_dir / "metrics.csv").open(newline="") as fh:
-            return [{k: v for k, v in row.items() if not k.startswith(("time/", "distributed/"))}
-                    for row in csv.DictReader(fh)]
 
     here = run_recipe("daim", recipe_config(tmp_path / "local"))
     with pytest.warns(UserWarning, match="2 actors"):
         there = run_recipe("daim", recipe_config(tmp_path / "ray", backend="ray"))
-    assert rows(there) == rows(here) and len(rows(here)) == 6  # 3 iterations, 1 generation each
+    assert metric_rows(there) == metric_rows(here) and len(metric_rows(here)) == 6  # 3 iterations, 1 generation each
     log = (there / "log.txt").read_text()
     assert "backend=ray: 3 islands in 2 Ray actors" in log and "warning: 3 islands on a Ray cluster of 2 CPUs" in log
 

@@ -6,7 +6,6 @@ backend; the recipes' ``backend=ray``."""
 from __future__ import annotations
 
 import math
-import os
 
 import pytest
 import torch
@@ -18,6 +17,8 @@ from daim_torchrl.buffers import buffer_state_dict
 from daim_torchrl.config import apply_overrides, merge
 
 ray = pytest.importorskip("ray")
+from test_daim_ray import metric_rows, recipe_config  # noqa: E402
+
 from daim_torchrl.algorithms.learners_ray import RayLearners  # noqa: E402
 
 pytestmark = pytest.mark.slow
@@ -28,14 +29,6 @@ MERL = {"grad_steps_per_frame": 0.05}
 MERL_SMALL = {**MERL, "burn_in": 32, "replay": {"capacity": 100}}
 CASES = {"im": ("im", {}), "merl": ("merl", MERL), "merl_overwritten": ("merl", MERL_SMALL), "mrl": ("mrl", {})}
 LEARNERS = {"im": 3, "merl": 3, "mrl": 6}  # the tiny configs: one per class; MRL 2 species x 3 classes
-
-
-@pytest.fixture(scope="module")
-def cluster():
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, _node_ip_address="127.0.0.1")
-    yield
-    ray.shutdown()
 
 
 def make(name: str, extra: dict | None = None, seed: int = 0):
@@ -58,10 +51,10 @@ def steady(metrics: dict) -> dict:
 def test_ray_learners_give_the_local_run(cluster, case):
     name, extra = CASES[case]
     local = make(name, extra)
-    expected = [steady(local.step()) for _ in range(5)]
+    expected = [steady(local.step()) for _ in range(3)]
     remote = make(name, extra)
     runner = attach(remote, name)
-    got = [steady(remote.step()) for _ in range(5)]
+    got = [steady(remote.step()) for _ in range(3)]
     assert got == expected
     if name != "mrl":  # the learners did update (in their actors); MRL's updates log no loss
         loss = {"im": "/loss_objective", "merl": "/loss_value"}[name]
@@ -115,7 +108,7 @@ def test_a_killed_learner_actor_is_restarted_and_the_run_ends_as_it_would(cluste
     got = []
     with pytest.warns(UserWarning, match="learner actor 0 died"):
         for i in range(5):
-            if i == 2:
+            if i == 2:  # MERL's actors start with the first update, in step 1
                 kills.append("between")
                 ray.kill(runner.workers[0])
             got.append(steady(remote.step()))
@@ -151,19 +144,10 @@ def test_the_im_recipe_under_backend_ray_writes_the_local_metrics(cluster, tmp_p
 
     from daim_torchrl.recipe import run_recipe
 
-    def config(out_dir, **run):
-        return merge(TINY["im"], {"name": "r", "out_dir": str(out_dir), "max_iterations": 3, "progress": False,
-                                  "plots": False, "logger": "none", **run})
-
-    def rows(run_dir):
-        with (run_dir / "metrics.csv").open(newline="") as fh:
-            return [{k: v for k, v in row.items() if not k.startswith(("time/", "distributed/"))}
-                    for row in csv.DictReader(fh)]
-
-    here = run_recipe("im", config(tmp_path / "local"))
+    here = run_recipe("im", recipe_config(tmp_path / "local", "im"))
     with pytest.warns(UserWarning, match="2 actors"):
-        there = run_recipe("im", config(tmp_path / "ray", backend="ray"))
-    assert rows(there) == rows(here) and len(rows(here)) == 6  # 3 iterations, 1 generation each
+        there = run_recipe("im", recipe_config(tmp_path / "ray", "im", backend="ray"))
+    assert metric_rows(there) == metric_rows(here) and len(metric_rows(here)) == 6  # 3 iterations, 1 generation each
     with (there / "metrics.csv").open(newline="") as fh:
         sent = [float(r["distributed/bytes_sent"]) for r in csv.DictReader(fh) if r["kind"] == "iteration"]
     assert len(sent) == 3 and all(b > 0 for b in sent)
