@@ -67,6 +67,9 @@ class RunConfig:
     after the generation that reaches it (the log says so; ``resume=`` with a larger budget finishes it)."""
     max_iterations: int | None = None
     """Iteration budget (generations for CCEA); the first of the two budgets to run out stops the run."""
+    stop_phi: float | None = None
+    """Also stop at the first generation boundary where the best team's phi (running max) reaches this; 1.0: once
+    a team refines every ore, when the fitness curve cannot rise any more. null: run the whole budget."""
     logger: str = "csv"
     """"csv" (default, no account), "wandb" (offline without an API key), "tensorboard", "none". Every logger
     also writes ``metrics.csv``."""
@@ -109,6 +112,9 @@ class RunConfig:
             v = getattr(self, name)
             if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 0):
                 raise ConfigError(name, f"must be a non-negative integer or null, got {v!r}")
+        v = self.stop_phi
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int | float) or not 0 < v <= 1):
+            raise ConfigError("stop_phi", f"must be a phi in (0, 1] or null, got {v!r}")
         if self.backend not in ("local", "ray"):
             raise ConfigError("backend", f"expected 'local' or 'ray', got {self.backend!r}")
         for name, low in (("threads", 1), ("checkpoint_every", 0), ("media_every", 0)):
@@ -376,6 +382,7 @@ def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
                 checkpoint_every=run_cfg.checkpoint_every,
                 checkpoint_seconds=run_cfg.checkpoint_seconds,
                 stop=stop,
+                stop_phi=run_cfg.stop_phi,
             )
         where = f"iteration {algo.iteration}, generation {algo.generation}, {algo.frames:,} frames"
         if result.reason == "stopped":
@@ -383,7 +390,9 @@ def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
                 f"interrupted at {where}: checkpoint written to {run_dir / CHECKPOINT_NAME}; "
                 f"continue with resume={run_dir}", stop.exit_code,
             )
-        if algo.mid_iteration:
+        if result.reason == "stop_phi":
+            say(f"finished (stop_phi) at {where}: best phi {algo.best_phi:.3f} >= stop_phi={run_cfg.stop_phi:g}")
+        elif algo.mid_iteration:
             say(f"max_frames={run_cfg.max_frames:,} reached inside an iteration: stopped at {where}, a generation "
                 "boundary (resume with a larger max_frames to finish the iteration)")
         else:

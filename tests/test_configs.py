@@ -49,6 +49,8 @@ BAD = [
     ("daim", {"threads": 0}, "threads", "must be an integer >= 1, got 0"),
     ("ccea", {"max_frames": "1M"}, "max_frames", "expected an integer or null, got '1M'"),
     ("ccea", {"max_frames": None, "max_iterations": None}, "max_frames", "max_iterations must be set"),
+    ("ccea", {"stop_phi": 0}, "stop_phi", "must be a phi in (0, 1] or null, got 0"),
+    ("daim", {"stop_phi": 1.5}, "stop_phi", "must be a phi in (0, 1] or null, got 1.5"),
 ]
 
 

@@ -17,6 +17,10 @@ from daim_torchrl.rundir import CHECKPOINT_NAME
 
 CHECKPOINT_VERSION = 1
 
+#: ``run(stop_phi=...)`` counts a best phi within this of ``stop_phi`` as reaching it (phi is a float32 sum of
+#: ore values over their total, so a team that refines every ore may read 1 - 6e-8).
+PHI_TOLERANCE = 1e-6
+
 
 class StopRequested(Exception):
     """Raised inside :meth:`Algorithm.step` at a generation boundary when ``should_stop()`` is true.
@@ -184,8 +188,9 @@ class RunResult:
     """What :func:`run` did: the metrics of every iteration it ran and why it stopped."""
 
     history: list[dict[str, float]]
-    reason: Literal["max_frames", "max_iterations", "stopped"]
-    """"stopped": ``stop()`` became true (a signal); the others: that budget ran out."""
+    reason: Literal["max_frames", "max_iterations", "stop_phi", "stopped"]
+    """"stopped": ``stop()`` became true (a signal); "stop_phi": the best team reached ``stop_phi``; the others:
+    that budget ran out."""
 
 
 def run(
@@ -198,8 +203,10 @@ def run(
     checkpoint_every: int = 0,
     checkpoint_seconds: float | None = None,
     stop: Callable[[], bool] | None = None,
+    stop_phi: float | None = None,
 ) -> RunResult:
-    """Step ``algorithm`` until ``max_frames`` or ``max_iterations`` runs out, or ``stop()`` becomes true.
+    """Step ``algorithm`` until ``max_frames`` or ``max_iterations`` runs out, ``algorithm.best_phi`` reaches
+    ``stop_phi``, or ``stop()`` becomes true.
 
     Budgets and ``stop`` are checked at every generation boundary: a DA-IM iteration is cut after the
     generation that reaches ``max_frames`` (the next :meth:`Algorithm.step` finishes it).
@@ -214,6 +221,8 @@ def run(
         checkpoint_every: 0 disables periodic checkpoints by iteration.
         checkpoint_seconds: None disables checkpoints by wall time.
         stop: polled at generation boundaries (e.g. a flag set by a signal handler).
+        stop_phi: stop at the first generation boundary where the best phi so far is >= this (None: never);
+            1.0 stops a run whose best team refines every ore, after which its running max cannot change.
     """
     if max_frames is None and max_iterations is None:
         raise ValueError("run needs max_frames or max_iterations")
@@ -223,6 +232,9 @@ def run(
 
     def frames_spent() -> bool:
         return max_frames is not None and algorithm.frames >= max_frames
+
+    def solved() -> bool:
+        return stop_phi is not None and algorithm.best_phi >= stop_phi - PHI_TOLERANCE
 
     def refresh() -> None:
         shown = algorithm.frames if max_frames is None else min(algorithm.frames, max_frames)
@@ -242,7 +254,7 @@ def run(
         maybe_checkpoint_by_time()
 
     previous_stop = algorithm.should_stop
-    algorithm.should_stop = lambda: frames_spent() or (stop is not None and stop())
+    algorithm.should_stop = lambda: frames_spent() or solved() or (stop is not None and stop())
     algorithm.generation_hooks.append(at_generation)
     reason: str
     refresh()
@@ -257,10 +269,13 @@ def run(
             if frames_spent():
                 reason = "max_frames"
                 break
+            if solved():
+                reason = "stop_phi"
+                break
             try:
                 history.append(algorithm.step())
             except StopRequested:
-                reason = "stopped" if stop is not None and stop() else "max_frames"
+                reason = "stopped" if stop is not None and stop() else "max_frames" if frames_spent() else "stop_phi"
                 break
             refresh()
             if on_checkpoint is not None and checkpoint_every and algorithm.iteration % checkpoint_every == 0:

@@ -79,7 +79,7 @@ def compare(argv: Sequence[str], *, prog: str = "python recipes/compare.py", pro
         return 2
     s = plan.settings
     budget = s.frames
-    states = {spec: run_state(spec.run_dir, budget)[0] for spec in plan.runs}
+    states = {spec: run_state(spec.run_dir, budget, spec.config.get("stop_phi"))[0] for spec in plan.runs}
     todo = [spec for spec in plan.runs if states[spec] != "finished"]
     counts = {k: sum(v == k for v in states.values()) for k in ("finished", "resume", "new", "stale")}
     print(f"{s.name}: {len(plan.runs)} runs ({counts['finished']} finished, {counts['resume']} to resume, "
@@ -105,7 +105,7 @@ def compare(argv: Sequence[str], *, prog: str = "python recipes/compare.py", pro
     by_spec = {o.spec: o for o in outcomes}
     finished, missing = [], []
     for spec in plan.runs:
-        if run_state(spec.run_dir, budget)[0] == "finished":
+        if run_state(spec.run_dir, budget, spec.config.get("stop_phi"))[0] == "finished":
             finished.append(spec)
             continue
         outcome = by_spec.get(spec)
@@ -118,13 +118,15 @@ def compare(argv: Sequence[str], *, prog: str = "python recipes/compare.py", pro
         missing.append((spec, why))
     plan.root.mkdir(parents=True, exist_ok=True)
     rows = write_summary(plan.root / "summary.csv", plan, finished)
-    ends = {(spec.method, spec.problem.key, spec.problem.coupling, spec.seed): run_state(spec.run_dir, budget)[1]
+    last = {spec: run_state(spec.run_dir, budget)[1] for spec in finished}
+    solved = [(spec, last[spec]) for spec in finished if last[spec] < budget]  # stop_solved: phi 1.0 to the budget
+    ends = {(spec.method, spec.problem.key, spec.problem.coupling, spec.seed): max(last[spec], budget)
             for spec in finished}
     curves = _curves(rows, ends)
     for (key, coupling), by_method in curves.items():
         plot_fitness(by_method, plan.root / f"fitness_{key}_c{coupling}.png", budget=budget,
                      title=f"{s.name}: {PROBLEMS[key]}, c={coupling}: best phi (running max), mean and 95% CI over seeds")
-    write_table(plan.root / "table.md", plan, curves, missing, f"{prog} {shlex.join(argv)}".strip())
+    write_table(plan.root / "table.md", plan, curves, missing, f"{prog} {shlex.join(argv)}".strip(), solved)
     written = "summary.csv, table.md, fitness_*.png"
     if s.diversity and finished:
         from daim_torchrl.compare.diversity import write_diversity

@@ -28,6 +28,7 @@ RESERVED = {
     "seed": "seeds=",
     "max_frames": "frames=",
     "max_iterations": "frames=",
+    "stop_phi": "stop_solved=",
     "out_dir": "out_dir= and name=",
     "name": "the run directory's layout",
     "resume": "resume='auto', always",
@@ -54,6 +55,10 @@ class CompareConfig:
     """Frame budget of every run (``3M``, ``500k`` also read); the paper's Figures 3 and 4 run 3 M."""
     jobs: int = field(default_factory=lambda: os.cpu_count() or 1)
     """Run processes at a time (default: this machine's cores; each run uses ``threads=1``)."""
+    stop_solved: bool = False
+    """Stop a run once its best team refines every ore (the recipe's ``stop_phi=1``): best phi's running max, the
+    table's and the plots' metric, is then 1.0 to the end of the budget, and they show it so. The other runs use
+    the whole budget. Needs ``diversity=false`` (runs would end at different frame counts)."""
     milestones: tuple[int, ...] = (500_000, 1_000_000, 2_000_000, 3_000_000)
     """Frames at which table.md gives best phi (running max)."""
     out_dir: str = "runs"
@@ -96,6 +101,9 @@ class CompareConfig:
             raise ConfigError("backend", f"must be 'local' or 'ray', got {self.backend!r}")
         if self.ray_address and self.backend != "ray":
             raise ConfigError("ray_address", f"is for backend=ray, got backend={self.backend!r}")
+        if self.stop_solved and self.diversity:
+            raise ConfigError("stop_solved", "ends runs at different frame counts, so Table 1 and Figures 5-6 would "
+                              "compare populations of different ages: add diversity=false")
         if any(m < 1 for m in self.milestones):
             raise ConfigError("milestones", f"must be frame counts >= 1, got {list(self.milestones)}")
 
@@ -369,7 +377,7 @@ def run_config(settings: CompareConfig, name: str, method: Method, problem: Prob
                           "tags": [settings.name, name, problem.key, f"c{problem.coupling}"]}}
     fixed = {"env": {"name": problem.env_name, "coupling": problem.coupling}, "seed": seed,
              "max_frames": settings.frames, "out_dir": str(Path(settings.out_dir) / settings.name / "runs" / name),
-             "name": problem.label, "resume": "auto"}
+             "name": problem.label, "resume": "auto", "stop_phi": 1.0 if settings.stop_solved else None}
     return merge(method.overrides, defaults, common, fixed)
 
 

@@ -138,10 +138,12 @@ def milestone_cell(seeds: Mapping[int, tuple[np.ndarray, np.ndarray]], at: int) 
 
 
 def write_table(path: Path, plan: Plan, curves: Mapping[tuple[str, int], Mapping[str, Any]],
-                missing: Sequence[tuple[RunSpec, str]], command: str) -> Path:
+                missing: Sequence[tuple[RunSpec, str]], command: str,
+                solved: Sequence[tuple[RunSpec, int]] = ()) -> Path:
     """``table.md``: the command, the methods, best phi (running max) at the milestones, the missing runs.
 
-    ``curves``: what :func:`_curves` returns for the finished runs."""
+    ``curves``: what :func:`_curves` returns for the finished runs; ``solved``: (run, frames) of the runs that
+    ``stop_solved`` ended before the budget."""
     s = plan.settings
     lines = [
         f"# Comparison `{s.name}`", "",
@@ -167,6 +169,11 @@ def write_table(path: Path, plan: Plan, curves: Mapping[tuple[str, int], Mapping
             cells = [milestone_cell(seeds, m) if seeds else "" for m in s.milestones]
             lines.append(f"| {name} | {problem.key} | {problem.coupling} | {len(seeds)}/{len(s.seeds)} | "
                          + " | ".join(cells) + " |")
+    if solved:
+        lines += ["", "## Runs stopped solved (`stop_solved=true`)", "",
+                  "Their best team refined every ore (phi 1.0, the maximum), so their running max is 1.0 from there to "
+                  "the budget, as the table and the plots show it.", ""]
+        lines += [f"- {spec.title}: at {frames:,} frames" for spec, frames in solved]
     lines += ["", "## Missing runs", ""]
     if missing:
         lines += [f"- {spec.title}: {why} (`{spec.log_path}`)" for spec, why in missing]

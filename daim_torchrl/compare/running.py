@@ -26,15 +26,16 @@ from daim_torchrl.rundir import CHECKPOINT_NAME
 
 _START = re.compile(r"\d\d:\d\d:\d\d (new run in |resumed )")
 _FINISH = re.compile(
-    r"\d\d:\d\d:\d\d (?:finished \(\w+\)|max_frames=[\d,]+ reached inside an iteration: stopped)"
+    r"\d\d:\d\d:\d\d (?:finished \((?P<reason>\w+)\)|max_frames=[\d,]+ reached inside an iteration: stopped)"
     r" at iteration \d+, generation \d+, (?P<frames>[\d,]+) frames"
 )
 
 
-def run_state(run_dir: Path, budget: int) -> tuple[str, int | None]:
+def run_state(run_dir: Path, budget: int, stop_phi: float | None = None) -> tuple[str, int | None]:
     """``("finished" | "resume" | "new" | "stale", frames)`` of a run directory for budget ``budget``.
 
-    finished: log.txt's last status line is the end of a run at >= ``budget`` frames, with a checkpoint;
+    finished: log.txt's last status line is the end of a run at >= ``budget`` frames, or (when the run is given
+    ``stop_phi``) a run that reached ``stop_phi``, with a checkpoint;
     resume: a checkpoint to continue; new: nothing there; stale: files but no checkpoint (a run that failed
     before its first checkpoint). ``frames``: the frames of the last end-of-run line (None: none).
     """
@@ -43,13 +44,16 @@ def run_state(run_dir: Path, budget: int) -> tuple[str, int | None]:
     if not (run_dir / CHECKPOINT_NAME).is_file():
         return "stale", None
     ended: int | None = None
+    solved = False
     log = run_dir / "log.txt"
     for line in log.read_text(errors="replace").splitlines() if log.is_file() else []:
         if _START.search(line):
-            ended = None
+            ended, solved = None, False
         elif match := _FINISH.search(line):
             ended = int(match["frames"].replace(",", ""))
-    return ("finished" if ended is not None and ended >= budget else "resume"), ended
+            solved = match["reason"] == "stop_phi"
+    done = ended is not None and (ended >= budget or (solved and stop_phi is not None))
+    return ("finished" if done else "resume"), ended
 
 
 def _move_aside(run_dir: Path) -> Path:
@@ -125,7 +129,7 @@ class _Runner:
         if rc is None:
             return Outcome(spec, "not run")
         seconds = time.monotonic() - start
-        state, frames = run_state(spec.run_dir, budget)
+        state, frames = run_state(spec.run_dir, budget, spec.config.get("stop_phi"))
         if rc == 0 and state == "finished":
             return Outcome(spec, "finished", rc, seconds)
         if rc in (128 + signal.SIGINT, 128 + signal.SIGTERM):

@@ -65,6 +65,27 @@ INTERRUPTING = textwrap.dedent('''
         base.Algorithm.__init__ = patched
 ''')
 
+SOLVING = textwrap.dedent('''
+    from daim_torchrl.algorithms import ALGORITHMS, CCEA, CCEAConfig
+    from daim_torchrl.compare import METHODS, register_method
+
+    class Solving(CCEA):
+        """CCEA whose best team reads phi 1.0 from its third generation on, with seed 0 (a stand-in for a solve)."""
+
+        kind = "solving"
+
+        def _step(self):
+            metrics = super()._step()
+            if self.config.seed == 0 and self.iteration >= 2:
+                self.best_phi = metrics["mainland/best_phi"] = 1.0
+            return metrics
+
+    ALGORITHMS["solving"] = (Solving, CCEAConfig)
+    if "solving" not in METHODS:
+        register_method("solving", "solving", {"mainland": {"population_size": 6, "num_elites": 2}, "plots": False,
+                                               "logger": "none"})
+''')
+
 
 @pytest.fixture
 def registries(monkeypatch, tmp_path):
@@ -82,7 +103,7 @@ def registries(monkeypatch, tmp_path):
     ALGORITHMS.clear()
     ALGORITHMS.update(algorithms)
     base.Algorithm.__init__ = init
-    for name in ("compare_crashing_plugin", "compare_interrupting_plugin"):
+    for name in ("compare_crashing_plugin", "compare_interrupting_plugin", "compare_solving_plugin"):
         sys.modules.pop(name, None)
 
 
@@ -227,6 +248,35 @@ def test_a_crashing_run_is_reported_and_the_others_finish(tmp_path, registries, 
     assert {r["method"] for r in summary} == {"tiny_ccea"}
 
 
+@pytest.mark.slow
+def test_stop_solved_ends_a_run_at_phi_one_and_its_running_max_holds_to_the_budget(tmp_path, registries, capsys):
+    (tmp_path / "compare_solving_plugin.py").write_text(SOLVING)
+    argv = [f"out_dir={tmp_path}", "name=x", "methods=solving", "problems=cim_c3", "seeds=0,1", "frames=1800",
+            "jobs=2", "milestones=300,900,1800", "stop_solved=true", "diversity=false", "imports=compare_solving_plugin"]
+    assert compare(argv, progress=False) == 0
+    capsys.readouterr()
+    runs = tmp_path / "x" / "runs" / "solving" / "cim_c3"
+    # seed 0 reads phi 1.0 in its third generation (900 frames) and stops there; seed 1 runs the whole budget
+    assert run_state(runs / "seed0", 1800, 1.0) == ("finished", 900)
+    assert run_state(runs / "seed0", 1800) == ("resume", 900)  # without stop_phi it is a run to continue
+    assert "finished (stop_phi) at iteration 3, generation 3, 900 frames: best phi 1.000 >= stop_phi=1" in (
+        runs / "seed0" / "log.txt").read_text()
+    assert run_state(runs / "seed1", 1800, 1.0) == ("finished", 1800)
+    seed1 = [float(r["mainland/best_phi"]) for r in metrics_rows(runs / "seed1")]
+    assert len(seed1) == 6 and max(seed1) < 1.0
+    table = (tmp_path / "x" / "table.md").read_text()
+    cells = table_row(table, "solving")
+    assert cells[3] == "2/2"
+    seed0 = [float(r["mainland/best_phi"]) for r in metrics_rows(runs / "seed0")]
+    assert len(seed0) == 3 and seed0[2] == 1.0
+    for cell, at in zip(cells[4:7], (300, 900, 1800), strict=True):  # seed 0 holds 1.0 from 900 frames to the budget
+        mean, half = cmp.t_interval([max(seed0[:at // 300]), max(seed1[:at // 300])])
+        assert cell == f"{mean:.3f} ± {half:.3f}", (cell, at)
+    assert "- solving cim_c3 seed0: at 900 frames" in table and "None: every run finished." in table
+    assert compare(argv, progress=False) == 0  # the same command again: both runs finished
+    assert "2 runs (2 finished, 0 to resume, 0 to start)" in capsys.readouterr().out
+
+
 @pytest.mark.parametrize("argv,message", [
     (["methods=daim,nope"], r"methods: unknown method 'nope'; methods: daim, ccea"),
     (["problems=cim_c3,xyz_c3"], r"problems: unknown problem 'xyz_c3'; expected <problem>_c<coupling>"),
@@ -239,6 +289,8 @@ def test_a_crashing_run_is_reported_and_the_others_finish(tmp_path, registries, 
     (["variant=daim:ccea:seed=1"], r"variant: 'daim' is a method already"),
     (["variant=v:daim:seed=3"], r"variant v: seed: set by compare.py \(seeds=\)"),
     (["variant=v:daim:env.coupling=6"], r"variant v: env.coupling: set by compare.py \(problems=\)"),
+    (["variant=v:daim:stop_phi=0.5"], r"variant v: stop_phi: set by compare.py \(stop_solved=\)"),
+    (["stop_solved=true"], r"stop_solved: ends runs at different frame counts, .* add diversity=false"),
     (["common=bogus=1"], r"common: bogus: unknown key"),
     (["seeds=0,1", "seeds=2"], r"seeds: given twice"),
     (["seeds=0-2,1"], r"seeds: 1 given twice"),

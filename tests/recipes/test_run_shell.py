@@ -131,6 +131,17 @@ def test_max_frames_stops_at_a_generation_boundary_and_resume_finishes_the_itera
     assert rows(cut / "metrics.csv") == rows(whole / "metrics.csv")
 
 
+def test_stop_phi_stops_at_the_generation_boundary_where_best_phi_reaches_it():
+    algo = DAIM(parse("daim", tiny())[1])
+    algo.on_generation(lambda a, m: setattr(a, "best_phi", 0.5 if a.generation < 4 else 1.0 - 1e-7))  # float32 phi
+    result = run(algo, max_iterations=3, progress=False, stop_phi=1.0)
+    assert result.reason == "stop_phi" and algo.generation == 4 and algo.iteration == 1 and algo.mid_iteration
+    lower = DAIM(parse("daim", tiny())[1])
+    lower.on_generation(lambda a, m: setattr(a, "best_phi", 0.5))
+    assert run(lower, max_iterations=2, progress=False, stop_phi=0.6).reason == "max_iterations"
+    assert lower.generation == 6
+
+
 def test_checkpoints_by_wall_time_at_every_generation_boundary():
     algo = DAIM(parse("daim", tiny())[1])
     written = []
