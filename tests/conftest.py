@@ -7,10 +7,13 @@
   need: a sparse reset-override TensorDict with the right nested batch sizes, a seeded random action sequence,
   a scripted "stand still and fire" policy, and config overrides that put every agent and every ore on the
   world centre (so that the fire policy refines every ore in ``num_stages`` steps).
+* ``cluster``: a local 2-CPU Ray cluster on loopback for one test module (here, not in a conftest.py of a test
+  folder: ``--doctest-modules`` imports every conftest.py as the module ``conftest``, and two of them collide).
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Mapping
 
 import pytest
@@ -145,3 +148,13 @@ def rollout_frames(monkeypatch):
         if getattr(module, "__name__", "").startswith("daim_torchrl") and getattr(module, "evaluate_teams", None) is original:
             monkeypatch.setattr(module, "evaluate_teams", counting)
     return counted
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """A local Ray cluster of 2 CPUs on loopback for one test module, stopped after it."""
+    ray = pytest.importorskip("ray")
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, _node_ip_address="127.0.0.1")
+    yield
+    ray.shutdown()
