@@ -103,10 +103,12 @@ def compare(argv: Sequence[str], *, prog: str = "python recipes/compare.py", pro
     else:
         outcomes, interrupted = execute(plan, todo, progress=progress)
     by_spec = {o.spec: o for o in outcomes}
-    finished, missing = [], []
+    finished, missing, last = [], [], {}  # last: the frames of each finished run's end-of-run line
     for spec in plan.runs:
-        if run_state(spec.run_dir, budget, spec.config.get("stop_phi"))[0] == "finished":
+        state, frames = run_state(spec.run_dir, budget, spec.config.get("stop_phi"))
+        if state == "finished":
             finished.append(spec)
+            last[spec] = frames
             continue
         outcome = by_spec.get(spec)
         if outcome is not None and outcome.status == "crashed":
@@ -118,7 +120,6 @@ def compare(argv: Sequence[str], *, prog: str = "python recipes/compare.py", pro
         missing.append((spec, why))
     plan.root.mkdir(parents=True, exist_ok=True)
     rows = write_summary(plan.root / "summary.csv", plan, finished)
-    last = {spec: run_state(spec.run_dir, budget)[1] for spec in finished}
     solved = [(spec, last[spec]) for spec in finished if last[spec] < budget]  # stop_solved: phi 1.0 to the budget
     ends = {(spec.method, spec.problem.key, spec.problem.coupling, spec.seed): max(last[spec], budget)
             for spec in finished}
