@@ -27,6 +27,25 @@ _FLOAT_LITERAL = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?")
 T = TypeVar("T")
 
 
+#: A frame count with an optional suffix: ``3000000``, ``3M``, ``2.5M``, ``500k``.
+_FRAMES = re.compile(r"\s*(\d+(?:\.\d+)?)\s*([kKmM]?)\s*")
+
+
+def parse_frames(key: str, text: str) -> int | None:
+    """``"3M"`` -> 3_000_000, ``"500k"`` -> 500_000, ``"2.5M"``, ``"60000"``; None: not a frame count.
+
+    Raises:
+        ConfigError: a count that is not a whole number of frames (``"1.5k5"`` is None, ``"0.0005k"`` raises).
+    """
+    match = _FRAMES.fullmatch(text)
+    if not match:
+        return None
+    value = float(match[1]) * {"": 1, "k": 1e3, "m": 1e6}[match[2].lower()]
+    if value != int(value):
+        raise ConfigError(key, f"expected a whole number of frames, got {text!r}")
+    return int(value)
+
+
 class ConfigError(ValueError):
     """A bad config value, named by its dotted field path (``island.es.sigma``).
 
@@ -353,4 +372,4 @@ def _convert(hint: Any, value: Any, path: str) -> Any:
     raise ConfigError(path, f"expected {_describe(hint)}, got {value!r}")
 
 
-__all__ = ["ConfigError", "apply_overrides", "available_devices", "check_device", "field_docs", "from_dict", "to_dict"]
+__all__ = ["ConfigError", "apply_overrides", "available_devices", "check_device", "field_docs", "from_dict", "parse_frames", "to_dict"]

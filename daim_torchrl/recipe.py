@@ -19,7 +19,7 @@ import torch
 from tqdm.auto import tqdm
 
 from daim_torchrl.algorithms import ALGORITHMS, load_checkpoint, run, save_checkpoint
-from daim_torchrl.config import ConfigError, field_docs, from_dict, leaves, to_dict
+from daim_torchrl.config import ConfigError, field_docs, from_dict, leaves, parse_frames, to_dict
 from daim_torchrl.envs import MiningEnv
 from daim_torchrl.logging import LOGGERS, METRICS_CSV, RunLogger, read_metrics
 from daim_torchrl.plots import plot_behavior_spaces, plot_series, save_gif
@@ -63,8 +63,9 @@ class RunConfig:
     """How long to run and where to write (not part of the algorithm)."""
 
     max_frames: int | None = 1_000_000
-    """Frame budget (team-environment steps). Checked at every generation boundary: a DA-IM iteration is cut
-    after the generation that reaches it (the log says so; ``resume=`` with a larger budget finishes it)."""
+    """Frame budget (team-environment steps). Written as 3000000, 3M or 500k. Checked at every generation
+    boundary: a DA-IM iteration is cut after the generation that reaches it (the log says so; ``resume=`` with a
+    larger budget finishes it)."""
     max_iterations: int | None = None
     """Iteration budget (generations for CCEA); the first of the two budgets to run out stops the run."""
     stop_phi: float | None = None
@@ -267,6 +268,9 @@ def parse(algorithm: str, data: dict[str, Any]):
     name = data.get("name", algorithm)
     if not isinstance(name, str | int) or isinstance(name, bool) or not str(name):
         raise ConfigError("name", f"expected a non-empty string (the run's directory name), got {name!r}")
+    if isinstance(data.get("max_frames"), str):  # max_frames=3M, 500k, as compare.py's frames=
+        frames = parse_frames("max_frames", data["max_frames"])
+        data["max_frames"] = data["max_frames"] if frames is None else frames
     algo = from_dict(config_cls, {k: v for k, v in data.items() if k in algo_fields})
     run_cfg = from_dict(RunConfig, {k: v for k, v in data.items() if k in run_fields})
     return str(name), algo, run_cfg

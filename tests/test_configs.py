@@ -47,7 +47,9 @@ BAD = [
     ("ccea", {"device": "quantum:0"}, "device", "available here: cpu"),
     ("daim", {"logger": "mlflow"}, "logger", "'csv'"),
     ("daim", {"threads": 0}, "threads", "must be an integer >= 1, got 0"),
-    ("ccea", {"max_frames": "1M"}, "max_frames", "expected an integer or null, got '1M'"),
+    ("ccea", {"max_frames": "1Mi"}, "max_frames", "expected an integer or null, got '1Mi'"),
+    ("ccea", {"max_frames": "0.5k5"}, "max_frames", "expected an integer or null, got '0.5k5'"),
+    ("ccea", {"max_frames": "2.0005k"}, "max_frames", "expected a whole number of frames, got '2.0005k'"),
     ("ccea", {"max_frames": None, "max_iterations": None}, "max_frames", "max_iterations must be set"),
     ("ccea", {"stop_phi": 0}, "stop_phi", "must be a phi in (0, 1] or null, got 0"),
     ("daim", {"stop_phi": 1.5}, "stop_phi", "must be a phi in (0, 1] or null, got 1.5"),
@@ -90,6 +92,13 @@ def test_cuda_index_past_the_visible_gpus(monkeypatch):
     assert check_device("cuda:0") == "cuda:0"
     with pytest.raises(ConfigError, match=r"^gpu: 'cuda:1' is not available; available here: cpu, cuda, cuda:0"):
         check_device("cuda:1", field="gpu")
+
+
+@pytest.mark.parametrize(("text", "frames"), [("3M", 3_000_000), ("500k", 500_000), ("2.5M", 2_500_000),
+                                             ("60000", 60_000), (" 7K ", 7_000)])
+def test_max_frames_takes_the_suffixes_compare_takes(text, frames):
+    _, _, run_cfg = parse("ccea", {"max_frames": text})
+    assert run_cfg.max_frames == frames
 
 
 def test_config_error_is_a_value_error_and_keeps_its_field():

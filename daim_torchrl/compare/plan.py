@@ -15,7 +15,7 @@ from typing import Any
 import yaml
 
 from daim_torchrl.compare.methods import _NAME, METHODS, Method
-from daim_torchrl.config import ConfigError, from_dict, leaves, merge, to_dict
+from daim_torchrl.config import ConfigError, from_dict, leaves, merge, parse_frames, to_dict
 from daim_torchrl.recipe import parse
 from daim_torchrl.rundir import CONFIG_NAME, RunError, check_same_run
 
@@ -189,14 +189,9 @@ def _list_value(key: str, text: str) -> list[Any]:
 
 
 def frame_count(key: str, text: str) -> Any:
-    """A frame count: ``3000000``, ``3M``, ``2.5M``, ``500k``."""
-    match = re.fullmatch(r"\s*(\d+(?:\.\d+)?)\s*([kKmM]?)\s*", text)
-    if not match:
-        return _scalar(text)  # from_dict names the field and the expected type
-    value = float(match[1]) * {"": 1, "k": 1e3, "m": 1e6}[match[2].lower()]
-    if value != int(value):
-        raise ConfigError(key, f"expected a whole number of frames, got {text!r}")
-    return int(value)
+    """A frame count: ``3000000``, ``3M``, ``2.5M``, ``500k`` (:func:`~daim_torchrl.config.parse_frames`)."""
+    value = parse_frames(key, text)
+    return _scalar(text) if value is None else value  # from_dict names the field and the expected type
 
 
 def parse_assignments(items: Sequence[str] | str, where: str) -> dict[str, Any]:
