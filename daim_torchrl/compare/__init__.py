@@ -54,6 +54,7 @@ from daim_torchrl.compare.results import (
     step_value,
     t_interval,
     t_quantile_975,
+    write_ends,
     write_summary,
     write_table,
 )
@@ -120,6 +121,7 @@ def compare(argv: Sequence[str], *, prog: str = "python recipes/compare.py", pro
         missing.append((spec, why))
     plan.root.mkdir(parents=True, exist_ok=True)
     rows = write_summary(plan.root / "summary.csv", plan, finished)
+    write_ends(plan.root / "ends.csv", finished, last, budget)
     solved = [(spec, last[spec]) for spec in finished if last[spec] < budget]  # stop_solved: phi 1.0 to the budget
     ends = {(spec.method, spec.problem.key, spec.problem.coupling, spec.seed): max(last[spec], budget)
             for spec in finished}
@@ -128,7 +130,7 @@ def compare(argv: Sequence[str], *, prog: str = "python recipes/compare.py", pro
         plot_fitness(by_method, plan.root / f"fitness_{key}_c{coupling}.png", budget=budget,
                      title=f"{s.name}: {PROBLEMS[key]}, c={coupling}: best phi (running max), mean and 95% CI over seeds")
     write_table(plan.root / "table.md", plan, curves, missing, f"{prog} {shlex.join(argv)}".strip(), solved)
-    written = "summary.csv, table.md, fitness_*.png"
+    written = "summary.csv, ends.csv, table.md, fitness_*.png"
     if s.diversity and finished:
         from daim_torchrl.compare.diversity import write_diversity
 

@@ -17,6 +17,9 @@ from daim_torchrl.config import leaves
 
 #: The columns of ``summary.csv``, in this order (later code reads them by name).
 SUMMARY_COLUMNS = ("method", "problem", "coupling", "seed", "frames", "best_phi", "best_phi_so_far", "mean_phi")
+#: The columns of ``ends.csv``: one row per finished run, its end-of-run frames and whether ``stop_solved`` ended
+#: it (then its running max, 1.0, holds to any budget).
+ENDS_COLUMNS = ("method", "problem", "coupling", "seed", "end_frames", "solved")
 
 
 def write_summary(path: Path, plan: Plan, finished: Sequence[RunSpec]) -> list[dict[str, Any]]:
@@ -34,6 +37,19 @@ def write_summary(path: Path, plan: Plan, finished: Sequence[RunSpec]) -> list[d
             writer.writerow([_cell(r[c]) for c in SUMMARY_COLUMNS])
     os.replace(tmp, path)
     return rows
+
+
+def write_ends(path: Path, finished: Sequence[RunSpec], last: Mapping[RunSpec, int], budget: int) -> Path:
+    """``ends.csv``: :data:`ENDS_COLUMNS` for every finished run (``last``: its end-of-run frames)."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    with tmp.open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(ENDS_COLUMNS)
+        for spec in finished:
+            writer.writerow([spec.method, spec.problem.key, spec.problem.coupling, spec.seed, last[spec],
+                             int(last[spec] < budget)])
+    os.replace(tmp, path)
+    return path
 
 
 def _cell(value: Any) -> str:

@@ -273,6 +273,13 @@ def test_stop_solved_ends_a_run_at_phi_one_and_its_running_max_holds_to_the_budg
         mean, half = cmp.t_interval([max(seed0[:at // 300]), max(seed1[:at // 300])])
         assert cell == f"{mean:.3f} ± {half:.3f}", (cell, at)
     assert "- solving cim_c3 seed0: at 900 frames" in table and "None: every run finished." in table
+    ends = (tmp_path / "x" / "ends.csv").read_text().splitlines()
+    assert ends == ["method,problem,coupling,seed,end_frames,solved", "solving,cim,3,0,900,1", "solving,cim,3,1,1800,0"]
+    # the saved results, merged on their own (benchmarks/merge_comparisons.py), give the same cells
+    from daim_torchrl.compare.merge import merge_comparisons
+
+    merge_comparisons([tmp_path / "x"], tmp_path / "merged", budget=1800, milestones=[300, 900, 1800])
+    assert table_row((tmp_path / "merged" / "table.md").read_text(), "solving")[4:7] == cells[4:7]
     assert compare(argv, progress=False) == 0  # the same command again: both runs finished
     assert "2 runs (2 finished, 0 to resume, 0 to start)" in capsys.readouterr().out
 

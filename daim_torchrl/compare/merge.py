@@ -1,0 +1,116 @@
+"""Several comparisons' saved results as one: best-phi curves, plots and a table from their ``summary.csv`` and
+``ends.csv`` (``recipes/compare.py``'s outputs; ``.csv.gz`` read too), so that runs made at different times, by
+different commands or on different machines, are plotted and tabled together without being rerun.
+
+    python benchmarks/merge_comparisons.py docs/data/b13 docs/data/glB --budget 3M --out runs/merged
+"""
+
+from __future__ import annotations
+
+import csv
+import gzip
+import io
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from daim_torchrl.compare.plan import PROBLEMS
+from daim_torchrl.compare.results import (
+    ENDS_COLUMNS,
+    SUMMARY_COLUMNS,
+    _curves,
+    milestone_cell,
+    milestone_label,
+    plot_fitness,
+)
+
+#: (problem, coupling) -> method -> seed -> (frames, best phi running max) step curve, as ``results._curves``.
+Curves = dict[tuple[str, int], dict[str, dict[int, tuple[np.ndarray, np.ndarray]]]]
+
+
+def _open_csv(directory: Path, name: str, columns: Sequence[str]) -> list[dict[str, str]] | None:
+    """Rows of ``directory/name`` (or ``name.gz``); None when neither is there."""
+    for path in (directory / name, directory / f"{name}.gz"):
+        if path.is_file():
+            raw = gzip.decompress(path.read_bytes()) if path.suffix == ".gz" else path.read_bytes()
+            reader = csv.DictReader(io.StringIO(raw.decode()))
+            lacking = [c for c in columns if c not in (reader.fieldnames or ())]
+            if lacking:
+                raise ValueError(f"{path}: lacks the column(s) {lacking}; compare.py writes {list(columns)}")
+            return list(reader)
+    return None
+
+
+def read_comparisons(directories: Sequence[Path], budget: int) -> Curves:
+    """The curves of every run in ``directories`` (each a compare output: ``summary.csv`` and ``ends.csv``).
+
+    A run's curve holds its last value to its end-of-run frames (``ends.csv``), and to ``budget`` when
+    ``stop_solved`` ended it (its running max is 1.0, the maximum). A directory without ``ends.csv`` (written
+    since 2026-12-22) ends each curve at its last logged generation.
+
+    Raises:
+        FileNotFoundError: a directory has no ``summary.csv`` (named).
+        ValueError: the same (method, problem, coupling, seed) in two directories (both named), or a missing column.
+    """
+    rows, ends, where = [], {}, {}
+    for directory in map(Path, directories):
+        summary = _open_csv(directory, "summary.csv", SUMMARY_COLUMNS)
+        if summary is None:
+            raise FileNotFoundError(f"{directory}: no summary.csv (or summary.csv.gz); is it a compare.py output?")
+        runs = set()
+        for r in summary:
+            key = (r["method"], r["problem"], int(r["coupling"]), int(r["seed"]))
+            if key in where and where[key] != directory:
+                raise ValueError(f"run {key[0]} {key[1]}_c{key[2]} seed{key[3]} is in both {where[key]} and {directory}; "
+                                 "merge each run once")
+            runs.add(key)
+            rows.append({"method": key[0], "problem": key[1], "coupling": key[2], "seed": key[3],
+                         "frames": int(r["frames"]), "best_phi_so_far": float(r["best_phi_so_far"])})
+        where.update(dict.fromkeys(runs, directory))
+        for r in _open_csv(directory, "ends.csv", ENDS_COLUMNS) or []:
+            key = (r["method"], r["problem"], int(r["coupling"]), int(r["seed"]))
+            end = int(r["end_frames"])
+            ends[key] = max(end, budget) if int(r["solved"]) else end
+    return _curves(rows, ends)
+
+
+def merged_table(curves: Curves, milestones: Sequence[int], sources: Sequence[Path], command: str) -> str:
+    """Markdown: the command, the sources, and best phi (running max) at ``milestones``, mean ± 95% t half-width
+    over seeds, one row per (method, problem, coupling)."""
+    lines = ["# Merged comparisons", "", "```", command, "```", "",
+             "From: " + ", ".join(f"`{s}`" for s in sources) + ".", "",
+             "Best team phi, running maximum over generations: mean ± the half-width of the 95% t-interval over seeds; "
+             "`(n=k)` when only k of the seeds reached that frame count.", "",
+             "| method | problem | coupling | seeds | " + " | ".join(milestone_label(m) for m in milestones) + " |",
+             "|---|---|---|---|" + "---|" * len(milestones)]
+    for (problem, coupling), methods in sorted(curves.items()):
+        for method, seeds in methods.items():
+            cells = [milestone_cell(seeds, m) for m in milestones]
+            lines.append(f"| {method} | {problem} | {coupling} | {len(seeds)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def merge_comparisons(directories: Sequence[Path], out: Path, *, budget: int, milestones: Sequence[int],
+                      command: str = "", methods: Sequence[str] | None = None) -> list[Path]:
+    """Write ``fitness_<problem>_c<c>.png`` (one line per method, 95% bands) and ``table.md`` to ``out`` from the
+    runs of ``directories``; ``methods``: only these, in this order (None: all, in the order first read)."""
+    curves = read_comparisons(directories, budget)
+    if methods is not None:
+        known = {m for by_method in curves.values() for m in by_method}
+        unknown = [m for m in methods if m not in known]
+        if unknown:
+            raise ValueError(f"methods {unknown} are in none of the comparisons; they hold {sorted(known)}")
+        curves = {k: {m: v[m] for m in methods if m in v} for k, v in curves.items()}
+        curves = {k: v for k, v in curves.items() if v}
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for (problem, coupling), by_method in sorted(curves.items()):
+        title = f"{PROBLEMS.get(problem, problem)}, c={coupling}: best phi (running max), mean and 95% CI over seeds"
+        written.append(plot_fitness(by_method, out / f"fitness_{problem}_c{coupling}.png", budget=budget, title=title))
+    table = out / "table.md"
+    table.write_text(merged_table(curves, milestones, list(directories), command))
+    return [*written, table]
+
+
+__all__ = ["merge_comparisons", "merged_table", "read_comparisons"]
