@@ -3,9 +3,11 @@
     python benchmarks/metrics_fingerprint.py --write before.json      # on the old code
     python benchmarks/metrics_fingerprint.py --check before.json      # on the new code: exit 1 if any run differs
 
-Runs CCEA (6 generations), DA-IM (3 iterations) and DA-IM with issue 11's fixes (3 iterations) at the recipes'
-smoke sizes on CPU, ``threads=1``, and hashes each run's ``metrics.csv`` without its wall-time columns
-(``time/...``): every other column (phi, frames, losses, archive sizes, mu, lineage counts) must be bit-identical.
+Runs CCEA (6 generations), DA-IM (3 iterations), DA-IM with issue 11's fixes, DA-IM with the learners' team
+(the recipes' default: its learners update as one batched stack every generation), MERL, IM and MRL (3-4
+iterations each) at smoke sizes on CPU, ``threads=1``, and hashes each run's ``metrics.csv`` without its wall-time
+columns (``time/...``): every other column (phi, frames, losses, archive sizes, mu, lineage counts) must be
+bit-identical. A fingerprint file that lacks a run (written before the run was added) counts it as differing.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from daim_torchrl.algorithms.daim import FIXES
+from daim_torchrl.algorithms.daim import FIXES, LEARNERS
 from daim_torchrl.config import merge
 from daim_torchrl.recipe import run_recipe
 
@@ -35,6 +37,14 @@ RUNS: dict[str, tuple[str, dict]] = {
                          "env": {"name": "cooperative_mining"}}),
     "daim_cim": ("daim", _DAIM),
     "daim_cm_fixes": ("daim", merge(_FIXES, {"env": {"name": "cooperative_mining"}})),
+    "daim_cim_learners": ("daim", merge(_FIXES, LEARNERS, {"generation_learners": 2, "generation_updates": 3})),
+    "merl_cim": ("merl", {"mainland": {"population_size": 4, "num_elites": 2}, "episodes_per_team": 2,
+                          "learner_rollouts": 3, "burn_in": 64, "grad_steps_per_frame": 0.01,
+                          "replay": {"capacity": 5000, "batch_size": 32}, "max_iterations": 4}),
+    "im_cim": ("im", {"mainland": {"population_size": 6, "num_elites": 2}, "generations": 1, "island_rollouts": 2,
+                      "migrants": 2, "ppo": {"epochs": 1, "minibatch_size": 64}, "max_iterations": 3}),
+    "mrl_cim": ("mrl", {"islands": 2, "episodes_per_island": 2, "species_per_class": 2,
+                        "ppo": {"epochs": 2, "minibatch_size": 64}, "max_iterations": 3}),
 }
 
 

@@ -324,6 +324,7 @@ def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
     say = _run_log(run_dir)
     algo_cls, _ = ALGORITHMS[algorithm]
     algo = algo_cls(algo_cfg)
+    algo.notify = say
     logger_state = None
     if resume_dir is not None:
         extra = load_checkpoint(resume_dir, algo)

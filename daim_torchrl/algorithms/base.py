@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import time
+import warnings
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -20,6 +21,10 @@ CHECKPOINT_VERSION = 1
 #: ``run(stop_phi=...)`` counts a best phi within this of ``stop_phi`` as reaching it (phi is a float32 sum of
 #: ore values over their total, so a team that refines every ore may read 1 - 6e-8).
 PHI_TOLERANCE = 1e-6
+
+
+def _warn(message: str) -> None:
+    warnings.warn(message, stacklevel=2)
 
 
 class StopRequested(Exception):
@@ -41,6 +46,7 @@ class Algorithm(ABC):
         best_phi: the best team fitness seen so far (progress bars, summaries).
         should_stop: polled at every generation boundary; when it returns True the step raises
             :class:`StopRequested` and the state stays checkpointable (budget, Ctrl-C).
+        notify: ``notify(message)`` says one line about the run (a recipe sets its log; default a UserWarning).
     """
 
     kind: str = "algorithm"
@@ -52,6 +58,7 @@ class Algorithm(ABC):
         self.generation_hooks: list[Callable[[Algorithm, dict], None]] = []
         self.should_stop: Callable[[], bool] = _never
         self.best_phi = 0.0
+        self.notify: Callable[[str], None] = _warn
 
     def on_iteration(self, hook: Callable[[Algorithm, dict], None]) -> Callable[[Algorithm, dict], None]:
         """Register ``hook(algorithm, metrics)``, called after every :meth:`step` (usable as a decorator)."""

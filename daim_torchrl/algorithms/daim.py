@@ -31,6 +31,7 @@ from daim_torchrl.buffers import ClassReplayBuffers, EpisodeStore, ReplayConfig
 from daim_torchrl.config import ConfigError, apply_overrides, check_device, merge
 from daim_torchrl.envs import EnvConfig, MiningEnv
 from daim_torchrl.island import PRODUCT_FIELDS, EliteContext, Island, IslandConfig, run_searches
+from daim_torchrl.learners import LearnerGroup
 from daim_torchrl.lineage import Lineage
 from daim_torchrl.mainland import Generation, Mainland, MainlandConfig
 from daim_torchrl.metrics import eav_per_class, states_from_trajectories
@@ -287,6 +288,8 @@ class DAIM(MainlandAlgorithm):
         #: Per generation of this iteration under ``generation_learners``: the learners' team's mean phi, and the
         #: rank (0 = best) its migrant got in the next generation.
         self._learner_log: dict[str, list[float]] = {"phi": [], "rank": []}
+        #: Updates the islands' learners of ``generation_learners`` as one batched stack.
+        self.learner_group = LearnerGroup(notify=lambda message: self.notify(message))
         self._workspace: dict = {}
         #: Generations of the current iteration already run, and the last one's ``evaluate_teams`` result with the
         #: :class:`Generation` ``Mainland.tell`` made of it (its pools and ranking; kept for a cut iteration).
@@ -491,9 +494,9 @@ class DAIM(MainlandAlgorithm):
         self.frames += int(result[keys.FRAMES].sum())
         self.buffers.extend(result[keys.TRAJECTORIES])
         self._learner_log["phi"].append(float(result[keys.PHI].mean()))
-        for island in self.islands:
-            if cfg.generation_updates and len(self.buffers[island.cls]) > 0:
-                island.learner.update(self.buffers[island.cls], cfg.generation_updates, reward_fn=island.reward_fn)
+        ready = [island for island in self.islands if cfg.generation_updates and len(self.buffers[island.cls]) > 0]
+        self.learner_group.update([island.learner for island in ready], [self.buffers[island.cls] for island in ready],
+                                  cfg.generation_updates, reward_fns=[island.reward_fn for island in ready])
         self.mainland.migrate_team(classes[0], flats)
 
     def _learners_migrated(self) -> bool:

@@ -30,7 +30,7 @@ from daim_torchrl.config import ConfigError, check_device
 from daim_torchrl.diagnostics import actable_kinds, migration_counts
 from daim_torchrl.envs import EnvConfig
 from daim_torchrl.island import IslandConfig, LearnerReward
-from daim_torchrl.learners import PPOConfig, PPOLearner
+from daim_torchrl.learners import LearnerGroup, PPOConfig, PPOLearner
 from daim_torchrl.mainland import MainlandConfig
 from daim_torchrl.operators import perturb
 from daim_torchrl.policies import ActorConfig, PolicyPool
@@ -115,6 +115,8 @@ class IM(MainlandAlgorithm):
         self.actor = ActorConfig(obs_dim=mining.obs_dim, hidden_dim=config.hidden_dim)
         self.learners = [PPOLearner(self.actor, config.ppo, device=device, seed=seeds[f"learner{c}"])
                          for c in range(mining.num_classes)]
+        #: Updates every island's learner as one batched stack (one after another in Ray actors).
+        self.learner_group = LearnerGroup(notify=lambda message: self.notify(message))
         self._pools = [PolicyPool(self.actor, 1, device=device) for _ in self.learners]
         for pool, learner in zip(self._pools, self.learners, strict=True):
             pool.add(learner.actor_flat().unsqueeze(0))
@@ -182,17 +184,19 @@ class IM(MainlandAlgorithm):
         trajectories = result[keys.TRAJECTORIES][:, 0]  # (R, S, T)
         metrics = {"island/phi_mean": float(result[keys.PHI].mean()), "island/phi_best": float(result[keys.PHI].max())}
         names = self.env.config.class_names
-        updates = []  # every island's update sent before any is read (learners in Ray actors update at once)
-        for c, learner in enumerate(self.learners):
+        classes, episodes = [], []
+        for c in range(len(self.learners)):
             slots = (self._composition == c).nonzero().squeeze(1)
-            if slots.numel() == 0:
-                continue
-            episodes = trajectories[:, slots].reshape(-1, trajectories.shape[-1])  # (R * m_c, T)
-            rd = episodes.get(keys.NEXT_AGENT_REWARD).squeeze(-1)
-            updates.append((c, learner.update(episodes, reward_fn=self.reward(c)), rd[episodes.get(keys.VALID)]))
-        for c, stats, rd in updates:
-            metrics[f"island/{names[c]}/loss_objective"] = stats["loss_objective"]
-            metrics[f"island/{names[c]}/loss_critic"] = stats["loss_critic"]
+            if slots.numel() > 0:
+                classes.append(c)
+                episodes.append(trajectories[:, slots].reshape(-1, trajectories.shape[-1]))  # (R * m_c, T)
+        # Every island at once: one batched stack, or (learners in Ray actors) all sent before any is read.
+        stats = self.learner_group.update([self.learners[c] for c in classes], episodes,
+                                          reward_fns=[self.reward(c) for c in classes])
+        for c, data, update in zip(classes, episodes, stats, strict=True):
+            rd = data.get(keys.NEXT_AGENT_REWARD).squeeze(-1)[data.get(keys.VALID)]
+            metrics[f"island/{names[c]}/loss_objective"] = update["loss_objective"]
+            metrics[f"island/{names[c]}/loss_critic"] = update["loss_critic"]
             metrics[f"island/{names[c]}/rd_mean"] = float(rd.mean())
         return metrics
 

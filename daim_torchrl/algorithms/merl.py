@@ -28,7 +28,7 @@ from daim_torchrl.config import ConfigError, check_device
 from daim_torchrl.diagnostics import actable_kinds, migration_counts
 from daim_torchrl.envs import EnvConfig
 from daim_torchrl.island import IslandConfig, LearnerReward
-from daim_torchrl.learners import TD3Config, TD3Learner
+from daim_torchrl.learners import LearnerGroup, TD3Config, TD3Learner
 from daim_torchrl.lineage import Lineage
 from daim_torchrl.mainland import Mainland, MainlandConfig
 from daim_torchrl.operators import tie_break_keys
@@ -141,6 +141,8 @@ class MERL(MainlandAlgorithm):
                          for c in range(num_classes)]
         self.buffers = ClassReplayBuffers(num_classes, config.replay, device=device, seed=seeds["buffers"])
         self.noise_generator = torch.Generator(device=device).manual_seed(seeds["noise"])
+        #: Updates the learners as one batched stack (one after another when they are in Ray actors).
+        self.learner_group = LearnerGroup(notify=lambda message: self.notify(message))
         self._learner_pools = [PolicyPool(self.actor, 1, device=device) for _ in range(num_classes)]
         for c, pool in enumerate(self._learner_pools):
             pool.add(self.learners[c].actor_flat().unsqueeze(0))
@@ -181,8 +183,10 @@ class MERL(MainlandAlgorithm):
         steps = int(self._step_credit)
         self._step_credit -= steps
         names = self.env.config.class_names
-        updates = {c: learner.update(self.buffers[c], steps, reward_fn=self.reward(c))  # all sent, then read
-                   for c, learner in enumerate(self.learners) if steps > 0 and len(self.buffers[c]) >= cfg.burn_in}
+        ready = [c for c in range(len(self.learners)) if steps > 0 and len(self.buffers[c]) >= cfg.burn_in]
+        stats = self.learner_group.update([self.learners[c] for c in ready], [self.buffers[c] for c in ready], steps,
+                                          reward_fns=[self.reward(c) for c in ready])
+        updates = dict(zip(ready, stats, strict=True))
         for c, learner in enumerate(self.learners):
             if c in updates:
                 metrics[f"learner/{names[c]}/loss_value"] = updates[c]["loss_value"]

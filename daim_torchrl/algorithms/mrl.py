@@ -28,7 +28,7 @@ from daim_torchrl.algorithms.base import Algorithm
 from daim_torchrl.alignment import composition_gradient
 from daim_torchrl.config import ConfigError, check_device
 from daim_torchrl.envs import EnvConfig, MiningEnv
-from daim_torchrl.learners import PPOConfig, PPOLearner
+from daim_torchrl.learners import LearnerGroup, PPOConfig, PPOLearner
 from daim_torchrl.policies import ActorConfig, PolicyPool
 from daim_torchrl.rollout import evaluate_teams
 from daim_torchrl.seeding import split_seeds
@@ -106,6 +106,8 @@ class MRL(Algorithm):
         self.actor = ActorConfig(obs_dim=mining.obs_dim, hidden_dim=config.hidden_dim)
         self.learners = [[PPOLearner(self.actor, config.ppo, device=device, seed=seeds[f"species{c}_{n}"])
                           for n in range(N)] for c in range(num_classes)]
+        #: Updates every species' learner as one batched stack (one after another in Ray actors).
+        self.learner_group = LearnerGroup(notify=lambda message: self.notify(message))
         self.pools = [PolicyPool(self.actor, N, device=device) for _ in range(num_classes)]
         self._refresh_pools()
         self.w = torch.zeros(K, num_classes, N, dtype=torch.float64, device=device)
@@ -156,11 +158,15 @@ class MRL(Algorithm):
         returns = (trajectories.get(keys.NEXT_AGENT_REWARD).squeeze(-1) * valid).sum(-1)  # (K E, S)
         metrics: dict[str, float] = {}
         names = self.env.config.class_names
-        for c, species in enumerate(self.learners):  # one PPO update per species, on all its islands' individuals
+        # One PPO update per species, on all its islands' individuals; every species at once.
+        playing, episodes = [], []
+        for c, species in enumerate(self.learners):
             for n, learner in enumerate(species):
                 mine = (teams.classes == c) & (teams.policy_ids == n)  # (K E, S)
                 if bool(mine.any()):
-                    learner.update(trajectories[mine])
+                    playing.append(learner)
+                    episodes.append(trajectories[mine])
+        self.learner_group.update(playing, episodes)
         self.update_shares(teams, returns)
         self._refresh_pools()
         phi = result[keys.PHI]

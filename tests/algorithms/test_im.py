@@ -37,9 +37,13 @@ def test_the_islands_never_read_mainland_experience(monkeypatch):
         return result
 
     monkeypatch.setattr(im_module, "evaluate_learners", spy)
-    for learner in algo.learners:
-        update = learner.update
-        monkeypatch.setattr(learner, "update", lambda ep, update=update, **kw: updates.append(ep.clone()) or update(ep, **kw))
+    group_update = algo.learner_group.update
+
+    def spy_update(learners, episodes, *args, **kwargs):
+        updates.extend(ep.clone() for ep in episodes)
+        return group_update(learners, episodes, *args, **kwargs)
+
+    monkeypatch.setattr(algo.learner_group, "update", spy_update)
     algo.step()
     assert len(rollouts) == 1 and rollouts[0][0] is algo.island_env
     trajectories = rollouts[0][1][keys.TRAJECTORIES][:, 0]  # (R, S, T)

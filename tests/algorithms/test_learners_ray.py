@@ -15,6 +15,7 @@ from test_contract import TINY
 from daim_torchrl.algorithms import ALGORITHMS, load_checkpoint, save_checkpoint
 from daim_torchrl.buffers import buffer_state_dict
 from daim_torchrl.config import apply_overrides, merge
+from daim_torchrl.learners import LearnerGroup
 
 ray = pytest.importorskip("ray")
 from test_daim_ray import metric_rows, recipe_config  # noqa: E402
@@ -32,8 +33,12 @@ LEARNERS = {"im": 3, "merl": 3, "mrl": 6}  # the tiny configs: one per class; MR
 
 
 def make(name: str, extra: dict | None = None, seed: int = 0):
+    """The algorithm with its learners updated one after another, each by its own ``update()``: what the Ray
+    actors run (a local run batches them in one stack, equal up to float rounding, tests/learners)."""
     algo_cls, config_cls = ALGORITHMS[name]
-    return algo_cls(apply_overrides(config_cls(), merge(TINY[name], extra or {}, {"seed": seed})))
+    algo = algo_cls(apply_overrides(config_cls(), merge(TINY[name], extra or {}, {"seed": seed})))
+    algo.learner_group = LearnerGroup(batched=False)
+    return algo
 
 
 def attach(algo, name: str) -> RayLearners:
@@ -139,10 +144,13 @@ def test_a_checkpoint_under_ray_resumes_locally_and_under_ray(cluster, tmp_path,
     runner.close()
 
 
-def test_the_im_recipe_under_backend_ray_writes_the_local_metrics(cluster, tmp_path):
+def test_the_im_recipe_under_backend_ray_writes_the_local_metrics(cluster, tmp_path, monkeypatch):
     import csv
 
     from daim_torchrl.recipe import run_recipe
+
+    # The local run's learners one after another, as in the actors (batched, they agree up to float rounding).
+    monkeypatch.setattr(LearnerGroup, "why_not", staticmethod(lambda learners: "the Ray actors' order (test)"))
 
     here = run_recipe("im", recipe_config(tmp_path / "local", "im"))
     with pytest.warns(UserWarning, match="2 actors"):
