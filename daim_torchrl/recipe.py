@@ -20,6 +20,7 @@ from tqdm.auto import tqdm
 
 from daim_torchrl.algorithms import ALGORITHMS, load_checkpoint, run, save_checkpoint
 from daim_torchrl.config import ConfigError, field_docs, from_dict, leaves, parse_frames, to_dict
+from daim_torchrl.cores import thread_warning
 from daim_torchrl.envs import MiningEnv
 from daim_torchrl.logging import LOGGERS, METRICS_CSV, RunLogger, read_metrics
 from daim_torchrl.plots import plot_behavior_spaces, plot_series, save_gif
@@ -87,8 +88,10 @@ class RunConfig:
     resume: str | None = None
     """A run directory (or its checkpoint file) to continue; "auto": this run's own directory if it holds a
     checkpoint, else a new run. The recipe, problem and config must match the saved ones."""
-    threads: int = 2
-    """torch intra-op threads (of this process, and of each island actor under ``backend=ray``)."""
+    threads: int = 1
+    """torch intra-op threads (of this process, and of each island actor under ``backend=ray``). 1 by default: the
+    run keeps its speed beside another busy process, where 2 threads spin (docs/performance.md, "Threads"). A run
+    whose threads outnumber the free cores says so at start."""
     backend: Literal["local", "ray"] = "local"
     """"local": everything in this process. "ray": DA-IM's islands (``algorithms.daim_ray``), or IM's, MERL's and
     MRL's learners (``algorithms.learners_ray``), in Ray actors, all at once, with the same results (``pip install
@@ -333,6 +336,9 @@ def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
             + (" (inside an iteration cut at a generation boundary)" if algo.mid_iteration else ""))
     else:
         say(f"new run in {run_dir}")
+    crowded = thread_warning(run_cfg.threads)
+    if crowded is not None:
+        say(f"warning: {crowded}")
     runner = None
     if run_cfg.backend == "ray" and algorithm == "daim":
         runner = RayIslands.attach(algo, address=run_cfg.ray_address, threads=run_cfg.threads, notify=say)

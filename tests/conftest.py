@@ -111,7 +111,7 @@ def fire_policy() -> TensorDictModule:
 
 @pytest.fixture(autouse=True)
 def _threads_restored():
-    """torch's thread count back to what it was after each test: ``run_recipe`` sets its ``threads`` (2 by default)
+    """torch's thread count back to what it was after each test: ``run_recipe`` sets its ``threads`` (1 by default)
     for the process, and a later test in the same worker would run on them (a wrapped buffer's write of more rows
     than its capacity is order-dependent on 2 threads: tests/test_buffers.py failed after a recipe test)."""
     n = torch.get_num_threads()

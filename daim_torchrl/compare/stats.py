@@ -1,0 +1,102 @@
+"""Few-seed statistics as the field reports them (rliable: Agarwal et al., NeurIPS 2021).
+
+Scores are ``(runs, tasks)`` arrays (one task: a problem; one column); every function takes a dict of method ->
+scores. Intervals are stratified bootstrap percentile intervals (rliable's default), so an interval of a score in
+[0, 1] stays in [0, 1].
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from rliable import library as rly
+from rliable import metrics
+
+#: Bootstrap resamples: rliable's default is 50,000; 10,000 gives the interval ends to about +-0.005 on 5 runs.
+REPS = 10_000
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """A point estimate and its 95% interval."""
+
+    value: float
+    low: float
+    high: float
+
+    def __str__(self) -> str:
+        return f"{self.value:.3f} [{self.low:.3f}, {self.high:.3f}]"
+
+
+def _scores(scores: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    out = {}
+    for name, value in scores.items():
+        array = np.asarray(value, dtype=np.float64)
+        if array.ndim == 1:
+            array = array[:, None]
+        if array.ndim != 2 or array.shape[0] == 0:
+            raise ValueError(f"scores of {name!r} must be (runs,) or (runs, tasks) with at least one run, got "
+                             f"shape {array.shape}")
+        out[name] = array
+    return out
+
+
+def _interval_estimates(data, func, reps: int, seed: int):
+    """rliable's stratified bootstrap, seeded (arch warns that its RandomState argument is deprecated: rliable 1.2
+    passes one; the draws are the documented ones)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        return rly.get_interval_estimates(data, func, reps=reps, random_state=np.random.RandomState(seed))
+
+
+def iqm_and_mean(scores: Mapping[str, np.ndarray], *, seed: int = 0, reps: int = REPS) -> dict[str, dict[str, Estimate]]:
+    """Per method ``{"iqm": Estimate, "mean": Estimate}``: interquartile mean and mean of its runs, with stratified
+    bootstrap 95% intervals.
+
+    Examples:
+        >>> est = iqm_and_mean({"a": np.array([0.0, 0.25, 0.5, 0.75, 1.0])})
+        >>> est["a"]["iqm"].value, est["a"]["mean"].value
+        (0.5, 0.5)
+        >>> 0.0 <= est["a"]["mean"].low <= est["a"]["mean"].high <= 1.0
+        True
+    """
+    data = _scores(scores)
+
+    def aggregate(x: np.ndarray) -> np.ndarray:
+        return np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)])
+
+    points, intervals = _interval_estimates(data, aggregate, reps, seed)
+    return {name: {stat: Estimate(float(points[name][k]), float(intervals[name][0, k]), float(intervals[name][1, k]))
+                   for k, stat in enumerate(("iqm", "mean"))} for name in data}
+
+
+def probability_of_improvement(x: np.ndarray, y: np.ndarray, *, seed: int = 0, reps: int = REPS) -> Estimate:
+    """P(a run of x scores above a run of y), ties counting half (rliable's Mann-Whitney form), with its stratified
+    bootstrap 95% interval.
+
+    Examples:
+        >>> probability_of_improvement(np.array([0.1, 0.5, 0.9]), np.array([0.1, 0.5, 0.9])).value
+        0.5
+        >>> probability_of_improvement(np.array([1.0, 1.0]), np.array([0.0, 0.2])).value
+        1.0
+    """
+    data = _scores({"x": x, "y": y})
+    pair = {"x,y": (data["x"], data["y"])}
+    points, intervals = _interval_estimates(pair, metrics.probability_of_improvement, reps, seed)
+    low, high = np.asarray(intervals["x,y"]).reshape(-1)
+    return Estimate(float(points["x,y"]), float(low), float(high))
+
+
+def performance_profile(scores: Mapping[str, np.ndarray], taus: np.ndarray, *, reps: int = 2000,
+                        seed: int = 0) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Per method, the fraction of runs scoring above each tau (rliable's score distribution), with its 95%
+    bootstrap band: ``(profiles {name: (len(taus),)}, bands {name: (2, len(taus))})``."""
+    data = _scores(scores)
+    np.random.seed(seed)  # noqa: NPY002 (rliable's profile bootstrap draws from numpy's global generator)
+    return rly.create_performance_profile(data, taus, reps=reps)
+
+
+__all__ = ["REPS", "Estimate", "iqm_and_mean", "performance_profile", "probability_of_improvement"]
