@@ -2,7 +2,7 @@
 batched stack (``daim_torchrl.learners.LearnerGroup``), in this process, on the same data.
 
     python benchmarks/learner_update.py                  # the three cases below, threads=1
-    python benchmarks/learner_update.py --repeats 5 --compile
+    python benchmarks/learner_update.py --repeats 5 --compile --vmap
 
 Cases, at the sizes the runs use (common interest mining, observation size 24):
 * ``ddpg x3``: DA-IM's islands' learners under the recipes' default: actor and critic 3 x 64, batch 256,
@@ -14,7 +14,8 @@ Cases, at the sizes the runs use (common interest mining, observation size 24):
 Replay rows sit in TorchRL replay buffers (``TensorDictReplayBuffer``), so the loop pays TorchRL's sampling per
 minibatch and the stack one draw per learner. Prints a markdown table of the median over ``--repeats`` and the
 ratio. ``--compile`` adds ``torch.compile`` of the stacked DDPG losses' forward and backward (the batched step's
-compute) against the same computation in eager mode. The machine's speed swings: compare the ratios of one run.
+compute) against the same computation in eager mode; ``--vmap`` one step of TorchRL's ``DDPGLoss`` under
+``torch.vmap`` over the learners' stacked parameters against the learners' own steps. The machine's speed swings: compare the ratios of one run.
 """
 
 from __future__ import annotations
@@ -129,11 +130,53 @@ def compile_probe(repeats: int) -> tuple[float, float, float]:
     return eager, median_seconds(step(compiled), repeats * 50) * 1e3, build
 
 
+def vmap_probe(repeats: int) -> tuple[float, float]:
+    """(loop ms, vmap ms) per step of 3 DDPG learners: each learner's own ``DDPGLearner._step`` against TorchRL's
+    ``DDPGLoss`` under ``torch.vmap`` over the learners' stacked parameters (``TensorDict.from_module`` of each
+    loss, stacked; ``to_module`` on one template loss), with each learner's own Adam and ``SoftUpdate``."""
+    import copy
+
+    learners = [DDPGLearner(ActorConfig(obs_dim=OBS), seed=c) for c in range(3)]
+    generator = torch.Generator().manual_seed(1)
+    buffers = [replay(4096, 256, generator) for _ in learners]
+    batches = torch.stack([b.sample() for b in buffers]).exclude("index")
+    template = copy.deepcopy(learners[0].loss)
+
+    def losses(params, batch):
+        template.__dict__.pop("_cache", None)  # TorchRL caches detached parameter views per call
+        with params.to_module(template):
+            value, _ = template.loss_value(batch)
+            actor, _ = template.loss_actor(batch)
+        template.__dict__.pop("_cache", None)
+        return value, actor
+
+    batched = torch.vmap(losses, (0, 0), randomness="error")
+
+    def vmap_step():
+        stacked = torch.stack([TensorDict.from_module(learner.loss) for learner in learners])
+        value, actor = batched(stacked, batches)
+        for learner in learners:
+            learner.actor_optimizer.zero_grad(set_to_none=True)
+            learner.critic_optimizer.zero_grad(set_to_none=True)
+        (value.sum() + actor.sum()).backward()
+        for learner in learners:
+            learner.critic_optimizer.step()
+            learner.actor_optimizer.step()
+            learner.target_updater.step()
+
+    def loop_step():
+        for learner, batch in zip(learners, batches.unbind(0), strict=True):
+            learner._step(batch, 0, 1)
+
+    return (median_seconds(loop_step, repeats * 50) * 1e3, median_seconds(vmap_step, repeats * 50) * 1e3)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--compile", action="store_true")
+    parser.add_argument("--vmap", action="store_true", help="also time TorchRL's DDPGLoss under torch.vmap")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     generator = torch.Generator().manual_seed(0)
@@ -153,6 +196,11 @@ def main() -> None:
         loop = timed(LearnerGroup(batched=False))
         stack = timed(LearnerGroup())
         print(f"| {name} | {loop:.3f} | {stack:.3f} | {loop / stack:.2f}x |", flush=True)
+    if args.vmap:
+        loop, vmapped = vmap_probe(args.repeats)
+        print(f"\nTorchRL's DDPGLoss under torch.vmap over 3 learners' stacked parameters (batch 256), one step with "
+              f"each learner's own Adam and SoftUpdate: {vmapped:.2f} ms, against {loop:.2f} ms for the learners' "
+              f"own steps one after another ({loop / vmapped:.2f}x)")
     if args.compile:
         eager, compiled, build = compile_probe(args.repeats)
         print(f"\ntorch.compile of the stacked DDPG losses (3 learners, batch 256), forward + backward: eager "

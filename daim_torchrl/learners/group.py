@@ -43,7 +43,7 @@ class LearnerGroup:
         >>> from daim_torchrl.policies import ActorConfig
         >>> group = LearnerGroup()
         >>> print(group.why_not([DDPGLearner(ActorConfig(obs_dim=16), seed=0), TD3Learner(ActorConfig(obs_dim=16), seed=0)]))
-        learners of types ['DDPGLearner', 'TD3Learner'] (a stack batches learners of one type: DDPGLearner, TD3Learner)
+        learners of types ['DDPGLearner', 'TD3Learner'] (a stack batches learners of one type: DDPGLearner, TD3Learner, PPOLearner)
     """
 
     def __init__(self, *, notify: Callable[[str], None] | None = None, batched: bool = True) -> None:

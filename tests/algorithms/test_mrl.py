@@ -58,15 +58,15 @@ def test_species_shares_move_with_fitness():
 def test_each_species_learns_from_its_individuals_on_every_island(monkeypatch):
     algo = tiny()
     seen = {}
-    def spy(update, c, n):
-        def wrapped(episodes, **kwargs):
-            seen[(c, n)] = episodes.clone()
-            return update(episodes, **kwargs)
-        return wrapped
+    where = {id(learner): (c, n) for c, species in enumerate(algo.learners) for n, learner in enumerate(species)}
+    group_update = algo.learner_group.update
 
-    for c, species in enumerate(algo.learners):
-        for n, learner in enumerate(species):
-            monkeypatch.setattr(learner, "update", spy(learner.update, c, n))
+    def spy(learners, episodes, *args, **kwargs):  # every species' update goes through the learner group
+        for learner, data in zip(learners, episodes, strict=True):
+            seen[where[id(learner)]] = data.clone()
+        return group_update(learners, episodes, *args, **kwargs)
+
+    monkeypatch.setattr(algo.learner_group, "update", spy)
     teams_box = {}
     draw = algo.draw_teams
     monkeypatch.setattr(algo, "draw_teams", lambda: teams_box.setdefault("t", draw()))
