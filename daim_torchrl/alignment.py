@@ -91,7 +91,7 @@ class AlignmentConfig:
         def integer(x: object) -> bool:
             return isinstance(x, int) and not isinstance(x, bool)
 
-        check("alpha", real(self.alpha) and self.alpha > 0, "a finite float > 0")
+        check("alpha", real(self.alpha) and self.alpha >= 0, "a finite float >= 0 (0: mu never moves)")
         check("nu", real(self.nu) and self.nu >= 0, "a finite float >= 0")
         check("init", self.init in ("uniform", "random"), "'uniform' or 'random'")
         check("init_std", real(self.init_std) and self.init_std >= 0, "a finite float >= 0")

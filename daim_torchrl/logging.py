@@ -30,8 +30,8 @@ from daim_torchrl.wandb_offline import read_wandb_offline_run
 
 LoggerKind = Literal["csv", "wandb", "tensorboard", "none"]
 LOGGERS: tuple[str, ...] = ("csv", "wandb", "tensorboard", "none")
-RowKind = Literal["generation", "iteration"]
-ROW_KINDS: tuple[str, ...] = ("generation", "iteration")
+RowKind = Literal["generation", "iteration", "eval"]
+ROW_KINDS: tuple[str, ...] = ("generation", "iteration", "eval")
 #: The first columns of ``metrics.csv``; metric names follow, sorted.
 FIXED_COLUMNS: tuple[str, ...] = ("kind", "frames", "seed", "iteration", "generation")
 METRICS_CSV = "metrics.csv"
@@ -169,7 +169,8 @@ class RunLogger:
         """Log one row: a line of ``metrics.csv``, every metric to the TorchRL logger at step ``frames``.
 
         Args:
-            kind: "generation" (a mainland generation) or "iteration" (a learner iteration).
+            kind: "generation" (a mainland generation), "iteration" (a learner iteration) or "eval" (the elite
+                teams scored on fresh episodes, ``evaluation.ChampionEval``).
             metrics: scalar metrics by name (no name may be one of :data:`FIXED_COLUMNS`).
             frames: the global frame counter (the x-axis everywhere).
             iteration: the algorithm's iteration counter.

@@ -22,6 +22,7 @@ from daim_torchrl.algorithms import ALGORITHMS, load_checkpoint, run, save_check
 from daim_torchrl.config import ConfigError, field_docs, from_dict, leaves, parse_frames, to_dict
 from daim_torchrl.cores import thread_warning
 from daim_torchrl.envs import MiningEnv
+from daim_torchrl.evaluation import ChampionEval
 from daim_torchrl.logging import LOGGERS, METRICS_CSV, RunLogger, read_metrics
 from daim_torchrl.plots import plot_behavior_spaces, plot_series, save_gif
 from daim_torchrl.rollout import render_team
@@ -72,6 +73,15 @@ class RunConfig:
     stop_phi: float | None = None
     """Also stop at the first generation boundary where the best team's phi (running max) reaches this; 1.0: once
     a team refines every ore, when the fitness curve cannot rise any more. null: run the whole budget."""
+    eval_every: int = 100_000
+    """Frames between evaluations of the run's elite teams on fresh episodes (``evaluation.ChampionEval``: an
+    env of its own, frames not counted), at the first iteration end past each multiple and at the end of the run;
+    ``eval`` rows of ``metrics.csv`` (``eval/phi``: the champion's mean phi). 0: never."""
+    eval_episodes: int = 64
+    """Fresh episodes per elite team in each evaluation."""
+    stop_eval_phi: float | None = None
+    """Also stop at the first evaluation whose champion phi (``eval/phi``) reaches this (0.99: the champion
+    refines almost every ore on fresh episodes). Needs ``eval_every > 0``; not with ``stop_phi``."""
     logger: str = "csv"
     """"csv" (default, no account), "wandb" (offline without an API key), "tensorboard", "none". Every logger
     also writes ``metrics.csv``."""
@@ -116,12 +126,19 @@ class RunConfig:
             v = getattr(self, name)
             if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 0):
                 raise ConfigError(name, f"must be a non-negative integer or null, got {v!r}")
-        v = self.stop_phi
-        if v is not None and (isinstance(v, bool) or not isinstance(v, int | float) or not 0 < v <= 1):
-            raise ConfigError("stop_phi", f"must be a phi in (0, 1] or null, got {v!r}")
+        for name in ("stop_phi", "stop_eval_phi"):
+            v = getattr(self, name)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int | float) or not 0 < v <= 1):
+                raise ConfigError(name, f"must be a phi in (0, 1] or null, got {v!r}")
+        if self.stop_phi is not None and self.stop_eval_phi is not None:
+            raise ConfigError("stop_eval_phi", "set one of stop_phi (best single episode) and stop_eval_phi (the "
+                              "champion on fresh episodes), not both")
+        if self.stop_eval_phi is not None and self.eval_every == 0:
+            raise ConfigError("stop_eval_phi", "needs evaluations: set eval_every > 0")
         if self.backend not in ("local", "ray"):
             raise ConfigError("backend", f"expected 'local' or 'ray', got {self.backend!r}")
-        for name, low in (("threads", 1), ("checkpoint_every", 0), ("media_every", 0)):
+        for name, low in (("threads", 1), ("checkpoint_every", 0), ("media_every", 0), ("eval_every", 0),
+                          ("eval_episodes", 1)):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < low:
                 raise ConfigError(name, f"must be an integer >= {low}, got {v!r}")
@@ -365,10 +382,19 @@ def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
         if run_cfg.plots:
             write_plots(algo, name, run_dir, logger, video=final or run_cfg.logger in ("wandb", "tensorboard"))
 
+    evaluate = ChampionEval(run_cfg.eval_every, episodes=run_cfg.eval_episodes, start=algo.frames)
+
+    def evaluation(a) -> None:
+        metrics = evaluate(a)
+        if metrics:
+            logger.log("eval", metrics, frames=a.frames, iteration=a.iteration, generation=a.generation)
+
     def on_iteration(a, metrics: dict) -> None:
         if runner is not None and algorithm != "daim":  # DA-IM logs its islands' bytes itself
             metrics = {**metrics, **runner.metrics()}
         row("iteration", a, metrics)
+        if evaluate.due(a):
+            evaluation(a)
         if run_cfg.media_every and a.iteration % run_cfg.media_every == 0:
             media()
 
@@ -393,15 +419,21 @@ def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
                 checkpoint_every=run_cfg.checkpoint_every,
                 checkpoint_seconds=run_cfg.checkpoint_seconds,
                 stop=stop,
-                stop_phi=run_cfg.stop_phi,
+                stop_phi=run_cfg.stop_phi if run_cfg.stop_eval_phi is None else run_cfg.stop_eval_phi,
+                score=None if run_cfg.stop_eval_phi is None else lambda: evaluate.latest,
             )
+        if run_cfg.eval_every and evaluate.last_frames != algo.frames and result.reason != "stopped":
+            evaluation(algo)  # the end of the run
         where = f"iteration {algo.iteration}, generation {algo.generation}, {algo.frames:,} frames"
         if result.reason == "stopped":
             raise RunInterrupted(
                 f"interrupted at {where}: checkpoint written to {run_dir / CHECKPOINT_NAME}; "
                 f"continue with resume={run_dir}", stop.exit_code,
             )
-        if result.reason == "stop_phi":
+        if result.reason == "stop_phi" and run_cfg.stop_eval_phi is not None:
+            say(f"finished (stop_eval_phi) at {where}: champion phi {evaluate.latest:.3f} on "
+                f"{run_cfg.eval_episodes} fresh episodes >= stop_eval_phi={run_cfg.stop_eval_phi:g}")
+        elif result.reason == "stop_phi":
             say(f"finished (stop_phi) at {where}: best phi {algo.best_phi:.3f} >= stop_phi={run_cfg.stop_phi:g}")
         elif algo.mid_iteration:
             say(f"max_frames={run_cfg.max_frames:,} reached inside an iteration: stopped at {where}, a generation "

@@ -211,6 +211,7 @@ def run(
     checkpoint_seconds: float | None = None,
     stop: Callable[[], bool] | None = None,
     stop_phi: float | None = None,
+    score: Callable[[], float | None] | None = None,
 ) -> RunResult:
     """Step ``algorithm`` until ``max_frames`` or ``max_iterations`` runs out, ``algorithm.best_phi`` reaches
     ``stop_phi``, or ``stop()`` becomes true.
@@ -230,6 +231,8 @@ def run(
         stop: polled at generation boundaries (e.g. a flag set by a signal handler).
         stop_phi: stop at the first generation boundary where the best phi so far is >= this (None: never);
             1.0 stops a run whose best team refines every ore, after which its running max cannot change.
+        score: what ``stop_phi`` is compared with instead of the best phi so far (e.g. the latest evaluation of
+            the champion on fresh episodes); None from it never stops.
     """
     if max_frames is None and max_iterations is None:
         raise ValueError("run needs max_frames or max_iterations")
@@ -241,7 +244,10 @@ def run(
         return max_frames is not None and algorithm.frames >= max_frames
 
     def solved() -> bool:
-        return stop_phi is not None and algorithm.best_phi >= stop_phi - PHI_TOLERANCE
+        if stop_phi is None:
+            return False
+        value = algorithm.best_phi if score is None else score()
+        return value is not None and value >= stop_phi - PHI_TOLERANCE
 
     def refresh() -> None:
         shown = algorithm.frames if max_frames is None else min(algorithm.frames, max_frames)

@@ -32,6 +32,7 @@ import shlex
 import sys
 from collections.abc import Sequence
 
+from daim_torchrl.compare.evals import write_evals, write_stats
 from daim_torchrl.compare.methods import METHODS, Method, register_method
 from daim_torchrl.compare.plan import (
     PROBLEMS,
@@ -80,7 +81,7 @@ def compare(argv: Sequence[str], *, prog: str = "python recipes/compare.py", pro
         return 2
     s = plan.settings
     budget = s.frames
-    states = {spec: run_state(spec.run_dir, budget, spec.config.get("stop_phi"))[0] for spec in plan.runs}
+    states = {spec: run_state(spec.run_dir, budget, _stop(spec))[0] for spec in plan.runs}
     todo = [spec for spec in plan.runs if states[spec] != "finished"]
     counts = {k: sum(v == k for v in states.values()) for k in ("finished", "resume", "new", "stale")}
     print(f"{s.name}: {len(plan.runs)} runs ({counts['finished']} finished, {counts['resume']} to resume, "
@@ -106,7 +107,7 @@ def compare(argv: Sequence[str], *, prog: str = "python recipes/compare.py", pro
     by_spec = {o.spec: o for o in outcomes}
     finished, missing, last = [], [], {}  # last: the frames of each finished run's end-of-run line
     for spec in plan.runs:
-        state, frames = run_state(spec.run_dir, budget, spec.config.get("stop_phi"))
+        state, frames = run_state(spec.run_dir, budget, _stop(spec))
         if state == "finished":
             finished.append(spec)
             last[spec] = frames
@@ -129,8 +130,14 @@ def compare(argv: Sequence[str], *, prog: str = "python recipes/compare.py", pro
     for (key, coupling), by_method in curves.items():
         plot_fitness(by_method, plan.root / f"fitness_{key}_c{coupling}.png", budget=budget,
                      title=f"{s.name}: {PROBLEMS[key]}, c={coupling}: best phi (running max), mean and 95% CI over seeds")
-    write_table(plan.root / "table.md", plan, curves, missing, f"{prog} {shlex.join(argv)}".strip(), solved)
-    written = "summary.csv, ends.csv, table.md, fitness_*.png"
+    command = f"{prog} {shlex.join(argv)}".strip()
+    write_table(plan.root / "table.md", plan, curves, missing, command, solved)
+    evals = write_evals(plan.root / "evals.csv", finished)
+    run_ends = {(spec.method, spec.problem.key, spec.problem.coupling, spec.seed): last[spec] for spec in finished}
+    if any(evals.values()):
+        write_stats(plan.root, evals, sorted({*s.milestones, budget}), command=command, ends=run_ends,
+                    problems=PROBLEMS)
+    written = "summary.csv, ends.csv, evals.csv, table.md, stats.md, fitness_*.png, profile_*.png"
     if s.diversity and finished:
         from daim_torchrl.compare.diversity import write_diversity
 
@@ -140,6 +147,11 @@ def compare(argv: Sequence[str], *, prog: str = "python recipes/compare.py", pro
     if missing:
         print(f"missing: {', '.join(spec.title for spec, _ in missing)} (see table.md)", file=sys.stderr)
     return 130 if interrupted else (1 if missing else 0)
+
+
+def _stop(spec: RunSpec) -> float | None:
+    """The phi at which the run may end before its budget (``stop_solved``), or None."""
+    return spec.config.get("stop_eval_phi") or spec.config.get("stop_phi")
 
 
 def help_text() -> str:

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from daim_torchrl.algorithms import PRESETS
-from daim_torchrl.config import to_dict
+from daim_torchrl.config import merge, to_dict
 
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]*")
 
@@ -54,25 +54,54 @@ def register_method(name: str, algorithm: str, overrides: Mapping[str, Any] | No
     return method
 
 
-register_method("daim", "daim", PRESETS["laptop"],
-                doc="DA-IM, laptop preset: population 50, 5 elites, N = 10 generations per iteration")
-# The mainland alone at DA-IM's own mainland settings (not CCEA's defaults, population 100 and 10 elites), so
-# that the pair is the "DA-IM without islands" ablation: same population, elites, mutation, ranking and actor.
-register_method("ccea", "ccea", {"mainland": copy.deepcopy(PRESETS["laptop"]["mainland"])},
-                doc="the mainland alone (CCEA) at the daim method's mainland settings: population 50, 5 elites")
+# DA-IM as the recipes run it (PRESETS["laptop_learners"]) and the paper's algorithm at laptop scale.
+register_method("daim", "daim", PRESETS["laptop_learners"],
+                doc="DA-IM, the recipes' default (laptop_learners): laptop_fixes with the islands' learners trained on "
+                    "the learner reward and migrated as one team every generation")
+register_method("daim_paper", "daim", PRESETS["laptop"],
+                doc="DA-IM as the paper writes it, at laptop scale (laptop): population 50, 5 elites, N = 10")
+# The mainland alone at DA-IM's own mainland settings and ranking (not CCEA's defaults, population 100 and 10
+# elites), so that the pair is the "DA-IM without islands" ablation: same population, elites, mutation, ranking.
+register_method("ccea", "ccea", {"mainland": copy.deepcopy(PRESETS["laptop_fixes"]["mainland"]),
+                                 "tie_break": PRESETS["laptop_fixes"]["tie_break"]},
+                doc="the mainland alone (CCEA) at daim's mainland settings and ranking")
+register_method("ccea_paper", "ccea", {"mainland": copy.deepcopy(PRESETS["laptop"]["mainland"])},
+                doc="the mainland alone at daim_paper's mainland settings")
 register_method("daim_fixes", "daim", PRESETS["laptop_fixes"],
-                doc="DA-IM, laptop preset with issue 11's fixes (PRESETS['laptop_fixes'])")
-register_method("daim_learners", "daim", PRESETS["laptop_learners"],
-                doc="DA-IM, laptop_fixes with the learners' team trained and migrated every generation (PRESETS['laptop_learners'])")
-register_method("ccea_fixes", "ccea", {"mainland": copy.deepcopy(PRESETS["laptop_fixes"]["mainland"]),
-                                       "tie_break": PRESETS["laptop_fixes"]["tie_break"]},
-                doc="the mainland alone at the daim_fixes method's mainland settings and ranking")
+                doc="DA-IM, laptop preset with the mainland and island fixes (laptop_fixes), no learners' team")
+#: Old method names and the names they now stand for: the saved data of docs/data/ keeps its names.
+ALIASES = {"daim_learners": "daim", "ccea_fixes": "ccea"}
+for _old, _new in ALIASES.items():
+    register_method(_old, METHODS[_new].algorithm, METHODS[_new].overrides, doc=f"alias of {_new}")
+# The ablation of daim: one part removed at a time (docs/results.md).
+register_method("daim_no_diversity", "daim", merge(PRESETS["laptop_learners"], {"island": {"es_steps": 0}}),
+                doc="daim without the islands' diversity search: the ES takes no step (theta^n is its start, an elite)")
+register_method("daim_no_alignment", "daim",
+                merge(PRESETS["laptop_learners"], {"alignment": {"alpha": 0.0, "init": "uniform"}}),
+                doc="daim with mu held uniform (alpha = 0): no team-composition alignment")
+register_method("daim_no_bonus", "daim", merge(PRESETS["laptop_learners"], {"island": {"transition_bonus": 0.0}}),
+                doc="daim without the transition bonus in the learner reward")
+register_method("daim_no_fire", "daim", merge(PRESETS["laptop_learners"], {"island": {"fire": "learned"}}),
+                doc="daim without the firing term in the learner reward (the fire output learned from r_d)")
+register_method("daim_no_team", "daim", merge(PRESETS["laptop_learners"], {"generation_learners": 0}),
+                doc="daim without the learners' team trained and migrated every generation")
 # MERL at its public code's values (MERLConfig's defaults) but its gradient steps: 1 TD3 step per frame per learner
 # would be about 10 CPU hours per million frames here; 0.005 gives 37 steps per learner per 7,500-frame generation
 # (docs/baselines.md).
 register_method("merl", "merl", {"grad_steps_per_frame": 0.005},
                 doc="MERL (its code's values), 0.005 TD3 steps per frame per learner")
+#: DA-IM's learner reward (island.learner_reward: r_d, the firing term, the transition bonus) and tie-break, the
+#: same values daim runs with, for the baselines that have learners.
+SHAPED = {"transition_bonus": PRESETS["laptop_learners"]["island"]["transition_bonus"], "fire_bonus": 2.0,
+          "tie_break": PRESETS["laptop_fixes"]["tie_break"]}
+# MERL on daim's learner reward, unscaled, with gradient steps that let its learners learn (results.md, fourth
+# round's mlB: DDPG's learning rates, tau and discount, batch 256, 0.03 TD3 steps per frame, noise 0.3).
+register_method("merl_shaped", "merl", {**SHAPED, "reward_scale": 1.0, "grad_steps_per_frame": 0.03,
+                                        "learner_noise": 0.3, "replay": {"batch_size": 256},
+                                        "learner": {"actor_lr": 1e-4, "critic_lr": 1e-3, "tau": 0.005, "gamma": 0.99}},
+                doc="MERL on daim's learner reward and tie-break, 0.03 TD3 steps per frame with DDPG's rates")
 # IM at IMConfig's defaults: the daim_fixes comparison's mainland and ranking, PPO islands (docs/baselines.md).
 register_method("im", "im", {}, doc="IM, the Island Model: CCEA's mainland with per-class PPO islands on r_d")
+register_method("im_shaped", "im", dict(SHAPED), doc="IM on daim's learner reward and tie-break")
 # MRL at MRLConfig's defaults: 5 islands (DA-IM's paper), 4 species per class, PPO on the mixed reward.
 register_method("mrl", "mrl", {}, doc="Malthusian RL: 5 islands of species with adaptive shares, PPO on the mixed reward")

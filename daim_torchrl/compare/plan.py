@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import json
+import math
 import os
 import re
 from collections.abc import Mapping, Sequence
@@ -19,6 +20,9 @@ from daim_torchrl.config import ConfigError, from_dict, leaves, merge, parse_fra
 from daim_torchrl.recipe import parse
 from daim_torchrl.rundir import CONFIG_NAME, RunError, check_same_run
 
+#: ``stop_solved=true``: a run stops once its champion's phi on fresh episodes reaches this.
+SOLVED_EVAL_PHI = 0.99
+
 #: Short problem names (``problems=cim_c3``) -> ``env.name``.
 PROBLEMS = {"cim": "common_interest_mining", "cm": "cooperative_mining"}
 
@@ -29,6 +33,8 @@ RESERVED = {
     "max_frames": "frames=",
     "max_iterations": "frames=",
     "stop_phi": "stop_solved=",
+    "stop_eval_phi": "stop_solved=",
+    "eval_every": "milestones=",
     "out_dir": "out_dir= and name=",
     "name": "the run directory's layout",
     "resume": "resume='auto', always",
@@ -56,11 +62,13 @@ class CompareConfig:
     jobs: int = field(default_factory=lambda: os.cpu_count() or 1)
     """Run processes at a time (default: this machine's cores; each run uses ``threads=1``)."""
     stop_solved: bool = False
-    """Stop a run once its best team refines every ore (the recipe's ``stop_phi=1``): best phi's running max, the
-    table's and the plots' metric, is then 1.0 to the end of the budget, and they show it so. The other runs use
-    the whole budget. Needs ``diversity=false`` (runs would end at different frame counts)."""
+    """Stop a run once its champion scores ``eval_phi >= 0.99`` on fresh episodes (the recipe's
+    ``stop_eval_phi=0.99``), never on one lucky episode; it then holds that ``eval_phi`` (and its best phi's
+    running max) to the end of the budget, and the tables show it so. The other runs use the whole budget. Needs
+    ``diversity=false`` (runs would end at different frame counts)."""
     milestones: tuple[int, ...] = (500_000, 1_000_000, 2_000_000, 3_000_000)
-    """Frames at which table.md gives best phi (running max)."""
+    """Frames at which table.md and stats.md give their values; every run evaluates its champion on fresh episodes
+    at their greatest common divisor of frames (and at its end)."""
     out_dir: str = "runs"
     """The comparison goes to ``<out_dir>/<name>/``."""
     common: tuple[str, ...] = ()
@@ -372,7 +380,9 @@ def run_config(settings: CompareConfig, name: str, method: Method, problem: Prob
                           "tags": [settings.name, name, problem.key, f"c{problem.coupling}"]}}
     fixed = {"env": {"name": problem.env_name, "coupling": problem.coupling}, "seed": seed,
              "max_frames": settings.frames, "out_dir": str(Path(settings.out_dir) / settings.name / "runs" / name),
-             "name": problem.label, "resume": "auto", "stop_phi": 1.0 if settings.stop_solved else None}
+             "name": problem.label, "resume": "auto", "stop_phi": None,
+             "stop_eval_phi": SOLVED_EVAL_PHI if settings.stop_solved else None,
+             "eval_every": math.gcd(*settings.milestones, settings.frames)}
     return merge(method.overrides, defaults, common, fixed)
 
 

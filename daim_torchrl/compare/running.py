@@ -51,7 +51,7 @@ def run_state(run_dir: Path, budget: int, stop_phi: float | None = None) -> tupl
             ended, solved = None, False
         elif match := _FINISH.search(line):
             ended = int(match["frames"].replace(",", ""))
-            solved = match["reason"] == "stop_phi"
+            solved = match["reason"] in ("stop_phi", "stop_eval_phi")
     done = ended is not None and (ended >= budget or (solved and stop_phi is not None))
     return ("finished" if done else "resume"), ended
 

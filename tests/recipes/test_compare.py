@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import csv
 import math
 import os
@@ -81,6 +82,15 @@ SOLVING = textwrap.dedent('''
             return metrics
 
     ALGORITHMS["solving"] = (Solving, CCEAConfig)
+
+    import torch
+    import daim_torchrl.evaluation as evaluation
+
+    def champion_scores(algorithm, **kwargs):  # a stand-in for the fresh episodes: seed 0's champion solves them
+        solved = algorithm.config.seed == 0 and algorithm.iteration >= 3
+        return torch.tensor([1.0, 0.5]) if solved else torch.tensor([0.25, 0.125])
+
+    evaluation.evaluate_elites = champion_scores
     if "solving" not in METHODS:
         register_method("solving", "solving", {"mainland": {"population_size": 6, "num_elites": 2}, "plots": False,
                                                "logger": "none"})
@@ -256,12 +266,22 @@ def test_stop_solved_ends_a_run_at_phi_one_and_its_running_max_holds_to_the_budg
     assert compare(argv, progress=False) == 0
     capsys.readouterr()
     runs = tmp_path / "x" / "runs" / "solving" / "cim_c3"
-    # seed 0 reads phi 1.0 in its third generation (900 frames) and stops there; seed 1 runs the whole budget
-    assert run_state(runs / "seed0", 1800, 1.0) == ("finished", 900)
-    assert run_state(runs / "seed0", 1800) == ("resume", 900)  # without stop_phi it is a run to continue
-    assert "finished (stop_phi) at iteration 3, generation 3, 900 frames: best phi 1.000 >= stop_phi=1" in (
-        runs / "seed0" / "log.txt").read_text()
-    assert run_state(runs / "seed1", 1800, 1.0) == ("finished", 1800)
+    # seed 0's champion scores 1.0 on fresh episodes at its third generation's evaluation (900 frames) and the run
+    # stops there; seed 1 runs the whole budget
+    assert run_state(runs / "seed0", 1800, 0.99) == ("finished", 900)
+    assert run_state(runs / "seed0", 1800) == ("resume", 900)  # without stop_solved it is a run to continue
+    assert ("finished (stop_eval_phi) at iteration 3, generation 3, 900 frames: champion phi 1.000 on 64 fresh "
+            "episodes >= stop_eval_phi=0.99") in (runs / "seed0" / "log.txt").read_text()
+    assert run_state(runs / "seed1", 1800, 0.99) == ("finished", 1800)
+    evals = (tmp_path / "x" / "evals.csv").read_text().splitlines()
+    assert evals[0] == "method,problem,coupling,seed,frames,eval_phi,elite_mean,elite_best"
+    assert [r.split(",")[4:6] for r in evals[1:4]] == [["300", "0.250000"], ["600", "0.250000"], ["900", "1.000000"]]
+    assert len(evals) == 1 + 3 + 6  # seed 0: three evaluations, seed 1: one per 300 frames
+    stats = (tmp_path / "x" / "stats.md").read_text()
+    # at 1,800 frames seed 0 holds its last evaluation (1.0) and seed 1 has 0.25: the mean is 0.625
+    assert any(line.startswith("| solving | 1.8 k | 2 |") and line.endswith("| 0.625 [0.250, 1.000] |")
+               for line in stats.splitlines()), stats
+    assert (tmp_path / "x" / "profile_cim_c3.png").is_file()
     seed1 = [float(r["mainland/best_phi"]) for r in metrics_rows(runs / "seed1")]
     assert len(seed1) == 6 and max(seed1) < 1.0
     table = (tmp_path / "x" / "table.md").read_text()
@@ -285,7 +305,7 @@ def test_stop_solved_ends_a_run_at_phi_one_and_its_running_max_holds_to_the_budg
 
 
 @pytest.mark.parametrize("argv,message", [
-    (["methods=daim,nope"], r"methods: unknown method 'nope'; methods: daim, ccea"),
+    (["methods=daim,nope"], r"methods: unknown method 'nope'; methods: daim, daim_paper, ccea, ccea_paper"),
     (["problems=cim_c3,xyz_c3"], r"problems: unknown problem 'xyz_c3'; expected <problem>_c<coupling>"),
     (["problems=cim"], r"problems: unknown problem 'cim'"),
     (["problems=cim_c0"], r"method daim on cim_c0: env.coupling: "),
@@ -400,8 +420,34 @@ def test_register_method_and_variants(registries, tmp_path):
         register_method("daim", "daim", {})
     with pytest.raises(ValueError, match="method name"):
         register_method("a b", "daim", {})
-    assert METHODS["ccea"].overrides == {"mainland": PRESETS["laptop"]["mainland"]}  # daim's mainland, islands off
+    # ccea: daim's mainland and ranking, islands off; the paper-scale pair likewise
+    assert METHODS["ccea"].overrides == {"mainland": PRESETS["laptop_fixes"]["mainland"],
+                                         "tie_break": PRESETS["laptop_fixes"]["tie_break"]}
     assert METHODS["daim"].overrides["mainland"] == METHODS["ccea"].overrides["mainland"]
+    assert METHODS["daim"].overrides["tie_break"] == METHODS["ccea"].overrides["tie_break"]
+    assert METHODS["ccea_paper"].overrides == {"mainland": PRESETS["laptop"]["mainland"]}
+    assert METHODS["daim_paper"].overrides == PRESETS["laptop"] and METHODS["daim"].overrides == PRESETS["laptop_learners"]
+    # the old names of the saved data stand for the new ones
+    assert METHODS["daim_learners"].overrides == METHODS["daim"].overrides
+    assert METHODS["ccea_fixes"].overrides == METHODS["ccea"].overrides
+    # each ablation is daim with one part changed
+    for name, part in (("daim_no_diversity", ("island", "es_steps")), ("daim_no_bonus", ("island", "transition_bonus")),
+                       ("daim_no_fire", ("island", "fire")), ("daim_no_team", ("generation_learners",)),
+                       ("daim_no_alignment", ("alignment", "alpha"))):
+        ablation, default = METHODS[name].overrides, METHODS["daim"].overrides
+
+        def without(d, path):
+            d = copy.deepcopy(d)
+            node = d
+            for key in path[:-1]:
+                node = node.setdefault(key, {})
+            node.pop(path[-1], None)
+            if path[0] == "alignment":
+                d.get("alignment", {}).pop("init", None)
+            return {k: v for k, v in d.items() if v != {}}
+
+        assert without(ablation, part) == without(default, part), name
+        assert ablation != default
     plan = cmp.make_plan(cmp.parse_args(["methods=ccea", "variant=n20:daim:generations=20,island.es.sigma=0.05",
                                          "problems=cm_c6", "seeds=3", "common=logger=none", f"out_dir={tmp_path}"]))
     assert list(plan.methods) == ["ccea", "n20"]
