@@ -3,8 +3,10 @@
     python benchmarks/merge_comparisons.py docs/data/b13 runs/glB --budget 3M --out runs/merged
     python benchmarks/merge_comparisons.py docs/data/b13 --methods merl,im --milestones 500k,1M,3M
 
-Writes ``<out>/fitness_<problem>_c<c>.png`` (Figures 3 and 4: one line per method, 95% bands over seeds) and
-``<out>/table.md``. A run may be in one directory only; a run that ``stop_solved`` ended holds phi 1.0 to
+Writes ``<out>/fitness_<problem>_c<c>.png`` (Figures 3 and 4: one line per method, 95% bands over seeds),
+``<out>/table.md`` and, from the directories' ``evals.csv``, ``<out>/stats.md`` and ``profile_*.png`` (the champion
+on fresh episodes, rliable's IQM, intervals and probabilities of improvement). A method run on different commits
+or configs in two directories (their ``methods.json``) is refused unless ``--force``. A run may be in one directory only; a run that ``stop_solved`` ended holds phi 1.0 to
 ``--budget`` (:func:`daim_torchrl.compare.merge.read_comparisons`).
 """
 
@@ -39,11 +41,13 @@ def main(argv: list[str] | None = None) -> int:
                         default=[500_000, 1_000_000, 2_000_000, 3_000_000], help="table columns (default 500k,1M,2M,3M)")
     parser.add_argument("--methods", type=lambda t: t.split(","), default=None, help="only these, in this order")
     parser.add_argument("--out", type=Path, default=Path("runs/merged"), help="where the plots and table.md go")
+    parser.add_argument("--force", action="store_true",
+                        help="merge a method run on different commits or configs (table.md says so)")
     args = parser.parse_args(argv)
     command = "python benchmarks/merge_comparisons.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     try:
         written = merge_comparisons(args.dirs, args.out, budget=args.budget, milestones=args.milestones,
-                                    command=command, methods=args.methods)
+                                    command=command, methods=args.methods, force=args.force)
     except (FileNotFoundError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -353,6 +353,13 @@ def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
             + (" (inside an iteration cut at a generation boundary)" if algo.mid_iteration else ""))
     else:
         say(f"new run in {run_dir}")
+    needed = getattr(algo, "iteration_frames", None)
+    if needed is not None and run_cfg.max_frames is not None and not algo.mid_iteration:
+        first = needed()
+        if run_cfg.max_frames - algo.frames < first:
+            say(f"warning: max_frames={run_cfg.max_frames:,} ends inside this iteration, which needs at least "
+                f"{first:,} frames ({algo.config.generations} generations before its islands step): no island "
+                f"will run; give max_frames >= {algo.frames + first:,} or fewer generations")
     crowded = thread_warning(run_cfg.threads)
     if crowded is not None:
         say(f"warning: {crowded}")

@@ -1,9 +1,11 @@
-"""Algorithms as compositions of the shared parts: CCEA (mainland only), DA-IM, and the baselines MERL, IM and MRL."""
+"""Algorithms as compositions of the shared parts: CCEA (mainland only), DA-IM, the baselines MERL, IM and MRL, and
+the learners' team alone (the control)."""
 
 from daim_torchrl.algorithms.base import Algorithm, load_checkpoint, run, save_checkpoint
 from daim_torchrl.algorithms.ccea import CCEA, CCEAConfig
 from daim_torchrl.algorithms.daim import DAIM, PRESETS, DAIMConfig
 from daim_torchrl.algorithms.im import IM, IMConfig
+from daim_torchrl.algorithms.learners_team import LearnersTeam, LearnersTeamConfig
 from daim_torchrl.algorithms.merl import MERL, MERLConfig
 from daim_torchrl.algorithms.mrl import MRL, MRLConfig
 from daim_torchrl.envs import EnvConfig
@@ -11,7 +13,7 @@ from daim_torchrl.seeding import split_seeds
 
 #: Algorithm registry: name -> (class, config class).
 ALGORITHMS = {"ccea": (CCEA, CCEAConfig), "daim": (DAIM, DAIMConfig), "merl": (MERL, MERLConfig), "im": (IM, IMConfig),
-              "mrl": (MRL, MRLConfig)}
+              "mrl": (MRL, MRLConfig), "learners_team": (LearnersTeam, LearnersTeamConfig)}
 
 
 
@@ -30,4 +32,6 @@ def load_run(run_dir):
     return algo
 
 
-__all__ = ["ALGORITHMS", "CCEA", "DAIM", "IM", "MERL", "MRL", "PRESETS", "Algorithm", "CCEAConfig", "DAIMConfig", "EnvConfig", "IMConfig", "MERLConfig", "MRLConfig", "load_checkpoint", "load_run", "run", "save_checkpoint", "split_seeds"]
+__all__ = ["ALGORITHMS", "CCEA", "DAIM", "IM", "MERL", "MRL", "PRESETS", "Algorithm", "CCEAConfig", "DAIMConfig", "EnvConfig", "IMConfig",
+           "LearnersTeam", "LearnersTeamConfig", "MERLConfig", "MRLConfig", "load_checkpoint", "load_run", "run",
+           "save_checkpoint", "split_seeds"]

@@ -483,6 +483,13 @@ class DAIM(MainlandAlgorithm):
             if self.should_stop() and self._generations_done < self.config.generations:
                 raise StopRequested
 
+    def iteration_frames(self) -> int:
+        """A lower bound of one iteration's frames: its ``generations`` mainland generations (population x steps)
+        and the learners' team's episodes; the islands' rollouts come on top."""
+        cfg = self.config
+        steps = self.env.config.max_steps
+        return cfg.generations * steps * (cfg.mainland.population_size + cfg.generation_learners)
+
     def _generation_learners(self) -> None:
         """``generation_learners``: the islands' learners play as one team, train on R_i, and that team replaces
         the next population's last team (MERL's ``train(gen)`` and migration, after Mainland.tell)."""

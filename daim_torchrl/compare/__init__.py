@@ -132,6 +132,7 @@ def compare(argv: Sequence[str], *, prog: str = "python recipes/compare.py", pro
                      title=f"{s.name}: {PROBLEMS[key]}, c={coupling}: best phi (running max), mean and 95% CI over seeds")
     command = f"{prog} {shlex.join(argv)}".strip()
     write_table(plan.root / "table.md", plan, curves, missing, command, solved)
+    write_methods(plan.root / "methods.json", plan)
     evals = write_evals(plan.root / "evals.csv", finished)
     run_ends = {(spec.method, spec.problem.key, spec.problem.coupling, spec.seed): last[spec] for spec in finished}
     if any(evals.values()):
@@ -147,6 +148,33 @@ def compare(argv: Sequence[str], *, prog: str = "python recipes/compare.py", pro
     if missing:
         print(f"missing: {', '.join(spec.title for spec, _ in missing)} (see table.md)", file=sys.stderr)
     return 130 if interrupted else (1 if missing else 0)
+
+
+def write_methods(path, plan: Plan) -> None:
+    """``methods.json``: each method's algorithm, overrides and the commit of the code that ran it (merging saved
+    comparisons refuses a method whose entries differ: ``compare.merge.check_methods``)."""
+    commit = source_commit()
+    entries = {name: {"algorithm": m.algorithm, "overrides": m.overrides, "commit": commit}
+               for name, m in plan.methods.items()}
+    if path.is_file():  # an earlier command on the same directory: keep its methods
+        entries = {**json.loads(path.read_text()), **entries}
+    path.write_text(json.dumps(entries, indent=1, sort_keys=True, default=str) + "\n")
+
+
+def source_commit() -> str:
+    """The git commit of the package's checkout (``+dirty`` with uncommitted changes), or "unknown"."""
+    import subprocess
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    try:
+        commit = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True,
+                                text=True, timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return f"{commit}+dirty" if dirty else commit
 
 
 def _stop(spec: RunSpec) -> float | None:

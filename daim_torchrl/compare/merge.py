@@ -10,11 +10,13 @@ from __future__ import annotations
 import csv
 import gzip
 import io
-from collections.abc import Sequence
+import json
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
+from daim_torchrl.compare.evals import EVAL_COLUMNS, write_stats
 from daim_torchrl.compare.plan import PROBLEMS
 from daim_torchrl.compare.results import (
     ENDS_COLUMNS,
@@ -75,6 +77,72 @@ def read_comparisons(directories: Sequence[Path], budget: int) -> Curves:
     return _curves(rows, ends)
 
 
+def read_evals_of(directories: Sequence[Path]) -> tuple[dict, dict]:
+    """Every run's evaluations (``evals.csv``, or ``.gz``) and end frames (``ends.csv``) of ``directories``:
+    ``(evals {(method, problem, coupling, seed): [(frames, eval_phi)]}, ends {run: end frames})``."""
+    evals: dict = {}
+    ends: dict = {}
+    for directory in map(Path, directories):
+        for r in _open_csv(directory, "evals.csv", EVAL_COLUMNS) or []:
+            key = (r["method"], r["problem"], int(r["coupling"]), int(r["seed"]))
+            evals.setdefault(key, []).append((int(r["frames"]), float(r["eval_phi"])))
+        for r in _open_csv(directory, "ends.csv", ENDS_COLUMNS) or []:
+            ends[(r["method"], r["problem"], int(r["coupling"]), int(r["seed"]))] = int(r["end_frames"])
+    return {k: sorted(v) for k, v in evals.items()}, ends
+
+
+def _first_difference(a, b, path: str = "") -> str | None:
+    """The first key path where two nested dicts differ, or None."""
+    if isinstance(a, Mapping) and isinstance(b, Mapping):
+        for key in sorted(set(a) | set(b)):
+            if key not in a or key not in b:
+                return f"{path}{key}"
+            found = _first_difference(a[key], b[key], f"{path}{key}.")
+            if found is not None:
+                return found
+        return None
+    return None if a == b else path.rstrip(".") or "(value)"
+
+
+def check_methods(directories: Sequence[Path], *, force: bool = False) -> list[str]:
+    """Refuse to merge one method run on different commits or configs (``methods.json`` of each compare output).
+
+    Returns the notes of what differs (empty when nothing does); with ``force`` the notes are returned instead of
+    raising.
+
+    Raises:
+        ValueError: a method whose algorithm, overrides or commit differ between two directories (the field
+            named), unless ``force``.
+    """
+    seen: dict[str, tuple[Path, dict]] = {}
+    notes = []
+    for directory in map(Path, directories):
+        path = directory / "methods.json"
+        if not path.is_file():
+            continue
+        for method, entry in json.loads(path.read_text()).items():
+            if method not in seen:
+                seen[method] = (directory, entry)
+                continue
+            first, before = seen[method]
+            field = _first_difference(before, entry)
+            if field is not None:
+                note = (f"method {method} differs between {first} and {directory} in {field}: "
+                        f"{_get(before, field)!r} against {_get(entry, field)!r}")
+                if not force:
+                    raise ValueError(note + " (merge anyway with --force; the table then says so)")
+                notes.append(note)
+    return notes
+
+
+def _get(d, field: str):
+    for key in field.split("."):
+        if not isinstance(d, Mapping) or key not in d:
+            return None
+        d = d[key]
+    return d
+
+
 def merged_table(curves: Curves, milestones: Sequence[int], sources: Sequence[Path], command: str) -> str:
     """Markdown: the command, the sources, and best phi (running max) at ``milestones``, mean ± 95% t half-width
     over seeds, one row per (method, problem, coupling)."""
@@ -92,9 +160,16 @@ def merged_table(curves: Curves, milestones: Sequence[int], sources: Sequence[Pa
 
 
 def merge_comparisons(directories: Sequence[Path], out: Path, *, budget: int, milestones: Sequence[int],
-                      command: str = "", methods: Sequence[str] | None = None) -> list[Path]:
+                      command: str = "", methods: Sequence[str] | None = None, force: bool = False) -> list[Path]:
     """Write ``fitness_<problem>_c<c>.png`` (one line per method, 95% bands) and ``table.md`` to ``out`` from the
-    runs of ``directories``; ``methods``: only these, in this order (None: all, in the order first read)."""
+    runs of ``directories``, and, where they hold ``evals.csv``, ``stats.md`` and ``profile_*.png`` (the champion
+    on fresh episodes, rliable); ``methods``: only these, in this order (None: all, in the order first read).
+
+    Raises:
+        ValueError: as :func:`read_comparisons`, or a method run on different commits or configs
+            (:func:`check_methods`) unless ``force``.
+    """
+    notes = check_methods(directories, force=force)
     curves = read_comparisons(directories, budget)
     if methods is not None:
         known = {m for by_method in curves.values() for m in by_method}
@@ -109,8 +184,17 @@ def merge_comparisons(directories: Sequence[Path], out: Path, *, budget: int, mi
         title = f"{PROBLEMS.get(problem, problem)}, c={coupling}: best phi (running max), mean and 95% CI over seeds"
         written.append(plot_fitness(by_method, out / f"fitness_{problem}_c{coupling}.png", budget=budget, title=title))
     table = out / "table.md"
-    table.write_text(merged_table(curves, milestones, list(directories), command))
+    text = merged_table(curves, milestones, list(directories), command)
+    if notes:
+        text += "\n**Merged despite differences** (`--force`):\n\n" + "".join(f"- {n}\n" for n in notes)
+    table.write_text(text)
+    evals, ends = read_evals_of(directories)
+    if methods is not None:
+        evals = {k: v for k, v in evals.items() if k[0] in methods}
+    if evals:
+        written += write_stats(out, evals, milestones, command=command + (" (--force)" if notes else ""), ends=ends,
+                               problems=PROBLEMS)
     return [*written, table]
 
 
-__all__ = ["merge_comparisons", "merged_table", "read_comparisons"]
+__all__ = ["check_methods", "merge_comparisons", "merged_table", "read_comparisons", "read_evals_of"]

@@ -67,6 +67,8 @@ register_method("ccea", "ccea", {"mainland": copy.deepcopy(PRESETS["laptop_fixes
                 doc="the mainland alone (CCEA) at daim's mainland settings and ranking")
 register_method("ccea_paper", "ccea", {"mainland": copy.deepcopy(PRESETS["laptop"]["mainland"])},
                 doc="the mainland alone at daim_paper's mainland settings")
+register_method("learners_team", "learners_team", {},
+                doc="the learners' team alone on daim's learner reward: no mainland, no islands' search")
 register_method("daim_fixes", "daim", PRESETS["laptop_fixes"],
                 doc="DA-IM, laptop preset with the mainland and island fixes (laptop_fixes), no learners' team")
 #: Old method names and the names they now stand for: the saved data of docs/data/ keeps its names.
@@ -105,3 +107,8 @@ register_method("im", "im", {}, doc="IM, the Island Model: CCEA's mainland with 
 register_method("im_shaped", "im", dict(SHAPED), doc="IM on daim's learner reward and tie-break")
 # MRL at MRLConfig's defaults: 5 islands (DA-IM's paper), 4 species per class, PPO on the mixed reward.
 register_method("mrl", "mrl", {}, doc="Malthusian RL: 5 islands of species with adaptive shares, PPO on the mixed reward")
+# MRL's species on daim's learner reward: r_d (team_weight 0) with the firing term and the transition bonus; MRL
+# has no mainland ranking, so no tie-break.
+register_method("mrl_shaped", "mrl", {"team_weight": 0.0, "transition_bonus": SHAPED["transition_bonus"],
+                                      "fire_bonus": SHAPED["fire_bonus"]},
+                doc="MRL's species on daim's learner reward (r_d with the firing term and transition bonus)")

@@ -8,6 +8,7 @@ import json
 import math
 import os
 import re
+import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -344,12 +345,36 @@ def make_plan(settings: CompareConfig) -> Plan:
                 _, algo_cfg, _ = _validate(method.algorithm, config, f"{where} on {problem.label}")
                 if seed == settings.seeds[0]:
                     _check_budget(settings.frames, name, algo_cfg)
+                    if problem is problems[0]:
+                        _warn_unshaped(name, algo_cfg)
                 run_dir = root / "runs" / name / problem.label / f"seed{seed}"
                 spec = RunSpec(name, problem, seed, method.algorithm, config, run_dir,
                                root / "logs" / name / problem.label / f"seed{seed}.log")
                 _check_existing(spec, algo_cfg)
                 runs.append(spec)
     return Plan(settings, methods, problems, runs)
+
+
+def learner_reward_settings(algo_cfg) -> tuple[float, float] | None:
+    """(transition bonus, fire bonus) of an algorithm config's learner reward, or None where it has none."""
+    if hasattr(algo_cfg, "island"):  # DA-IM
+        island = algo_cfg.island
+        return island.transition_bonus, island.fire_bonus if island.fire == "shaped" else 0.0
+    if hasattr(algo_cfg, "reward"):  # the learners' team alone
+        return algo_cfg.reward.transition_bonus, algo_cfg.reward.fire_bonus if algo_cfg.reward.fire == "shaped" else 0.0
+    if hasattr(algo_cfg, "transition_bonus"):  # MERL, IM
+        return algo_cfg.transition_bonus, getattr(algo_cfg, "fire_bonus", 0.0)
+    return None
+
+
+def _warn_unshaped(name: str, algo_cfg) -> None:
+    """One warning line when a method named ``*_shaped`` runs without the shaped learner reward."""
+    if not name.endswith("_shaped"):
+        return
+    settings = learner_reward_settings(algo_cfg)
+    if settings is not None and min(settings) <= 0:
+        print(f"warning: method {name} is named shaped but its learner reward has transition_bonus={settings[0]:g} "
+              f"and fire_bonus={settings[1]:g}: its learner reward is not DA-IM's", file=sys.stderr)
 
 
 def parse_variant(text: str, methods: Mapping[str, Method]) -> tuple[str, Method]:

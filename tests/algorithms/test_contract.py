@@ -20,6 +20,7 @@ TINY = {
     "im": {"mainland": {"population_size": 6, "num_elites": 2}, "generations": 1, "island_rollouts": 2, "migrants": 2,
            "ppo": {"epochs": 1, "minibatch_size": 64}},
     "mrl": {"islands": 2, "episodes_per_island": 2, "species_per_class": 2, "ppo": {"epochs": 1, "minibatch_size": 64}},
+    "learners_team": {"episodes": 2, "updates": 3, "random_frames": 100, "replay": {"capacity": 2000, "batch_size": 32}},
 }
 #: Metric names every algorithm's step returns (``recipes/compare.py`` and the plots read them).
 CORE_METRICS = {"frames", "iteration", "mainland/best_phi", "mainland/best_phi_so_far"}

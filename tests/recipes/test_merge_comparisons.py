@@ -105,3 +105,46 @@ def test_the_script_writes_its_outputs_and_names_bad_input(tmp_path):
     assert bad.returncode == 2 and "methods ['zz'] are in none of the comparisons" in bad.stderr
     bad = subprocess.run([*script, str(one), "--budget", "lots"], capture_output=True, text=True, check=False)
     assert bad.returncode == 2 and "expected a frame count such as 3M or 500k, got 'lots'" in bad.stderr
+
+
+def write_evals(directory: Path, rows: list[tuple]) -> None:
+    from daim_torchrl.compare.evals import EVAL_COLUMNS
+
+    with (directory / "evals.csv").open("w", newline="") as fh:
+        csv.writer(fh).writerows([EVAL_COLUMNS, *rows])
+
+
+def test_saved_evaluations_merge_into_stats_with_rliable(tmp_path):
+    """Two batches' evals.csv: stats.md has each method's eval_phi at every milestone (a run's first evaluation at or
+    past it; a solved run holds its last) and the probabilities of improvement."""
+    first = write_comparison(tmp_path / "one", {"a": RUNS["a"]})
+    second = write_comparison(tmp_path / "two", {"b": RUNS["b"]})
+    write_evals(first, [("a", "cim", 3, 0, 1000, 0.2, 0.2, 0.2), ("a", "cim", 3, 0, 3000, 0.4, 0.3, 0.5),
+                        ("a", "cim", 3, 1, 1000, 0.5, 0.5, 0.5), ("a", "cim", 3, 1, 2000, 1.0, 0.9, 1.0)])
+    write_evals(second, [("b", "cim", 3, 0, 1000, 0.1, 0.1, 0.1), ("b", "cim", 3, 0, 3000, 0.3, 0.3, 0.3),
+                         ("b", "cim", 3, 1, 2000, 0.2, 0.2, 0.2)])
+    written = merge_comparisons([first, second], tmp_path / "m", budget=3000, milestones=[1000, 3000])
+    stats = (tmp_path / "m" / "stats.md").read_text()
+    assert (tmp_path / "m" / "profile_cim_c3.png") in written
+    # a at 3000: seed 0 0.4, seed 1 solved at 2000 (its end < 3000) holds 1.0 -> mean 0.7
+    assert any(line.startswith("| a | 3 k | 2 |") and "| 0.700 [0.400, 1.000] |" in line for line in stats.splitlines())
+    # b at 3000: seed 1 ended at 2000 unsolved... its end (2000) < 3000 holds its last too: mean (0.3 + 0.2) / 2
+    assert any(line.startswith("| b | 3 k | 2 |") and "| 0.250 [0.200, 0.300] |" in line for line in stats.splitlines())
+    assert "| a |  | 1.000 [1.000, 1.000] |" in stats  # every run of a beats every run of b at 3 k
+
+
+def test_one_method_from_two_commits_is_refused_unless_forced(tmp_path):
+    import json
+
+    first = write_comparison(tmp_path / "one", {"a": {0: RUNS["a"][0]}})
+    second = write_comparison(tmp_path / "two", {"a": {1: RUNS["a"][1]}})
+    (first / "methods.json").write_text(json.dumps({"a": {"algorithm": "daim", "overrides": {"generations": 10},
+                                                          "commit": "abc1234"}}))
+    (second / "methods.json").write_text(json.dumps({"a": {"algorithm": "daim", "overrides": {"generations": 20},
+                                                           "commit": "abc1234"}}))
+    with pytest.raises(ValueError, match=r"method a differs between .*one and .*two in overrides.generations: 10 "
+                                         r"against 20 \(merge anyway with --force"):
+        merge_comparisons([first, second], tmp_path / "m", budget=3000, milestones=[3000])
+    merge_comparisons([first, second], tmp_path / "m", budget=3000, milestones=[3000], force=True)
+    table = (tmp_path / "m" / "table.md").read_text()
+    assert "**Merged despite differences** (`--force`):" in table and "overrides.generations: 10 against 20" in table
