@@ -6,7 +6,7 @@
 Loads the run's config and checkpoint into ``DAIM``, samples states from each class's replay buffer R_i (which
 holds the mainland's transitions) and prints, per class, the share of those states where the island's DDPG actor
 fires (third action output > 0) and the share where the stored (mainland) action fired: the diagnosis behind
-"DDPG never learns the class action" in docs/results.md. Then prints how many agents of each class the elite
+"DDPG never learns the class action" in docs/notebook.md. Then prints how many agents of each class the elite
 teams of the current population hold.
 """
 

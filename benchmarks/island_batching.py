@@ -7,7 +7,7 @@ Ray actor, all stepping at once (``backend=ray``, ``algorithms.daim_ray``; a loc
 
 Both runs use the paper preset (population 100, Z = 16 perturbations per island, N = 1000 DDPG minibatches and ES
 steps) with ``island_map="mainland"`` (batching needs one map) and the same seed; the mainland's N is cut to 20
-generations as in docs/results.md. Prints the parts' seconds (mainland, ES, DDPG, the rest) of each and the ES
+generations as in docs/notebook.md. Prints the parts' seconds (mainland, ES, DDPG, the rest) of each and the ES
 speed-up, and the bytes the Ray run moved. This machine's speed swings 2-3x within minutes: read the ratios, measured
 in one run. ``--no-ray`` leaves the Ray row out.
 """

@@ -1,6 +1,6 @@
 """Can the islands' learners, played together, solve the chain? Three DDPG learners, one team.
 
-A probe for issue 11 (docs/results.md, "Third round"). One :class:`~daim_torchrl.learners.DDPGLearner` per
+A probe for issue 11 (docs/notebook.md, "Third round"). One :class:`~daim_torchrl.learners.DDPGLearner` per
 class, each trained on its own class's dense reward (r_d, plus the firing term of ``IslandConfig.fire="shaped"``
 with ``--fire-bonus``); every slot of a class is played by that class's learner, so the later stages' learners
 see targets exactly when the first stage's learner acts. Each round: ``--teams`` episodes of the learner team

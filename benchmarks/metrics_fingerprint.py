@@ -63,6 +63,7 @@ def run_all(out: Path) -> dict[str, dict]:
     prints = {}
     for name, (algorithm, fields) in RUNS.items():
         data = merge(fields, {"name": name, "out_dir": str(out), "progress": False, "plots": False, "threads": 1,
+                              "eval_every": 0,  # training rows only: the evaluation adds rows, changes none
                               "seed": 0})
         run_dir = run_recipe(algorithm, data)
         digest, rows = fingerprint(run_dir / "metrics.csv")

@@ -79,7 +79,7 @@ class IslandConfig:
     mainland's small actions alone, the critic extrapolates and the actor saturates at a constant action."""
     pg_noise: float = 0.3
     """Std of the Gaussian action noise of ``pg_rollouts`` (the exploration noise of the DDPG benchmark in
-    docs/results.md; MERL's learners use 0.4 on a separate set of rollouts)."""
+    docs/notebook.md; MERL's learners use 0.4 on a separate set of rollouts)."""
     pg_buffer_capacity: int = 20_000
     """Rows of theta^pg's own replay buffer (its ``pg_rollouts`` transitions). Each DDPG minibatch is half from
     R_i, half from it (:class:`~daim_torchrl.buffers.MixedReplay`, symmetric sampling as in RLPD, Ball et al.

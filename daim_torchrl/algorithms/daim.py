@@ -51,6 +51,9 @@ class DAIMConfig:
     mainland: MainlandConfig = field(default_factory=MainlandConfig)
     generations: int = 1000
     """N mainland generations per DA-IM iteration (paper 4.4.2: 1000)."""
+    episodes_per_team: int = 1
+    """Episodes each mainland team plays per generation; its phi is their mean (the paper: 1; MERL: 10). Every
+    episode's experience goes to R_i and the episode store; the archives take each team's first."""
     island: IslandConfig = field(default_factory=IslandConfig)
     alignment: AlignmentConfig = field(default_factory=AlignmentConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
@@ -113,6 +116,8 @@ class DAIMConfig:
     """torch device: "cpu", "cuda", "cuda:<index>" or "mps"; checked against what this machine has."""
 
     def __post_init__(self) -> None:
+        if isinstance(self.episodes_per_team, bool) or not isinstance(self.episodes_per_team, int) or self.episodes_per_team < 1:
+            raise ConfigError("episodes_per_team", f"must be an integer >= 1, got {self.episodes_per_team!r}")
         for name in ("generations", "eav_states", "generation_learners", "generation_updates"):
             value = getattr(self, name)
             low = 1 if name == "generations" else 0
@@ -177,7 +182,7 @@ class DAIMConfig:
     @classmethod
     def laptop_learners(cls, **overrides) -> DAIMConfig:
         """``laptop_fixes`` with the learners' team trained and migrated every generation (``PRESETS["laptop_learners"]``,
-        :data:`LEARNERS`; docs/results.md, fourth round)."""
+        :data:`LEARNERS`; docs/notebook.md, fourth round)."""
         return cls.preset("laptop_learners", **overrides)
 
 
@@ -200,7 +205,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
 }
 
-#: Issue 11's fixes, each an option off by default (docs/deviations.md; measured in docs/results.md): one policy
+#: Issue 11's fixes, each an option off by default (docs/deviations.md; measured in docs/notebook.md): one policy
 #: per class and team, class-block crossover, equal-phi teams ranked by ore transitions, the fire-shaped DDPG
 #: reward, theta^pg's own noisy episodes. Cumulative f_i and the mainland's elite ranking are already defaults.
 FIXES: dict[str, Any] = {
@@ -209,7 +214,7 @@ FIXES: dict[str, Any] = {
     "tie_break": "transitions",
 }
 PRESETS["laptop_fixes"] = merge(PRESETS["laptop"], FIXES)
-#: MERL's structure on top of the fixes (issue 11, fourth round; docs/results.md): the islands on the mainland's map,
+#: MERL's structure on top of the fixes (issue 11, fourth round; docs/notebook.md): the islands on the mainland's map,
 #: their learners trained and migrated as one team every generation, rewarded per ore transition of their class.
 LEARNERS: dict[str, Any] = {
     "island_map": "mainland", "generation_learners": 16, "island": {"transition_bonus": 10.0},  # generation_updates: 100
@@ -238,7 +243,8 @@ class DAIM(MainlandAlgorithm):
         seeds = split_seeds(config.seed, names)
         device = torch.device(config.device)
         P = config.mainland.population_size
-        self.env = config.env.make(P, device=device, seed=seeds["env"], compile_rules=config.compile)
+        self.env = config.env.make(P * config.episodes_per_team, device=device, seed=seeds["env"],
+                                   compile_rules=config.compile)
         mining = self.env.config
         actor = ActorConfig(obs_dim=mining.obs_dim, hidden_dim=config.hidden_dim)
         self.composition = TeamComposition.from_mining(
@@ -452,14 +458,15 @@ class DAIM(MainlandAlgorithm):
         for _ in range(generations):
             teams = self.mainland.ask()
             result = evaluate_teams(
-                self.env, self.mainland.pools, teams, workspace=self._workspace, compile_policies=self.config.compile
+                self.env, self.mainland.pools, teams, episodes_per_team=self.config.episodes_per_team,
+                workspace=self._workspace, compile_policies=self.config.compile,
             )
             if self._generations_done == 0 and self._learners_migrated():
                 self._learner_team_phi = float(result[keys.PHI][self.config.mainland.num_elites])
             trajectories = result[keys.TRAJECTORIES]
             self.buffers.extend(trajectories)
             uids = self.mainland.team_uids(teams)
-            self.episodes.extend(trajectories, policy_uid=uids.unsqueeze(1))
+            self.episodes.extend(trajectories, policy_uid=uids.unsqueeze(1).expand(-1, trajectories.shape[1], -1))
             result.set(keys.POLICY_UID, uids)
             told = self.mainland.tell(result[keys.PHI], tie_break=tie_break_keys(result, self.config.tie_break))
             if self.config.generation_learners:
@@ -488,7 +495,7 @@ class DAIM(MainlandAlgorithm):
         and the learners' team's episodes; the islands' rollouts come on top."""
         cfg = self.config
         steps = self.env.config.max_steps
-        return cfg.generations * steps * (cfg.mainland.population_size + cfg.generation_learners)
+        return cfg.generations * steps * (cfg.mainland.population_size * cfg.episodes_per_team + cfg.generation_learners)
 
     def _generation_learners(self) -> None:
         """``generation_learners``: the islands' learners play as one team, train on R_i, and that team replaces

@@ -96,7 +96,7 @@ register_method("merl", "merl", {"grad_steps_per_frame": 0.005},
 #: same values daim runs with, for the baselines that have learners.
 SHAPED = {"transition_bonus": PRESETS["laptop_learners"]["island"]["transition_bonus"], "fire_bonus": 2.0,
           "tie_break": PRESETS["laptop_fixes"]["tie_break"]}
-# MERL on daim's learner reward, unscaled, with gradient steps that let its learners learn (results.md, fourth
+# MERL on daim's learner reward, unscaled, with gradient steps that let its learners learn (notebook.md, fourth
 # round's mlB: DDPG's learning rates, tau and discount, batch 256, 0.03 TD3 steps per frame, noise 0.3).
 register_method("merl_shaped", "merl", {**SHAPED, "reward_scale": 1.0, "grad_steps_per_frame": 0.03,
                                         "learner_noise": 0.3, "replay": {"batch_size": 256},

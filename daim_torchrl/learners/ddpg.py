@@ -81,7 +81,7 @@ class DDPGConfig:
     TorchRL recipe (``target_update_polyak: 0.995``) and MERL (5e-3); Lillicrap et al. use 1e-3."""
     actor_lr: float = 1e-4
     """Adam learning rate of the actor, Lillicrap et al. (TorchRL recipe 3e-4, MERL 1e-3). Measured on
-    cooperative mining (``docs/results.md``, "DDPG learns a class-specific skill"): with the recipe's 3e-4 for both nets the actor's tanh outputs
+    cooperative mining (``docs/notebook.md``, "DDPG learns a class-specific skill"): with the recipe's 3e-4 for both nets the actor's tanh outputs
     saturate at +-1 within 250 minibatches, the rovers walk off the map, and the actor only recovers after about
     2000 minibatches; with 1e-4 / 1e-3 it reaches the same plateau about 1000 minibatches sooner. The mining
     observations are small (ore features have a standard deviation of about 0.1), so a fresh actor's output

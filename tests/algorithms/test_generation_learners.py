@@ -107,3 +107,29 @@ def test_off_by_default_and_checked():
         DAIMConfig(generation_noise=-1.0)
     with pytest.raises(ConfigError, match="generation_learners"):
         DAIMConfig(generation_learners=-2)
+
+
+def test_several_episodes_per_mainland_team_count_their_frames_and_feed_every_episode():
+    """episodes_per_team=3: each generation's mainland plays every team 3 times (3x its frames), every episode
+    goes to the episode store, and each team's phi is the mean over its episodes (in [0, 1])."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_contract import TINY
+
+    from daim_torchrl import keys
+    from daim_torchrl.algorithms import DAIM, DAIMConfig
+    from daim_torchrl.config import apply_overrides, merge
+
+    runs = {}
+    for E in (1, 3):
+        algo = DAIM(apply_overrides(DAIMConfig(), merge(TINY["daim"], {"episodes_per_team": E,
+                                                                 "replay": {"episode_capacity": 1000}})))
+        algo._mainland(1)
+        result, _ = algo._last
+        runs[E] = (algo.frames, sum(len(algo.episodes[c]) for c in range(3)), result)
+    (f1, e1, _), (f3, e3, r3) = runs[1], runs[3]
+    assert f3 == 3 * f1 and e3 == 3 * e1
+    phi, trajectories = r3[keys.PHI], r3[keys.TRAJECTORIES]
+    assert trajectories.shape[:2] == (6, 3) and bool(((phi >= 0) & (phi <= 1)).all())
