@@ -81,7 +81,7 @@ def composition(team_size=12, *, seed=0, **config) -> TeamComposition:
 @pytest.mark.parametrize(
     ("field", "value"),
     [
-        ("alpha", 0.0),
+        ("alpha", -1e-5),
         ("alpha", float("nan")),
         ("nu", -0.1),
         ("init", "zeros"),

@@ -35,7 +35,8 @@ def test_daim_runs_a_recipe_with_overrides(tmp_path):
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env={**os.environ, "MPLBACKEND": "Agg"})
     assert proc.returncode == 0, proc.stderr[-2000:]
     rows = (tmp_path / "ccea_cim" / "seed0" / "metrics.csv").read_text().splitlines()
-    assert len(rows) == 1 + 2  # header and the two generations asked for
+    kinds = [row.split(",", 1)[0] for row in rows[1:]]
+    assert kinds == ["iteration", "iteration", "eval"]  # the two generations asked for, then the end's evaluation
     bad = subprocess.run([*cmd[:4], "env.bogus=1"], capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2
     assert bad.stderr.strip().splitlines() == [

@@ -116,7 +116,8 @@ def test_valid_configs_still_build(algorithm):
     assert from_dict(config_cls, to_dict(config_cls())) == config_cls()
     # ints are accepted for floats; hydra's unquoted numbers for strings; null for optional fields
     # a float sub-field given as an int: the mainland's mutation std, or PPO's lr for MRL (no mainland)
-    group, key = ("mainland", "mutation_std") if hasattr(config_cls(), "mainland") else ("ppo", "lr")
+    group, key = (("mainland", "mutation_std") if hasattr(config_cls(), "mainland") else ("ppo", "lr")
+                  if hasattr(config_cls(), "ppo") else ("learner", "actor_lr"))
     _, algo, run_cfg = parse(algorithm, {"env": {"coupling": 6, "name": "cooperative_mining"}, "seed": 3,
                                          group: {key: 1}, "resume": None, "out_dir": 2024})
     assert algo.env.coupling == 6 and algo.seed == 3 and algo.env.name == "cooperative_mining"

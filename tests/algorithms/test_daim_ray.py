@@ -133,7 +133,7 @@ def test_island_batching_is_refused_under_ray(cluster):
 
 def recipe_config(out_dir, algorithm: str = "daim", **run) -> dict:
     return merge(TINY[algorithm], {"name": "r", "out_dir": str(out_dir), "max_iterations": 3, "progress": False,
-                                   "plots": False, "logger": "none", **run})
+                                   "plots": False, "logger": "none", "eval_every": 0, **run})
 
 
 def metric_rows(run_dir) -> list[dict]:

@@ -86,7 +86,11 @@ SOLVING = textwrap.dedent('''
     import torch
     import daim_torchrl.evaluation as evaluation
 
+    original = evaluation.evaluate_elites
+
     def champion_scores(algorithm, **kwargs):  # a stand-in for the fresh episodes: seed 0's champion solves them
+        if not isinstance(algorithm, Solving):  # this module stays imported in the test process
+            return original(algorithm, **kwargs)
         solved = algorithm.config.seed == 0 and algorithm.iteration >= 3
         return torch.tensor([1.0, 0.5]) if solved else torch.tensor([0.25, 0.125])
 
@@ -101,7 +105,10 @@ SOLVING = textwrap.dedent('''
 def registries(monkeypatch, tmp_path):
     """Test methods tiny_daim and tiny_ccea; plugins importable from tmp_path here and in the run processes;
     the registries and Algorithm.__init__ as they were afterwards."""
+    import daim_torchrl.evaluation as evaluation
+
     methods, algorithms, init = dict(METHODS), dict(ALGORITHMS), base.Algorithm.__init__
+    evaluate = evaluation.evaluate_elites
     register_method("tiny_daim", "daim", TINY_DAIM)
     register_method("tiny_ccea", "ccea", TINY_CCEA)
     monkeypatch.syspath_prepend(str(tmp_path))
@@ -113,6 +120,7 @@ def registries(monkeypatch, tmp_path):
     ALGORITHMS.clear()
     ALGORITHMS.update(algorithms)
     base.Algorithm.__init__ = init
+    evaluation.evaluate_elites = evaluate
     for name in ("compare_crashing_plugin", "compare_interrupting_plugin", "compare_solving_plugin"):
         sys.modules.pop(name, None)
 

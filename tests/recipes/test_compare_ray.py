@@ -53,7 +53,8 @@ def test_ray_backend_runs_2_methods_x_2_seeds_like_the_local_backend(tmp_path, m
     plan = make_plan(parse_args(argv(tmp_path, "ray")))
     for k, spec in enumerate(plan.runs):
         here = run_recipe(spec.algorithm, {**spec.config, "out_dir": str(tmp_path / "here"), "name": f"r{k}"})
-        assert metrics(spec.run_dir) == metrics(here) and len(metrics(here)) == 3  # 900 frames, 300 a generation
+        # 900 frames, 300 a generation, then the champion's evaluation at 900
+        assert metrics(spec.run_dir) == metrics(here) and [r["kind"] for r in metrics(here)] == ["iteration"] * 3 + ["eval"]
 
 
 def test_ray_backend_without_ray_names_the_extra(tmp_path, methods, monkeypatch, capsys):

@@ -65,7 +65,7 @@ def test_resume_auto_continues_or_starts(tmp_path):
            "mainland": {"population_size": 6, "num_elites": 2}}
     run_dir = run_recipe("ccea", {**cfg, "max_iterations": 2})  # nothing there: a new run
     run_recipe("ccea", {**cfg, "max_iterations": 4})  # a checkpoint there: continued
-    assert [r["iteration"] for r in rows(run_dir / "metrics.csv")] == ["1", "2", "3", "4"]
+    assert [r["iteration"] for r in rows(run_dir / "metrics.csv") if r["kind"] != "eval"] == ["1", "2", "3", "4"]
 
 
 def test_resume_refuses_another_recipe_or_problem(tmp_path):
