@@ -7,6 +7,7 @@ scores. Intervals are stratified bootstrap percentile intervals (rliable's defau
 
 from __future__ import annotations
 
+import contextlib
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -44,10 +45,23 @@ def _scores(scores: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
     return out
 
 
+@contextlib.contextmanager
+def _global_seed(seed: int):
+    """numpy's global generator seeded with ``seed`` inside, put back as it was after (rliable and arch draw from
+    it; they take no generator)."""
+    state = np.random.get_state()  # noqa: NPY002
+    np.random.seed(seed)  # noqa: NPY002
+    try:
+        yield
+    finally:
+        np.random.set_state(state)  # noqa: NPY002
+
+
 def _interval_estimates(data, func, reps: int, seed: int):
-    """rliable's stratified bootstrap, seeded (arch warns that its RandomState argument is deprecated: rliable 1.2
-    passes one; the draws are the documented ones)."""
-    with warnings.catch_warnings():
+    """rliable's stratified bootstrap, seeded. rliable 1.2 passes ``random_state`` to arch, which warns that it is
+    deprecated and, for the independent bootstrap of two score sets (the probability of improvement), draws from
+    numpy's global generator as well: both are seeded, and the global state is put back after."""
+    with _global_seed(seed), warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)
         return rly.get_interval_estimates(data, func, reps=reps, random_state=np.random.RandomState(seed))
 
@@ -95,8 +109,8 @@ def performance_profile(scores: Mapping[str, np.ndarray], taus: np.ndarray, *, r
     """Per method, the fraction of runs scoring above each tau (rliable's score distribution), with its 95%
     bootstrap band: ``(profiles {name: (len(taus),)}, bands {name: (2, len(taus))})``."""
     data = _scores(scores)
-    np.random.seed(seed)  # noqa: NPY002 (rliable's profile bootstrap draws from numpy's global generator)
-    return rly.create_performance_profile(data, taus, reps=reps)
+    with _global_seed(seed):  # rliable's profile bootstrap draws from numpy's global generator
+        return rly.create_performance_profile(data, taus, reps=reps)
 
 
 __all__ = ["REPS", "Estimate", "iqm_and_mean", "performance_profile", "probability_of_improvement"]
