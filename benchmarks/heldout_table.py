@@ -86,8 +86,11 @@ def readme_block(table: dict, frames: int) -> str:
             best = max(rivals, key=lambda m: est[m]["iqm"].value)
             poi = probability_of_improvement(np.array(list(methods["daim"].values())),
                                              np.array(list(methods[best].values())))
-            text += f"; its strongest rival `{best}` {est[best]['iqm']}; P(daim > {best}) = {poi}"
-        lines.append(text + f" ({len(methods['daim'])} seeds).")
+            text += (f"; its strongest rival `{best}` {est[best]['iqm']}; P(daim > {best}) = {poi} "
+                     f"({len(methods['daim'])} and {len(methods[best])} seeds)")
+        else:
+            text += f" ({len(methods['daim'])} seeds)"
+        lines.append(text + ".")
     return "\n".join(lines) + "\n"
 
 
