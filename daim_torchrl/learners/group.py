@@ -52,17 +52,21 @@ class LearnerGroup:
         self._said = False
 
     @staticmethod
-    def why_not(learners: Sequence) -> str | None:
-        """Why ``learners`` cannot update as one stack, or None when they can."""
+    def stack_of(learners: Sequence) -> tuple[LearnerStack | None, str | None]:
+        """``(stack, None)`` when ``learners`` can update as one stack, else ``(None, why not)``."""
         types = {type(learner) for learner in learners}
         if len(types) != 1 or next(iter(types)) not in STACKS:
-            return (f"learners of types {sorted(t.__name__ for t in types)} (a stack batches learners of one type: "
-                    f"{', '.join(t.__name__ for t in STACKS)})")
+            return None, (f"learners of types {sorted(t.__name__ for t in types)} (a stack batches learners of one "
+                          f"type: {', '.join(t.__name__ for t in STACKS)})")
         try:
-            STACKS[next(iter(types))](learners)
+            return STACKS[next(iter(types))](learners), None
         except (TypeError, ValueError) as err:
-            return str(err)
-        return None
+            return None, str(err)
+
+    @classmethod
+    def why_not(cls, learners: Sequence) -> str | None:
+        """Why ``learners`` cannot update as one stack, or None when they can."""
+        return cls.stack_of(learners)[1]
 
     def update(
         self,
@@ -82,9 +86,9 @@ class LearnerGroup:
         if not learners:
             return []
         reward_fns = [None] * len(learners) if reward_fns is None else list(reward_fns)
-        reason = self.why_not(learners) if self.batched else "batched=False"
-        if reason is None:
-            return STACKS[type(learners[0])](learners).update(data, *args, reward_fns=reward_fns)
+        stack, reason = self.stack_of(learners) if self.batched else (None, "batched=False")
+        if stack is not None:
+            return stack.update(data, *args, reward_fns=reward_fns)
         if self.batched and not self._said:
             self.notify(f"learners update one after another, not in one batched stack: {reason}")
             self._said = True

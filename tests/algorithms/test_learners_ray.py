@@ -150,7 +150,7 @@ def test_the_im_recipe_under_backend_ray_writes_the_local_metrics(cluster, tmp_p
     from daim_torchrl.recipe import run_recipe
 
     # The local run's learners one after another, as in the actors (batched, they agree up to float rounding).
-    monkeypatch.setattr(LearnerGroup, "why_not", staticmethod(lambda learners: "the Ray actors' order (test)"))
+    monkeypatch.setattr(LearnerGroup, "stack_of", staticmethod(lambda learners: (None, "the Ray actors' order (test)")))
 
     here = run_recipe("im", recipe_config(tmp_path / "local", "im"))
     with pytest.warns(UserWarning, match="2 actors"):
