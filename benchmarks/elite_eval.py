@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import gzip
 import sys
 from collections import defaultdict
 from pathlib import Path
@@ -26,6 +25,8 @@ import numpy as np
 import torch
 
 from daim_torchrl.algorithms import load_run
+from daim_torchrl.compare.merge import _open_csv
+from daim_torchrl.compare.results import SUMMARY_COLUMNS
 from daim_torchrl.compare.stats import iqm_and_mean, probability_of_improvement
 from daim_torchrl.evaluation import evaluate_elites
 
@@ -72,13 +73,11 @@ def read_scores(directory: Path) -> dict[tuple[str, str], dict[str, dict[int, fl
         out[key]["champion"][seed] = values[0][1]
         out[key]["best_elite"][seed] = max(v for _, v in values)
         out[key]["elite_mean"][seed] = float(np.mean([v for _, v in values]))
-    plain = directory / "summary.csv"
-    with (plain.open(newline="") if plain.exists() else gzip.open(directory / "summary.csv.gz", "rt", newline="")) as fh:
-        for row in csv.DictReader(fh):
-            key = (row["method"], f"{row['problem']}_c{row['coupling']}")
-            if key in out:
-                seed = int(row["seed"])
-                out[key]["best_phi"][seed] = max(out[key]["best_phi"].get(seed, 0.0), float(row["best_phi_so_far"]))
+    for row in _open_csv(directory, "summary.csv", SUMMARY_COLUMNS) or []:  # summary.csv or summary.csv.gz
+        key = (row["method"], f"{row['problem']}_c{row['coupling']}")
+        if key in out:
+            seed = int(row["seed"])
+            out[key]["best_phi"][seed] = max(out[key]["best_phi"].get(seed, 0.0), float(row["best_phi_so_far"]))
     return out
 
 
