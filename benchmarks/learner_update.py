@@ -15,7 +15,11 @@ Replay rows sit in TorchRL replay buffers (``TensorDictReplayBuffer``), so the l
 minibatch and the stack one draw per learner. Prints a markdown table of the median over ``--repeats`` and the
 ratio. ``--compile`` adds ``torch.compile`` of the stacked DDPG losses' forward and backward (the batched step's
 compute) against the same computation in eager mode; ``--vmap`` one step of TorchRL's ``DDPGLoss`` under
-``torch.vmap`` over the learners' stacked parameters against the learners' own steps. The machine's speed swings: compare the ratios of one run.
+``torch.vmap`` over the learners' stacked parameters against the learners' own steps. ``--floor`` adds, per case,
+the seconds the stacked update spends inside its matrix products (``baddbmm``/``bmm``/``mm``/``addmm``, self time
+under ``torch.profiler``) and the ratio a stack whose only cost were those products would reach against the loop
+(``loop / products``): the bound on what batching alone can give. The machine's speed swings: compare the ratios
+of one run.
 """
 
 from __future__ import annotations
@@ -89,6 +93,19 @@ def median_seconds(fn, repeats: int) -> float:
         fn()
         times.append(time.perf_counter() - start)
     return statistics.median(times)
+
+
+PRODUCTS = ("aten::baddbmm", "aten::bmm", "aten::mm", "aten::addmm")
+
+
+def product_seconds(fn) -> float:
+    """Seconds of one call of ``fn`` spent inside matrix products (self CPU time, ``torch.profiler``)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    fn()  # warm-up
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        fn()
+    return sum(e.self_cpu_time_total for e in prof.key_averages() if e.key in PRODUCTS) / 1e6
 
 
 def compile_probe(repeats: int) -> tuple[float, float, float]:
@@ -177,25 +194,31 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--compile", action="store_true")
     parser.add_argument("--vmap", action="store_true", help="also time TorchRL's DDPGLoss under torch.vmap")
+    parser.add_argument("--floor", action="store_true", help="also the stack's seconds inside matrix products")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     generator = torch.Generator().manual_seed(0)
     print(f"threads={args.threads}, median of {args.repeats}\n")
-    print("| learners | one after another (s) | one stack (s) | ratio |")
-    print("|---|---|---|---|")
+    floor = " products (s) | bound |" if args.floor else ""
+    print("| learners | one after another (s) | one stack (s) | ratio |" + floor)
+    print("|---|---|---|---|" + ("---|---|" if args.floor else ""))
     for name, (learners, data, extra) in cases(generator).items():
         states = [learner.state_dict() for learner in learners]
 
-        def timed(group: LearnerGroup, learners=learners, data=data, extra=extra, states=states):
+        def call_of(group: LearnerGroup, learners=learners, data=data, extra=extra, states=states):
             def call():
                 for learner, state in zip(learners, states, strict=True):
                     learner.load_state_dict(state)
                 group.update(learners, data, *extra)
-            return median_seconds(call, args.repeats)
+            return call
 
-        loop = timed(LearnerGroup(batched=False))
-        stack = timed(LearnerGroup())
-        print(f"| {name} | {loop:.3f} | {stack:.3f} | {loop / stack:.2f}x |", flush=True)
+        loop = median_seconds(call_of(LearnerGroup(batched=False)), args.repeats)
+        stack = median_seconds(call_of(LearnerGroup()), args.repeats)
+        row = f"| {name} | {loop:.3f} | {stack:.3f} | {loop / stack:.2f}x |"
+        if args.floor:
+            products = product_seconds(call_of(LearnerGroup()))
+            row += f" {products:.3f} | {loop / products:.2f}x |"
+        print(row, flush=True)
     if args.vmap:
         loop, vmapped = vmap_probe(args.repeats)
         print(f"\nTorchRL's DDPGLoss under torch.vmap over 3 learners' stacked parameters (batch 256), one step with "
