@@ -89,4 +89,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from _report import run  # benchmarks/_report.py: --json PATH
+
+    run(main)

@@ -113,4 +113,6 @@ def main(argv: list[str] | None = None) -> None:
     print(f"reference agent-steps/s before / after the env: {ref_before:,.0f} / {ref_after:,.0f} (ratios use the faster)")
 
 if __name__ == "__main__":
-    main()
+    from _report import run  # benchmarks/_report.py: --json PATH
+
+    run(main)

@@ -70,4 +70,6 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from _report import run  # benchmarks/_report.py: --json PATH
+
+    run(main)

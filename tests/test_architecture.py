@@ -10,7 +10,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _graph_module():
-    spec = importlib.util.spec_from_file_location("import_graph", ROOT / "benchmarks" / "import_graph.py")
+    spec = importlib.util.spec_from_file_location("import_graph", ROOT / "tools" / "import_graph.py")
     module = importlib.util.module_from_spec(spec)
     sys.modules.setdefault("import_graph", module)
     spec.loader.exec_module(module)
@@ -44,4 +44,4 @@ def test_an_import_inside_a_function_and_a_package_init_count(tmp_path):
 def test_architecture_page_is_current():
     page = ROOT / "docs" / "architecture.md"
     block = GRAPH.generated_block(page.read_text())
-    assert block == GRAPH.render(GRAPH.graph()), "run: python benchmarks/import_graph.py --write docs/architecture.md"
+    assert block == GRAPH.render(GRAPH.graph()), "run: python tools/import_graph.py --write docs/architecture.md"

@@ -1,4 +1,4 @@
-"""benchmarks/distill_heuristic.py: DAgger distillation of the heuristic team into the paper's actor (issue 11)."""
+"""experiments/distill_heuristic.py: DAgger distillation of the heuristic team into the paper's actor (issue 11)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from daim_torchrl.policies import ActorConfig, num_params
 
 
 def _load_benchmark():
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "distill_heuristic.py"
+    path = Path(__file__).resolve().parents[1] / "experiments" / "distill_heuristic.py"
     spec = importlib.util.spec_from_file_location("distill_heuristic", path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module  # dataclasses look their module up while the class is built

@@ -1,4 +1,4 @@
-"""The README's headline and docs/results.md's held-out table are what benchmarks/heldout_table.py computes from the
+"""The README's headline and docs/results.md's held-out table are what tools/heldout_table.py computes from the
 saved batches in docs/data/ (no number typed by hand)."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "benchmarks"))
+sys.path.insert(0, str(ROOT / "tools"))
 
 import heldout_table  # noqa: E402
 

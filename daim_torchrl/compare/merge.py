@@ -2,7 +2,7 @@
 ``ends.csv`` (``recipes/compare.py``'s outputs; ``.csv.gz`` read too), so that runs made at different times, by
 different commands or on different machines, are plotted and tabled together without being rerun.
 
-    python benchmarks/merge_comparisons.py docs/data/b13 docs/data/glB --budget 3M --out runs/merged
+    python tools/merge_comparisons.py docs/data/b13 docs/data/glB --budget 3M --out runs/merged
 """
 
 from __future__ import annotations

@@ -303,7 +303,7 @@ def test_stop_solved_ends_a_run_at_phi_one_and_its_running_max_holds_to_the_budg
     assert "- solving cim_c3 seed0: at 900 frames" in table and "None: every run finished." in table
     ends = (tmp_path / "x" / "ends.csv").read_text().splitlines()
     assert ends == ["method,problem,coupling,seed,end_frames,solved", "solving,cim,3,0,900,1", "solving,cim,3,1,1800,0"]
-    # the saved results, merged on their own (benchmarks/merge_comparisons.py), give the same cells
+    # the saved results, merged on their own (tools/merge_comparisons.py), give the same cells
     from daim_torchrl.compare.merge import merge_comparisons
 
     merge_comparisons([tmp_path / "x"], tmp_path / "merged", budget=1800, milestones=[300, 900, 1800])

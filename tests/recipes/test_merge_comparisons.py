@@ -1,4 +1,4 @@
-"""Saved comparisons merged (daim_torchrl.compare.merge, benchmarks/merge_comparisons.py): the cells are the t-interval
+"""Saved comparisons merged (daim_torchrl.compare.merge, tools/merge_comparisons.py): the cells are the t-interval
 of the running max over the seeds of every directory, a stop_solved run holds 1.0 to the budget, bad input is named."""
 
 from __future__ import annotations
@@ -94,7 +94,7 @@ def test_a_run_in_two_directories_or_a_directory_without_summary_is_named(tmp_pa
 
 def test_the_script_writes_its_outputs_and_names_bad_input(tmp_path):
     one = write_comparison(tmp_path / "one", RUNS)
-    script = [sys.executable, str(ROOT / "benchmarks" / "merge_comparisons.py")]
+    script = [sys.executable, str(ROOT / "tools" / "merge_comparisons.py")]
     ok = subprocess.run([*script, str(one), "--budget", "3k", "--milestones", "1k,3k", "--methods", "b,a",
                          "--out", str(tmp_path / "out")], capture_output=True, text=True, check=False)
     assert ok.returncode == 0, ok.stderr

@@ -1,7 +1,7 @@
 """Score the final elite teams of saved comparisons on fresh episodes, and table them with rliable's statistics.
 
-    python benchmarks/elite_eval.py runs/b25_before runs/b25_after --episodes 64
-    python benchmarks/elite_eval.py docs/data/b25_before docs/data/b25_after --table-only   # from saved CSVs
+    python tools/elite_eval.py runs/b25_before runs/b25_after --episodes 64
+    python tools/elite_eval.py docs/data/b25_before docs/data/b25_after --table-only   # from saved CSVs
 
 For every finished run of each comparison directory (its ``ends.csv``; the run directories under ``runs/``), the
 run is rebuilt from its checkpoint (``algorithms.load_run``) and each final elite team plays ``--episodes`` fresh

@@ -1,6 +1,6 @@
 """Does the island's ES on novelty (Algorithm 4 lines 4-5) move policies to new behaviors? Seeds x (plain, ranks).
 
-    python benchmarks/es_novelty.py --seeds 0 1 2 3 4 5 --es-steps 20 --perturbations 8
+    python experiments/es_novelty.py --seeds 0 1 2 3 4 5 --es-steps 20 --perturbations 8
 
 For each seed: 8 mainland teams of CIM c=3 are evaluated once, the class-0 behavior space is fitted on their
 episodes, the novelty archive holds their class-0 policies, and ES starts from one of them. Printed per seed:

@@ -1,7 +1,7 @@
 """The held-out table of docs/results.md and the README's headline, computed from the saved batches in docs/data/.
 
-    python benchmarks/heldout_table.py              # print both blocks
-    python benchmarks/heldout_table.py --write      # write them between their markers in docs/results.md and README.md
+    python tools/heldout_table.py              # print both blocks
+    python tools/heldout_table.py --write      # write them between their markers in docs/results.md and README.md
 
 Reads every ``docs/data/<batch>/`` holding ``evals.csv`` whose runs are on the held-out seeds (10 and up), takes
 each run's champion ``eval_phi`` at ``--frames`` (its first evaluation at or past it; a run stopped by
@@ -56,7 +56,7 @@ def _ordered(methods) -> list[str]:
 
 def results_block(table: dict, frames: int, sources: list[Path]) -> str:
     label = f"{frames / 1e6:g} M"
-    lines = [f"`eval_phi` at {label} frames on the held-out seeds (`python benchmarks/heldout_table.py --write`, from "
+    lines = [f"`eval_phi` at {label} frames on the held-out seeds (`python tools/heldout_table.py --write`, from "
              + ", ".join(f"`docs/data/{p.name}/`" for p in sources) + "):", ""]
     for (problem, coupling), methods in sorted(table.items()):
         lines += [f"**{PROBLEMS.get(problem, problem)}, c={coupling}**", "",

@@ -1,7 +1,7 @@
 """One markdown table of best phi (running max) at given frame counts, from several compare.py outputs.
 
-    python benchmarks/ablation_table.py runs/screen1m runs/ablation1m runs/explore2 --at 1M --at 3M
-    python benchmarks/ablation_table.py runs/ablation1m --mechanisms --methods explore
+    python tools/ablation_table.py runs/screen1m runs/ablation1m runs/explore2 --at 1M --at 3M
+    python tools/ablation_table.py runs/ablation1m --mechanisms --methods explore
 
 ``--mechanisms``: instead, one row per run with the mean over its last 10 iterations of each class's theta^pg
 r_d in its evaluation episodes (``island/<class>/product_rd_pg``) and fire rate on within-reach states

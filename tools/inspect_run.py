@@ -1,7 +1,7 @@
 """Inspect a DA-IM checkpoint: how often each class's DDPG actor fires, and the elite teams' compositions.
 
-    python benchmarks/inspect_run.py runs/daim_cm_laptop
-    python benchmarks/inspect_run.py runs/daim_cim_laptop --samples 4096
+    python tools/inspect_run.py runs/daim_cm_laptop
+    python tools/inspect_run.py runs/daim_cim_laptop --samples 4096
 
 Loads the run's config and checkpoint into ``DAIM``, samples states from each class's replay buffer R_i (which
 holds the mainland's transitions) and prints, per class, the share of those states where the island's DDPG actor

@@ -1,7 +1,7 @@
 """What the mainland alone finds, and what its best team does (issue 11's diagnosis).
 
-    python benchmarks/mainland_probe.py --problem cm --seed 0 --frames 1M
-    python benchmarks/mainland_probe.py --problem cim --seed 0 --frames 1M --obs-norm std --init-scale 2
+    python experiments/mainland_probe.py --problem cm --seed 0 --frames 1M
+    python experiments/mainland_probe.py --problem cim --seed 0 --frames 1M --obs-norm std --init-scale 2
 
 Runs the mainland alone (CCEA at the ``ccea_fixes`` settings: population 50, 5 elites, class-block crossover, one
 policy per class and team, ties broken by ore transitions; slot s of class s % 3, one thread) for a frame budget,

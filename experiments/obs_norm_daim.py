@@ -1,10 +1,10 @@
 """Probe: DA-IM (``laptop_fixes``) with a fixed observation normalisation in front of every policy (issue 11).
 
-    python benchmarks/obs_norm_daim.py --problem cim --seed 0 --frames 1M --mutation-std 0.05 --out runs/obsnorm
+    python experiments/obs_norm_daim.py --problem cim --seed 0 --frames 1M --mutation-std 0.05 --out runs/obsnorm
 
 Every observation every rollout returns (mainland, ES candidates, theta^pg's episodes, product evaluations) becomes
 ``(obs - mean) / std``, the per-feature statistics of one rollout of a random initial population (as
-``benchmarks/mainland_probe.py --obs-norm std``), so R_i, the behavior spaces and every policy see the normalised
+``experiments/mainland_probe.py --obs-norm std``), so R_i, the behavior spaces and every policy see the normalised
 observation. The env's rules are unchanged. Done by wrapping ``MiningEnv.reset`` and ``MiningEnv.step_tensors``
 for this process only (a probe, not a library option). The statistics' rollout (50 teams x 50 steps = 2,500
 frames) is not in the run's frame count. Prints the run directory's best phi (running max) as one JSON line.

@@ -1,8 +1,8 @@
 """Experiment (not a library path): does running the population in sequential chunks, so that each chunk's policy
 weights stay in the L3 cache for its whole episode, make a mainland episode faster?
 
-    python benchmarks/chunked_rollout.py               # CIM c=3, 100 teams of a seeded CCEA population, 2 threads
-    python benchmarks/chunked_rollout.py --repeats 12
+    python experiments/chunked_rollout.py               # CIM c=3, 100 teams of a seeded CCEA population, 2 threads
+    python experiments/chunked_rollout.py --repeats 12
 
 One env reset of all 100 teams, then each chunk of 100 / k teams runs its 50 steps on its rows of that state (the
 env's pure step function on a row slice, so every variant plays the same episodes): eager (``GatheredPolicies``,

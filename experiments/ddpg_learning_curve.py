@@ -12,7 +12,7 @@ Reports the rovers' mean dense reward r_d per evaluation (mean over class-0 slot
 with two references on the same spawns: uniform random rovers and the heuristic rovers. Writes a PNG (matplotlib)
 and prints a markdown table. Asserts nothing.
 
-Run: ``python benchmarks/ddpg_learning_curve.py [--seeds 0 1 2 --rounds 20 --updates-per-round 250]``.
+Run: ``python experiments/ddpg_learning_curve.py [--seeds 0 1 2 --rounds 20 --updates-per-round 250]``.
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ Every env step counts as a frame (training episodes only; the evaluations are pr
 probe is not a method (no mainland, no archives); it measures whether the islands' reward, in a team of
 learners, carries a team to refined ores.
 
-Run: ``python benchmarks/learner_team.py --problem cim --seed 0 --frames 500k``.
+Run: ``python experiments/learner_team.py --problem cim --seed 0 --frames 500k``.
 """
 
 from __future__ import annotations

@@ -1,10 +1,10 @@
 """The ceiling of the policy class: distil the scripted ``HeuristicTeam`` into the paper's actor (issue 11).
 
-    python benchmarks/distill_heuristic.py                                    # CM c=3 and CIM c=3, both radii
-    python benchmarks/distill_heuristic.py --problems common_interest_mining --couplings 6
-    python benchmarks/distill_heuristic.py --save runs/distilled               # keep the actors (flat vectors)
-    python benchmarks/distill_heuristic.py --probe runs/daim_cim/seed0         # distil on the run's map, probe it
-    python benchmarks/distill_heuristic.py --probe runs/daim_cim/seed0 --load runs/distilled/<file>.pt
+    python experiments/distill_heuristic.py                                    # CM c=3 and CIM c=3, both radii
+    python experiments/distill_heuristic.py --problems common_interest_mining --couplings 6
+    python experiments/distill_heuristic.py --save runs/distilled               # keep the actors (flat vectors)
+    python experiments/distill_heuristic.py --probe runs/daim_cim/seed0         # distil on the run's map, probe it
+    python experiments/distill_heuristic.py --probe runs/daim_cim/seed0 --load runs/distilled/<file>.pt
 
 One actor per class (the paper's actor: 3 hidden ReLU layers, tanh outputs, :class:`ActorConfig`), reading only
 ``("agents", "observation")`` (16 values in CM, 24 in CIM) and writing ``(dx, dy, fire)`` in [-1, 1], is trained

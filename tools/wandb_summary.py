@@ -1,7 +1,7 @@
 """Parse the offline W&B runs of an experiment (``<out_dir>/<name>/seed*/wandb``) and print what a dashboard gets.
 
     WANDB_MODE=offline python recipes/daim_cim.py --multirun seed=0,1 logger=wandb max_frames=300000
-    python benchmarks/wandb_summary.py runs/daim_cim
+    python tools/wandb_summary.py runs/daim_cim
 
 For each seed: the run's group, name, job type and tags, the history's rows and x-axis (``frames``: present
 in every metric row, rising), whether any ``*/step`` axis crept in, the images, videos and artifacts logged,

@@ -1,6 +1,6 @@
 """Random teams at several initial-weight scales: how fast their agents move, and how often they score.
 
-    python benchmarks/random_teams.py common_interest_mining --scales 1 1.5 2 3
+    python experiments/random_teams.py common_interest_mining --scales 1 1.5 2 3
 
 600 teams on the env's default map (seed 0), one random policy per class shared by the class's slots (as
 ``Mainland.random(shared_init=True)``), every weight and bias PyTorch's default draw times the scale

@@ -1,7 +1,7 @@
 """Plot best (or mean) phi against frames for several runs on one figure, from their ``metrics.csv``.
 
-    python benchmarks/compare_runs.py runs/daim_cim/seed0 runs/ccea_cim/seed0 --out docs/img/cim_c3.png
-    python benchmarks/compare_runs.py runs/daim_cim/seed0 --metric mainland/mean_phi --title "CIM c=3"
+    python tools/compare_runs.py runs/daim_cim/seed0 runs/ccea_cim/seed0 --out docs/img/cim_c3.png
+    python tools/compare_runs.py runs/daim_cim/seed0 --metric mainland/mean_phi --title "CIM c=3"
 
 Each run directory is what a recipe writes (``<out_dir>/<name>/seed<seed>/``). Also prints a table of the
 metric's running maximum at a few frame counts.

@@ -1,7 +1,7 @@
 """Plots and a table from several compare.py outputs at once (saved ``summary.csv`` + ``ends.csv``, or ``.gz``).
 
-    python benchmarks/merge_comparisons.py docs/data/b13 runs/glB --budget 3M --out runs/merged
-    python benchmarks/merge_comparisons.py docs/data/b13 --methods merl,im --milestones 500k,1M,3M
+    python tools/merge_comparisons.py docs/data/b13 runs/glB --budget 3M --out runs/merged
+    python tools/merge_comparisons.py docs/data/b13 --methods merl,im --milestones 500k,1M,3M
 
 Writes ``<out>/fitness_<problem>_c<c>.png`` (Figures 3 and 4: one line per method, 95% bands over seeds),
 ``<out>/table.md`` and, from the directories' ``evals.csv``, ``<out>/stats.md`` and ``profile_*.png`` (the champion
@@ -44,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--force", action="store_true",
                         help="merge a method run on different commits or configs (table.md says so)")
     args = parser.parse_args(argv)
-    command = "python benchmarks/merge_comparisons.py " + shlex.join(sys.argv[1:] if argv is None else argv)
+    command = "python tools/merge_comparisons.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     try:
         written = merge_comparisons(args.dirs, args.out, budget=args.budget, milestones=args.milestones,
                                     command=command, methods=args.methods, force=args.force)

@@ -1,7 +1,7 @@
 """Fingerprints of seeded smoke runs' metrics: the check that a refactor changes no behaviour.
 
-    python benchmarks/metrics_fingerprint.py --write before.json      # on the old code
-    python benchmarks/metrics_fingerprint.py --check before.json      # on the new code: exit 1 if any run differs
+    python tools/metrics_fingerprint.py --write before.json      # on the old code
+    python tools/metrics_fingerprint.py --check before.json      # on the new code: exit 1 if any run differs
 
 Runs CCEA (6 generations), DA-IM (3 iterations), DA-IM with issue 11's fixes, DA-IM with the learners' team
 (the recipes' default: its learners update as one batched stack every generation), MERL, IM and MRL (3-4

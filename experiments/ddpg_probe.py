@@ -1,7 +1,7 @@
 """Does an island's DDPG learn its dense reward r_d? Probe a DA-IM checkpoint (issue 11).
 
-    python benchmarks/ddpg_probe.py runs/<name>/seed0 --cls 0
-    python benchmarks/ddpg_probe.py runs/<name>/seed0 --cls 0 --fresh --rounds 30 --gamma 0.9
+    python experiments/ddpg_probe.py runs/<name>/seed0 --cls 0
+    python experiments/ddpg_probe.py runs/<name>/seed0 --cls 0 --fresh --rounds 30 --gamma 0.9
 
 Prints, for class ``--cls``: the mean |action| of the rows in R_i and of theta^pg on the same states (a saturated
 actor has |a| near 1 on every state); the mean r_d of that class's slots in the elite teams as they are and with
