@@ -6,7 +6,7 @@ Ray actor, all stepping at once (``backend=ray``, ``algorithms.daim_ray``; a loc
     python benchmarks/island_batching.py --es-steps 100 --updates 100 # a shorter island phase (the ratio holds)
 
 Both runs use the paper preset (population 100, Z = 16 perturbations per island, N = 1000 DDPG minibatches and ES
-steps) with ``island_map="mainland"`` (batching needs one map) and the same seed; the mainland's N is cut to 20
+steps) and the same seed; the mainland's N is cut to 20
 generations as in docs/notebook.md. Prints the parts' seconds (mainland, ES, DDPG, the rest) of each and the ES
 speed-up, and the bytes the Ray run moved. This machine's speed swings 2-3x within minutes: read the ratios, measured
 in one run. ``--no-ray`` leaves the Ray row out.
@@ -25,7 +25,6 @@ from daim_torchrl.algorithms import DAIM, DAIMConfig
 def iteration(mode: str, args) -> dict[str, float]:
     cfg = DAIMConfig.preset("paper")
     cfg.generations = args.generations
-    cfg.island_map = "mainland"
     cfg.island_batching = mode == "batched"
     if args.es_steps is not None:
         cfg.island.es_steps = args.es_steps
@@ -72,7 +71,7 @@ def main(argv: list[str] | None = None) -> None:
         modes["Ray actors"] = "ray"
     rows = {name: iteration(mode, args) for name, mode in modes.items()}
     first = next(iter(rows.values()))
-    print(f"# DA-IM paper preset, island_map=mainland, N = {args.generations} mainland generations, "
+    print(f"# DA-IM paper preset, N = {args.generations} mainland generations, "
           f"{first['es_steps']} ES steps x Z={first['Z']} per island, {args.threads} threads")
     print("| islands | mainland s | island phase s | ES s (sum over islands) | DDPG s (sum) | total s | frames |")
     print("|---|---|---|---|---|---|---|")

@@ -673,7 +673,7 @@ class Archive:
             if state.get(field) != mine:
                 raise ValueError(f"state_dict has {field}={state.get(field)!r}, this archive has {mine!r}")
         s = int(state["size"])
-        fields = self.FIELDS[:-1]  # has_episode: absent before issue 12
+        fields = self.FIELDS
         for field in fields:
             if state[field].shape[0] != s:
                 raise ValueError(f"state_dict {field} must have {s} rows, got {state[field].shape[0]}")
@@ -685,18 +685,13 @@ class Archive:
             del self._store["episodes"]
         if episodes is not None:
             self._store["episodes"] = self._allocate_episodes(episodes)
-        # Checkpoints before issue 12: every entry had an episode.
-        has = state.get("has_episode")
-        has = torch.full((s,), episodes is not None) if has is None else has
         self._store["has_episode"].zero_()
         rows = TensorDict({f: state[f] for f in fields}, batch_size=[s]).to(self.device)
-        rows["has_episode"] = has.to(self.device)
         if episodes is not None:
             rows["episodes"] = episodes.to(self.device)
         self._store[:s] = rows
         self._size, self._clock = s, int(state["clock"])
-        top = int(self._store["uids"][:s].max()) + 1 if s else 0
-        self._next_id = int(state.get("next_id", top))
+        self._next_id = int(state["next_id"])
 
     def __repr__(self) -> str:
         return (

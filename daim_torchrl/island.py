@@ -39,7 +39,7 @@ from daim_torchrl.buffers import (
     load_buffer_state_dict,
     make_buffer,
 )
-from daim_torchrl.diagnostics import actable_kinds, ore_in_reach, ore_within
+from daim_torchrl.diagnostics import actable_kinds, ore_in_reach
 from daim_torchrl.envs import MiningConfig, MiningEnv
 from daim_torchrl.es import ESConfig, OpenAIES
 from daim_torchrl.learners import DDPGConfig, DDPGLearner
@@ -108,10 +108,6 @@ class IslandConfig:
       reach(s_t) is 1 when an ore the class can act on is in view in the stored state
       (:func:`~daim_torchrl.diagnostics.ore_in_reach`): an algorithm-side shaping of r_d (docs/deviations.md).
     """
-    fire_reach: Literal["view", "interaction"] = "view"
-    """Where ``fire="shaped"`` pays its firing term: an actable ore in view ("view", :func:`ore_in_reach`) or
-    within ``interaction_radius`` ("interaction", :func:`~daim_torchrl.diagnostics.ore_within`), where firing
-    acts (docs/islands.md)."""
     fire_bonus: float = 2.0
     """Weight of the firing term of ``fire="shaped"`` (ours, chosen by measurement, docs/islands.md); r_d lies in
     [0, 1]."""
@@ -119,12 +115,6 @@ class IslandConfig:
     """Added to the learner's reward per ore transition its class took part in at the step
     (``("next", "agents", "transitions")``); not in the paper (issue 11). 0: r_d alone, which falls when the class
     acts (the acted-on ore stops being its target), so a learner on r_d learns not to complete a transition."""
-    pg_teammates: Literal["elites", "learners"] = "elites"
-    """Who plays beside theta^pg in its ``pg_rollouts``: "elites", the mainland's elite teams (the candidate
-    slots as for the ES); "learners", a team of learners: every slot of class c is played by island c's
-    theta^pg (``EliteContext.learners``, the compositions of the drawn elite teams), so that a later stage's
-    learner sees targets when the first stage's learner acts. Not in the paper (issue 11)."""
-
     def __post_init__(self) -> None:
         for name in ("fire_bonus", "transition_bonus"):
             value = getattr(self, name)
@@ -133,8 +123,6 @@ class IslandConfig:
         share = self.pg_own_share
         if isinstance(share, bool) or not isinstance(share, int | float) or not 0.0 < share <= 1.0:
             raise ValueError(f"IslandConfig.pg_own_share must be a number in (0, 1], got {share!r}")
-        if self.pg_teammates not in ("elites", "learners"):
-            raise ValueError(f"IslandConfig.pg_teammates must be 'elites' or 'learners', got {self.pg_teammates!r}")
         for name in ("num_updates", "novelty_k", "elite_capacity", "novelty_capacity", "product_episodes", "pg_rollouts",
                      "pg_random_frames", "pg_buffer_capacity"):
             value = getattr(self, name)
@@ -145,8 +133,6 @@ class IslandConfig:
         noise = self.pg_noise
         if isinstance(noise, bool) or not isinstance(noise, int | float) or not 0.0 <= noise < float("inf"):
             raise ValueError(f"IslandConfig.pg_noise must be a finite number >= 0, got {noise!r}")
-        if self.fire_reach not in ("view", "interaction"):
-            raise ValueError(f"IslandConfig.fire_reach must be 'view' or 'interaction', got {self.fire_reach!r}")
         if self.candidate_slots not in ("one", "team_policy"):
             raise ValueError(f"IslandConfig.candidate_slots must be 'one' or 'team_policy', got {self.candidate_slots!r}")
         if self.fire not in ("learned", "parent", "shaped"):
@@ -165,23 +151,16 @@ class EliteContext:
     pools: Sequence[PolicyPool]
     generation: int = 0
     """The mainland generation the elites come from (the birth generation recorded for the island's products)."""
-    learners: Sequence[torch.Tensor] | None = None
-    """Every island's theta^pg (P,), in class order, at the start of the island phase: the team-mates of
-    ``IslandConfig.pg_teammates="learners"``."""
 
 
-def learner_reward(
-    batch: TensorDict, cls: int, config: IslandConfig, actable: torch.Tensor, ore_values: torch.Tensor,
-    interaction_radius: float,
-) -> torch.Tensor:
+def learner_reward(batch: TensorDict, cls: int, config: IslandConfig, actable: torch.Tensor) -> torch.Tensor:
     """theta^pg's reward: r_d, + fire_bonus * reach(s_t) * clip(a_fire, -1, 1) under ``fire="shaped"``,
     + transition_bonus * (ore transitions of the class at the step).
 
     Args:
         batch: replay rows (N,) of class ``cls`` (``buffers.TRANSITION_KEYS``).
-        config: the island's settings (``fire``, ``fire_reach``, ``fire_bonus``, ``transition_bonus``).
-        actable: (3, num_kinds) :func:`~daim_torchrl.diagnostics.actable_kinds`; ore_values: (num_kinds,).
-        interaction_radius: ``MiningConfig.interaction_radius`` (for ``fire_reach="interaction"``).
+        config: the island's settings (``fire``, ``fire_bonus``, ``transition_bonus``).
+        actable: (3, num_kinds) :func:`~daim_torchrl.diagnostics.actable_kinds`.
 
     Returns:
         (N, 1) rewards, the shape of ``("next", "agents", "reward")``.
@@ -189,10 +168,7 @@ def learner_reward(
     reward = batch.get(keys.NEXT_AGENT_REWARD)
     if config.fire == "shaped":
         obs = batch.get(keys.OBSERVATION)
-        if config.fire_reach == "view":
-            reach = ore_in_reach(obs, cls, actable)  # (N,)
-        else:
-            reach = ore_within(obs, cls, actable, ore_values, interaction_radius)
+        reach = ore_in_reach(obs, cls, actable)  # (N,)
         fire = batch.get(keys.ACTION)[..., 2].clamp(-1.0, 1.0)
         reward = reward + (config.fire_bonus * reach.to(fire.dtype) * fire).unsqueeze(-1)
     if config.transition_bonus > 0:
@@ -208,13 +184,10 @@ class LearnerReward:
     cls: int
     config: IslandConfig
     actable: torch.Tensor
-    ore_values: torch.Tensor
-    interaction_radius: float
     scale: float = 1.0
 
     def __call__(self, batch: TensorDict) -> torch.Tensor:
-        return self.scale * learner_reward(batch, self.cls, self.config, self.actable, self.ore_values,
-                                           self.interaction_radius)
+        return self.scale * learner_reward(batch, self.cls, self.config, self.actable)
 
 
 @dataclass
@@ -432,8 +405,6 @@ class Island:
         self.last_product_uids: torch.Tensor | None = None
         #: (3, num_kinds) bool: the ore kinds each class acts on (the reach test of ``fire="shaped"``).
         self.actable = actable_kinds(self.es_env.rules)
-        self.ore_values = torch.tensor(env_config.ore_values, dtype=torch.float32, device=self.device)
-        self.interaction_radius = float(env_config.interaction_radius)
         self._workspace: dict = {}
 
     # ------------------------------------------------------------------ Algorithm 4
@@ -565,7 +536,7 @@ class Island:
 
     def shaped_reward(self, batch: TensorDict) -> torch.Tensor:
         """The learner's reward, :func:`learner_reward` for this island's class and config."""
-        return learner_reward(batch, self.cls, self.config, self.actable, self.ore_values, self.interaction_radius)
+        return learner_reward(batch, self.cls, self.config, self.actable)
 
     def _teams_with_class(self, teams: TeamBatch) -> TeamBatch:
         has = (teams.classes == self.cls).any(1)
@@ -631,12 +602,9 @@ class Island:
 
         Returns the frames used (added to :attr:`frames`)."""
         n = self.config.pg_rollouts
-        if self.config.pg_teammates == "learners":
-            es_teams, local_pools, played = self._learner_teams(n, context)
-        else:
-            es_teams, local_pools, _, first, played = self._candidate_teams(n, context.teams, context.pools)
-            ids = torch.arange(first, first + n, device=self.device)
-            local_pools[self.cls].set_flat(ids, self.learner.actor_flat().expand(n, -1))
+        es_teams, local_pools, _, first, played = self._candidate_teams(n, context.teams, context.pools)
+        ids = torch.arange(first, first + n, device=self.device)
+        local_pools[self.cls].set_flat(ids, self.learner.actor_flat().expand(n, -1))
         result = evaluate_teams(
             self.es_env, local_pools, es_teams, workspace=self._workspace,
             action_noise=self.config.pg_noise, noise_slots=played, generator=self.generator,
@@ -649,21 +617,6 @@ class Island:
         rows = trajectories.get(keys.VALID) & played.unsqueeze(-1)
         self.own_replay.extend(trajectories.select(*TRANSITION_KEYS)[rows])
         return frames
-
-    def _learner_teams(self, n: int, context: EliteContext):
-        """``n`` teams with the compositions of elite teams drawn from ``context``, every class-c slot played by
-        ``context.learners[c]`` (this island's own theta^pg for its class). Returns the teams, one-entry pools
-        per class and the (n, S) bool slots of this class."""
-        if context.learners is None:
-            raise ValueError(f"island {self.cls}: pg_teammates='learners' needs EliteContext.learners")
-        pick = torch.randint(context.teams.num_teams, (n,), generator=self.generator, device=self.device)
-        classes = context.teams.classes.to(self.device)[pick]
-        pools = []
-        for c, pool in enumerate(context.pools):
-            local = pool.empty(1)
-            local.add((self.learner.actor_flat() if c == self.cls else context.learners[c].to(self.device)).unsqueeze(0))
-            pools.append(local)
-        return TeamBatch(classes, torch.zeros_like(classes)), pools, classes == self.cls
 
     def evaluate_policies(self, products: torch.Tensor, teams: TeamBatch, pools: Sequence[PolicyPool]):
         """Phi (n,) and one episode (n, T) of policies ``products`` (n, P) of this class, each played in

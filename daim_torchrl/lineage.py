@@ -85,21 +85,5 @@ class Lineage:
         self.next_uid = int(state["next_uid"])
         self._rows = {k: state[k].to(self.device) for k in _FIELDS}
 
-    def load_legacy(self, rows: dict, next_uid: int, island_products: torch.Tensor | None = None) -> None:
-        """Load a checkpoint from before :class:`Lineage` (issue 12): the mainland's ``lineage`` dict (uid,
-        parent_uid, cls, generation) and ``next_uid``; the origin is rebuilt: generation 0 initial, later a
-        mutation, except ``island_products`` (the islands' old ``product_uids``, theta^pg then theta^n per step)."""
-        self.next_uid = int(next_uid)
-        self._rows = {k: rows[k].to(self.device) for k in _FIELDS[:4]}
-        origin = torch.where(self._rows["generation"] > 0, ORIGINS.index("mutation"), ORIGINS.index("initial"))
-        if island_products is not None and island_products.numel():
-            products = island_products.to(self.device)
-            kind = torch.arange(products.numel(), device=self.device) % 2  # 0: theta^pg, 1: theta^n
-            codes = torch.tensor([ORIGINS.index("island_pg"), ORIGINS.index("island_es")], device=self.device)
-            where = torch.isin(self._rows["uid"], products)
-            position = torch.searchsorted(products.sort().values, self._rows["uid"][where])
-            origin[where] = codes[kind[products.sort().indices[position]]]
-        self._rows["origin"] = origin
-
 
 __all__ = ["ORIGINS", "Lineage"]

@@ -556,9 +556,7 @@ class Mainland:
         self.uids = [u.to(self.device) for u in state["uids"]]
         self.population = TeamBatch(state["classes"].to(self.device), state["policy_ids"].to(self.device))
         self.generation = state["generation"]
-        if self._owns_lineage and "next_uid" in state:  # before Lineage (issue 12)
-            self.lineage.load_legacy(state["lineage"], state["next_uid"])
-        elif self._owns_lineage:
+        if self._owns_lineage:
             self.lineage.load_state_dict(state["lineage"])
         self._asked = state["asked"]
         # elites is derived state: the population's first num_elites teams once a generation has been told

@@ -37,7 +37,6 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--rounds", type=int, default=30)
     parser.add_argument("--gamma", type=float, default=None)
     parser.add_argument("--shaped", action="store_true", help="train on the island's fire-shaped reward (fire=shaped)")
-    parser.add_argument("--fire-reach", choices=("view", "interaction"), default=None, help="IslandConfig.fire_reach for --shaped")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     warnings.filterwarnings("ignore", message="Got conflicting batch_sizes")
@@ -74,8 +73,6 @@ def main(argv: list[str] | None = None) -> None:
     print(f"r_d, phi of the class in elite teams: elites' own {own_rd:.3f}, {own_phi:.3f}; theta^pg {pg_rd:.3f}, {pg_phi:.3f}")
     if not args.fresh:
         return
-    if args.fire_reach is not None:
-        island.config = dataclasses.replace(island.config, fire_reach=args.fire_reach)
     cfg = island.learner.cfg if args.gamma is None else dataclasses.replace(island.learner.cfg, gamma=args.gamma)
     learner = DDPGLearner(island.learner.actor_cfg, cfg, seed=123)
     t0 = time.perf_counter()

@@ -39,13 +39,11 @@ from daim_torchrl.seeding import split_seeds
 PROBLEMS = {"cm": "cooperative_mining", "cim": "common_interest_mining"}
 
 
-def shaped(cls: int, env, bonus: float, reach: str, transition_bonus: float):
+def shaped(cls: int, env, bonus: float, transition_bonus: float):
     """Class ``cls``'s reward under ``IslandConfig(fire="shaped")`` with these bonuses (``island.learner_reward``)."""
-    config = IslandConfig(fire="shaped", fire_reach=reach, fire_bonus=bonus, transition_bonus=transition_bonus)
+    config = IslandConfig(fire="shaped", fire_bonus=bonus, transition_bonus=transition_bonus)
     actable = actable_kinds(env.rules)
-    values = torch.tensor(env.config.ore_values, dtype=torch.float32)
-    radius = float(env.config.interaction_radius)
-    return lambda batch: learner_reward(batch, cls, config, actable, values, radius)
+    return lambda batch: learner_reward(batch, cls, config, actable)
 
 
 @torch.no_grad()
@@ -74,7 +72,7 @@ def run(args) -> list[dict]:
     actor = ActorConfig(obs_dim=env.config.obs_dim)
     learners = [DDPGLearner(actor, DDPGConfig(gamma=args.gamma), seed=seeds[f"l{c}"]) for c in range(3)]
     buffers = ClassReplayBuffers(3, ReplayConfig(capacity=args.buffer), seed=seeds["buffers"])
-    rewards = [shaped(c, env, args.fire_bonus, args.reach, args.transition_bonus) for c in range(3)]
+    rewards = [shaped(c, env, args.fire_bonus, args.transition_bonus) for c in range(3)]
     pools = [PolicyPool(actor, 1) for _ in range(3)]
     for c in range(3):
         pools[c].add(learners[c].actor_flat().unsqueeze(0))
@@ -121,7 +119,6 @@ def main() -> None:
     parser.add_argument("--fire-bonus", type=float, default=2.0)
     parser.add_argument("--transition-bonus", type=float, default=0.0)
     parser.add_argument("--gamma", type=float, default=0.99)
-    parser.add_argument("--reach", choices=("view", "interaction"), default="view")
     parser.add_argument("--buffer", type=int, default=50_000)
     parser.add_argument("--eval-every", type=int, default=25)
     parser.add_argument("--threads", type=int, default=1)

@@ -447,7 +447,7 @@ def test_state_dict_round_trip_continues_the_same_stream():
 def test_cumulative_f_step_is_the_closed_form_and_moves_mu_where_the_elite_mean_does_not():
     """f_i as DA-IM's class_fitness="cumulative" feeds it: the (3,) sum over every team of N generations. One step
     is w + alpha * J_mu^T (f - nu log mu) exactly; at the paper's alpha = 1e-5 it moves mu by percents, while the
-    mean over a generation's elite teams (class_fitness="last_elites") leaves mu within 1e-4 of where it was."""
+    mean over a generation's elite teams leaves mu within 1e-4 of where it was."""
     gen = torch.Generator().manual_seed(7)
     rates = torch.tensor([0.5, 2.0, 1.0], dtype=torch.float64)  # ores per team and episode; class 1 does the most
     per_team = torch.poisson(rates.expand(100 * 50, 3), generator=gen)  # 100 teams x 50 generations

@@ -257,22 +257,13 @@ def test_parent_product_keeps_its_elite_parent_s_fire_output():
     assert float(fire_output(pg, island.actor, excavator_scene())) > 0
 
 
-def test_lineage_records_products_and_survives_a_legacy_checkpoint():
-    """Products are the lineage's island rows; a checkpoint from before Lineage (the islands' product_uids) loads
-    into the same rows and origins."""
-    from daim_torchrl.lineage import Lineage
-
+def test_lineage_records_products_as_island_rows():
+    """Each island step records theta^pg and theta^n as two lineage rows of the island's origins."""
     m, island = setup()
     island.step(EliteContext(m.elites, m.pools))
     island.step(EliteContext(m.elites, m.pools))
-    products = m.lineage.uids_of("island_pg", "island_es")
-    assert products.numel() == 4
-    old_rows = {k: m.lineage[k] for k in ("uid", "parent_uid", "cls", "generation")}
-    legacy = Lineage()
-    legacy.load_legacy(old_rows, m.lineage.next_uid, island_products=products)
-    assert legacy.state_dict().keys() == m.lineage.state_dict().keys()
-    for key, value in m.lineage.state_dict().items():
-        assert torch.equal(torch.as_tensor(legacy.state_dict()[key]), torch.as_tensor(value)), key
+    assert m.lineage.uids_of("island_pg", "island_es").numel() == 4
+    assert m.lineage.uids_of("island_pg").numel() == 2
 
 
 @pytest.mark.parametrize("candidate_slots", ["one", "team_policy"])
@@ -347,25 +338,3 @@ def test_pg_rollouts_step_trains_on_both_buffers_and_resumes_exactly():
         isl.step(context)
     assert torch.equal(island.last_product_params, other.last_product_params)
     assert len(island.own_replay) == len(other.own_replay) and other.explore_frames == island.explore_frames
-
-
-def test_shaped_reward_with_fire_reach_interaction_pays_only_within_the_interaction_radius():
-    """fire_reach="interaction": the firing term where an iron density (v = 5) or a gold density (v = 20) of some
-    quadrant is >= v / interaction_radius, i.e. an actable ore within 3 units (CIM excavators, class 0)."""
-    _, island = setup(fire="shaped", fire_bonus=0.25, fire_reach="interaction")
-    batch = island.replay.sample()
-    got = island.shaped_reward(batch)
-    obs, act, r = batch[keys.OBSERVATION], batch[keys.ACTION], batch[keys.NEXT_AGENT_REWARD]
-    radius = island.interaction_radius
-    near_any = 0
-    for i in range(batch.shape[0]):
-        near = bool((obs[i, 12:16] >= 5.0 / radius * (1 - 1e-6)).any() or (obs[i, 20:24] >= 20.0 / radius * (1 - 1e-6)).any())
-        near_any += near
-        expected = float(r[i, 0]) + (0.25 * float(act[i, 2].clamp(-1, 1)) if near else 0.0)
-        assert abs(float(got[i, 0]) - expected) < 1e-6
-    assert 0 < near_any < batch.shape[0]  # both cases occur
-
-
-def test_config_rejects_unknown_fire_reach():
-    with pytest.raises(ValueError, match="fire_reach"):
-        IslandConfig(fire_reach="near")

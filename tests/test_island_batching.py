@@ -9,7 +9,7 @@ import torch
 
 from daim_torchrl import island as island_module
 from daim_torchrl.algorithms import DAIM, DAIMConfig, load_checkpoint, save_checkpoint
-from daim_torchrl.config import ConfigError, apply_overrides
+from daim_torchrl.config import apply_overrides
 from daim_torchrl.envs import MiningEnv
 from daim_torchrl.island import EliteContext, Island, run_searches
 from tests.test_island import setup
@@ -75,7 +75,7 @@ def test_every_candidate_plays_with_its_own_islands_team_mates(monkeypatch):
         assert search.done and search.island.frames > 0
 
 
-TINY = {"mainland": {"population_size": 6, "num_elites": 2}, "generations": 1, "island_map": "mainland",
+TINY = {"mainland": {"population_size": 6, "num_elites": 2}, "generations": 1,
         "island_batching": True, "eav_states": 16, "replay": {"capacity": 2000, "episode_capacity": 64},
         "island": {"num_updates": 2, "es_steps": 2, "es": {"num_perturbations": 2}, "behavior": {"epochs": 1},
                    "product_episodes": 1}}
@@ -96,8 +96,3 @@ def test_daim_island_batching_counts_its_frames_and_resumes_exactly(tmp_path, ro
         return {k: v for k, v in m.items() if not k.startswith("time/")}
 
     assert steady(second.step()) == steady(metrics[1])
-
-
-def test_island_batching_needs_the_mainlands_map():
-    with pytest.raises(ConfigError, match=r"island_batching.*island_map='mainland'"):
-        DAIMConfig(island_batching=True)

@@ -53,9 +53,7 @@ def test_daim_and_the_shaped_baselines_train_on_one_learner_reward():
     assert all(float(r.get(keys.NEXT_TRANSITIONS).abs().sum()) >= 0 for r in rows)
     reference = IslandConfig(fire="shaped", fire_bonus=2.0, transition_bonus=10.0)
     actable = actable_kinds(daim.env.rules)
-    values = torch.tensor(daim.env.config.ore_values, dtype=torch.float32)
-    radius = float(daim.env.config.interaction_radius)
-    expected = [learner_reward(r, c, reference, actable, values, radius) for c, r in enumerate(rows)]
+    expected = [learner_reward(r, c, reference, actable) for c, r in enumerate(rows)]
     # the rows must tell the terms apart: the firing term moves the reward off r_d somewhere
     assert any(not torch.equal(e, r.get(keys.NEXT_AGENT_REWARD)) for e, r in zip(expected, rows, strict=True))
     for method in ("daim", "merl_shaped", "im_shaped", "mrl_shaped", "learners_team"):

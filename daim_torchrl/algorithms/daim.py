@@ -35,7 +35,7 @@ from daim_torchrl.learners import LearnerGroup
 from daim_torchrl.lineage import Lineage
 from daim_torchrl.mainland import Generation, Mainland, MainlandConfig
 from daim_torchrl.metrics import eav_per_class, states_from_trajectories
-from daim_torchrl.operators import rank_teams, tie_break_keys
+from daim_torchrl.operators import tie_break_keys
 from daim_torchrl.policies import ActorConfig, PolicyPool
 from daim_torchrl.rollout import evaluate_learners, evaluate_teams
 from daim_torchrl.seeding import split_seeds
@@ -61,26 +61,6 @@ class DAIMConfig:
     """Actor width (paper: not given)."""
     tie_break: Literal["none", "transitions", "transitions_dense"] = "none"
     """Mainland ranking of equal-phi teams, as in ``CCEAConfig.tie_break`` ("none": the paper's)."""
-    elite_ranking: Literal["mainland", "phi"] = "mainland"
-    """Which teams of the last generation count as elite for the archives (line 12), mu (line 13) and the EAV.
-    "mainland": the teams ``Mainland.tell`` kept as elites (its ranking by phi then ``tie_break``,
-    ``Generation.order``). "phi": a re-ranking by phi alone (stable), the code before issue 11, which with a
-    ``tie_break`` other than "none" archives and scores teams the mainland did not keep. Identical when
-    ``tie_break="none"``."""
-    class_fitness: Literal["cumulative", "last_elites"] = "cumulative"
-    """The f_i fed to the composition update (line 13). "cumulative": the paper's (section 4.4.1, "the total number
-    of ores marked, excavated or refined by the respective classes"): the sum of ``("team", "class_fitness")`` over
-    all teams of all N mainland generations of the iteration. "last_elites": the mean over the last generation's
-    elite teams, the code before issue 11; with alpha = 1e-5 it leaves mu at its start (docs/alignment.md)."""
-    island_map: Literal["own", "mainland"] = "own"
-    """The ore map of the islands' rollouts (``randomize_layout=False``: one map per env). "own": each island's env
-    draws its own map from its seed (the code before issue 11's third round: the islands play another problem
-    instance than the mainland's, where the elite teams' map-specific behaviour fails). "mainland": every island
-    plays on the mainland env's map, with its own spawns and radii. The paper has one problem (our fix)."""
-    migrate_learners: bool = False
-    """Each iteration, the first team of T' (line 14) is a team of the islands' learners: every class-c slot
-    plays island c's theta^pg of this iteration (its archived uid). Not in the paper, whose products reach the
-    mainland only through the archives; MERL migrates its learners every generation (issue 11)."""
     generation_learners: int = 0
     """MERL's structure inside DA-IM (issue 11; not in the paper): after every mainland generation the islands'
     learners (each island's theta^pg) play this many noisy episodes as one team (every class-c slot plays island
@@ -99,10 +79,9 @@ class DAIMConfig:
     """``torch.compile`` the mainland's env rules and policy forward, as ``CCEAConfig.compile`` (the islands'
     rollouts stay eager)."""
     island_batching: bool = False
-    """Evaluate every island's ES candidates in one ``evaluate_teams`` call per ES step (``island.run_searches``,
-    issue 14) instead of island after island. The same search up to the candidates' episodes' spawns, which come
-    from one shared env (a different random stream: docs/deviations.md). Needs ``island_map="mainland"`` (one env,
-    one map)."""
+    """Evaluate every island's ES candidates in one ``evaluate_teams`` call per ES step (``island.run_searches``)
+    instead of island after island. The same search up to the candidates' episodes' spawns, which come from one
+    shared env on the mainland's map (a different random stream: docs/deviations.md)."""
     schedule: Literal["sequential", "parallel"] = "sequential"
     """When line 11 runs. "sequential": after line 10, on the experience the mainland has just collected (the code
     before issue 14). "parallel": Algorithm 2's "do in parallel" read literally: the islands of iteration k work on
@@ -128,20 +107,11 @@ class DAIMConfig:
             raise ConfigError("generation_noise", f"must be a finite number >= 0, got {noise!r}")
         if self.tie_break not in ("none", "transitions", "transitions_dense"):
             raise ConfigError("tie_break", f"must be 'none', 'transitions' or 'transitions_dense', got {self.tie_break!r}")
-        if self.elite_ranking not in ("mainland", "phi"):
-            raise ConfigError("elite_ranking", f"must be 'mainland' or 'phi', got {self.elite_ranking!r}")
-        if self.island_map not in ("own", "mainland"):
-            raise ConfigError("island_map", f"must be 'own' or 'mainland', got {self.island_map!r}")
-        if self.island_batching and self.island_map != "mainland":
-            raise ConfigError("island_batching", "evaluates every island's candidates in one env, on one map: needs "
-                              f"island_map='mainland', got island_map={self.island_map!r}")
         if self.schedule not in ("sequential", "parallel"):
             raise ConfigError("schedule", f"must be 'sequential' or 'parallel', got {self.schedule!r}")
         if self.schedule == "parallel" and self.generation_learners:
             raise ConfigError("schedule", "'parallel' runs the islands while the mainland trains their learners under "
                               f"generation_learners={self.generation_learners}: set generation_learners=0")
-        if self.class_fitness not in ("cumulative", "last_elites"):
-            raise ConfigError("class_fitness", f"must be 'cumulative' or 'last_elites', got {self.class_fitness!r}")
         if self.mainland.num_elites < 1:
             raise ConfigError(
                 "mainland.num_elites",
@@ -217,7 +187,7 @@ PRESETS["laptop_fixes"] = merge(PRESETS["laptop"], FIXES)
 #: MERL's structure on top of the fixes (issue 11, fourth round; docs/notebook.md): the islands on the mainland's map,
 #: their learners trained and migrated as one team every generation, rewarded per ore transition of their class.
 LEARNERS: dict[str, Any] = {
-    "island_map": "mainland", "generation_learners": 16, "island": {"transition_bonus": 10.0},  # generation_updates: 100
+    "generation_learners": 16, "island": {"transition_bonus": 10.0},  # generation_updates: 100
 }
 PRESETS["laptop_learners"] = merge(PRESETS["laptop_fixes"], LEARNERS)
 
@@ -271,9 +241,8 @@ class DAIM(MainlandAlgorithm):
             )
             for c in range(num_classes)
         ]
-        if config.island_map == "mainland":
-            for island in self.islands:
-                island.es_env.set_layout(self.env.layout)
+        for island in self.islands:  # one problem: every island plays on the mainland's ore map
+            island.es_env.set_layout(self.env.layout)
         #: ``island_batching``: the env of every island's ES candidates, one row per candidate (on the mainland's map).
         self.es_batch_env = None
         if config.island_batching:
@@ -304,8 +273,6 @@ class DAIM(MainlandAlgorithm):
         #: The (num_classes,) float64 sum of ("team", "class_fitness") over every team of the iteration's generations so
         #: far (line 13's f_i).
         self._class_fitness_sum = torch.zeros(num_classes, dtype=torch.float64, device=device)
-        #: phi of the migrated learner team in this iteration's first generation (``migrate_learners``), or None.
-        self._learner_team_phi: float | None = None
         #: schedule="parallel": the islands' (class, (metrics, seconds, frames)) of a cut iteration, or None.
         self._island_results: list | None = None
         #: Who runs line 11 instead of this process (``algorithms.daim_ray.RayIslands``: the islands in Ray
@@ -354,18 +321,10 @@ class DAIM(MainlandAlgorithm):
                     timings[f"time/island/{name}/{k[len('time_'):]}"] = v
                 else:
                     metrics[f"island/{name}/{k}"] = v
-        # The last generation's elite teams: those Mainland.tell kept ("mainland"), or a re-ranking by phi alone
-        # ("phi", before issue 11: other teams than the mainland's elites once tie_break is not "none").
-        if cfg.elite_ranking == "mainland":
-            elite_rows = told.elite_rows
-        else:
-            elite_rows = rank_teams(last[keys.PHI])[: cfg.mainland.num_elites]
+        elite_rows = told.elite_rows  # the last generation's elite teams, as Mainland.tell ranked them
         self._archive_mainland(last, last_pools, elite_rows)  # line 12
-        if cfg.class_fitness == "cumulative":  # section 4.4.1: every team of the iteration's N generations
-            class_f = class_fitness_sum
-        else:
-            class_f = last[keys.CLASS_FITNESS][elite_rows]
-        update = self.composition.update(class_f)  # line 13
+        # line 13, f_i of section 4.4.1: summed over every team of the iteration's N generations
+        update = self.composition.update(class_fitness_sum)
         metrics.update({f"alignment/f/{name}": float(update["f"][c]) for c, name in enumerate(names)})
         metrics.update({f"alignment/mu/{name}": float(update["mu"][c]) for c, name in enumerate(names)})
         metrics["alignment/entropy"] = update["entropy"]
@@ -383,9 +342,6 @@ class DAIM(MainlandAlgorithm):
                 metrics["diag/generation_learners/migrant_rank"] = sum(log["rank"]) / len(log["rank"])
                 metrics["diag/generation_learners/migrant_best_rank"] = min(log["rank"])
             self._learner_log = {"phi": [], "rank": []}
-        if self._learner_team_phi is not None:  # phi of the learner team migrated at the end of the last iteration
-            metrics["diag/learner_team_phi"] = self._learner_team_phi
-            self._learner_team_phi = None
         metrics["mainland/best_phi"] = float(last[keys.PHI].max())
         metrics["mainland/best_phi_so_far"] = self.best_phi
         if self.islands_runner is not None:  # distributed/...: bytes moved, actor restarts
@@ -395,8 +351,7 @@ class DAIM(MainlandAlgorithm):
     def _start_islands(self, timings: dict):
         """Line 11 begun on the current elite teams: run here (``_islands``) or submitted to the Ray actors."""
         elites = self.mainland.elites
-        learners = [i.learner.actor_flat() for i in self.islands] if self.config.island.pg_teammates == "learners" else None
-        context = EliteContext(elites, self.mainland.pools, self.mainland.generation, learners)
+        context = EliteContext(elites, self.mainland.pools, self.mainland.generation)
         active = [island for island in self.islands if bool((elites.classes == island.cls).any())]
         # Every island's product uids, reserved in class order before any steps: the same numbering whichever
         # island finishes first (``islands_runner``).
@@ -461,8 +416,6 @@ class DAIM(MainlandAlgorithm):
                 self.env, self.mainland.pools, teams, episodes_per_team=self.config.episodes_per_team,
                 workspace=self._workspace, compile_policies=self.config.compile,
             )
-            if self._generations_done == 0 and self._learners_migrated():
-                self._learner_team_phi = float(result[keys.PHI][self.config.mainland.num_elites])
             trajectories = result[keys.TRAJECTORIES]
             self.buffers.extend(trajectories)
             uids = self.mainland.team_uids(teams)
@@ -513,12 +466,6 @@ class DAIM(MainlandAlgorithm):
                                   cfg.generation_updates, reward_fns=[island.reward_fn for island in ready])
         self.mainland.migrate_team(classes[0], flats)
 
-    def _learners_migrated(self) -> bool:
-        """Whether the population's first non-elite team is the islands' learner team (``migrate_learners``): at
-        the first generation of an iteration after one whose line 14 ran (every elite archive non-empty; nothing
-        adds to them between line 14 and the next generation)."""
-        return self.config.migrate_learners and all(len(i.elite) > 0 for i in self.islands)
-
     def _archive_mainland(self, last: TensorDict, pools: list, elite_rows: torch.Tensor) -> None:
         """Line 12: elite teams' policies to A^E and A^N; every policy of the last generation to A^N."""
         phi = last[keys.PHI]
@@ -548,29 +495,7 @@ class DAIM(MainlandAlgorithm):
         per_team = self.config.mainland.mutation_unit == "team_policy"  # keep one policy per class and team
         sampled = self.composition.sample_teams(n, archives, per_team=per_team)
         policies = [None if d is None or d.flat.shape[0] == 0 else (d.flat, d.uids) for d in sampled.draws]
-        if self.config.migrate_learners:
-            policies = self._learner_team(sampled.classes, policies)
         self.mainland.replace_non_elites(sampled.classes, policies)
-
-    def _learner_team(self, classes: torch.Tensor, policies: list) -> list:
-        """``policies`` with every class-c slot of the first new team (row 0 of ``classes``) set to island c's
-        theta^pg (``migrate_learners``); policies are listed in row-major slot order, so row 0's come first."""
-        out = list(policies)
-        for island in self.islands:
-            c = island.cls
-            k = int((classes[0] == c).sum())
-            if k == 0 or out[c] is None:
-                continue
-            uid = island.last_product_uids
-            if uid is None:  # not archived (behavior space not fitted yet): a lineage entry of its own
-                uid = self.lineage.new_uids(1).to(island.device)
-                self.lineage.record(uid, torch.tensor([island.ddpg_uid]), cls=c, generation=self.mainland.generation,
-                                    origin="island_pg")
-            flat, uids = out[c][0].clone(), out[c][1].clone()
-            flat[:k] = island.learner.actor_flat().to(flat.device)
-            uids[:k] = uid[0].to(uids.device)
-            out[c] = (flat, uids)
-        return out
 
     def _eav(self, last: TensorDict, elite_rows: torch.Tensor) -> dict[str, float]:
         """Per-class EAV of the elite archives on states from the elite teams' trajectories (Table 1)."""
@@ -615,7 +540,6 @@ class DAIM(MainlandAlgorithm):
             "order": told.order.clone(),
             "mutated": told.mutated,
             "class_fitness_sum": self._class_fitness_sum.clone(),
-            "learner_team_phi": self._learner_team_phi,
             "learner_log": {k: list(v) for k, v in self._learner_log.items()},
             "island_results": self._island_results,
             # schedule="parallel": the stepped islands' products, read by the diagnostics when the iteration ends
@@ -627,12 +551,7 @@ class DAIM(MainlandAlgorithm):
         self.mainland.load_state_dict(state["mainland"])
         for island, s in zip(self.islands, state["islands"], strict=True):
             island.load_state_dict(s)
-        if "lineage" in state:
-            self.lineage.load_state_dict(state["lineage"])
-        else:  # before Lineage (issue 12): the mainland held it, the islands their product uids
-            products = [s.get("product_uids") for s in state["islands"]]
-            products = torch.cat([p for p in products if p is not None] or [torch.zeros(0, dtype=torch.long)])
-            self.lineage.load_legacy(state["mainland"]["lineage"], state["mainland"]["next_uid"], products)
+        self.lineage.load_state_dict(state["lineage"])
         self.composition.load_state_dict(state["composition"])
         if state["buffers"] is not None:  # saved without buffers: they refill from the next generations
             self.buffers.load_state_dict(state["buffers"])
@@ -646,7 +565,7 @@ class DAIM(MainlandAlgorithm):
         if self.es_batch_env is not None:
             self.es_batch_env.set_rng_state(state["es_batch_env"])
         cut = state.get("cut_iteration")
-        self._generations_done, self._last, self._learner_team_phi, self._island_results = 0, None, None, None
+        self._generations_done, self._last, self._island_results = 0, None, None
         self._learner_log = {"phi": [], "rank": []}
         self._class_fitness_sum = torch.zeros_like(self._class_fitness_sum)
         if cut is not None:
@@ -658,16 +577,11 @@ class DAIM(MainlandAlgorithm):
             self._generations_done = cut["generations_done"]
             result = cut["last"].to(self.env.device)
             teams = TeamBatch(result[keys.AGENT_CLASS], result[keys.POLICY_ID])
-            if "order" in cut:
-                order, mutated = cut["order"].to(self.env.device), cut["mutated"]
-            else:  # checkpoints before Generation: the same stable ranking, recomputed from the saved result
-                order = rank_teams(result[keys.PHI], tie_break_keys(result, self.config.tie_break))
-                mutated = 0
+            order, mutated = cut["order"].to(self.env.device), cut["mutated"]
             told = Generation(teams, pools, result[keys.PHI], order, self.config.mainland.num_elites, mutated,
                               self.mainland.generation)
             self._last = (result, told)
             self._class_fitness_sum = cut["class_fitness_sum"].to(self.env.device)
-            self._learner_team_phi = cut.get("learner_team_phi")
             self._learner_log = {k: list(v) for k, v in cut.get("learner_log", self._learner_log).items()}
             self._island_results = cut.get("island_results")
             for island, products in zip(self.islands, cut.get("island_products") or [], strict=False):

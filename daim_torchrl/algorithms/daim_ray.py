@@ -362,9 +362,8 @@ def compact_context(context: EliteContext) -> dict:
     """``context`` as a message: per class the parameter vectors its teams use (in pool order, so the islands' own
     compaction, :meth:`Island._candidate_teams`, gives the same pools) and the teams' ids into them."""
     teams, pools = compact_teams(context.teams, context.pools)
-    learners = None if context.learners is None else [flat.clone() for flat in context.learners]
     return {"classes": teams.classes.clone(), "policy_ids": teams.policy_ids, "flats": [pool.flat for pool in pools],
-            "generation": context.generation, "learners": learners}
+            "generation": context.generation}
 
 
 def expand_context(message: dict, actor: ActorConfig, device) -> EliteContext:
@@ -375,8 +374,7 @@ def expand_context(message: dict, actor: ActorConfig, device) -> EliteContext:
         if flat.shape[0]:
             pool.add(flat.to(device))
         pools.append(pool)
-    return EliteContext(TeamBatch(message["classes"], message["policy_ids"]), pools, message["generation"],
-                        message["learners"])
+    return EliteContext(TeamBatch(message["classes"], message["policy_ids"]), pools, message["generation"])
 
 
 __all__ = ["EliteView", "IslandSpec", "IslandWorker", "RayIslands", "RemoteIsland", "compact_context", "expand_context"]

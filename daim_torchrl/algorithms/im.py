@@ -127,7 +127,6 @@ class IM(MainlandAlgorithm):
         self._reward_config = IslandConfig(transition_bonus=config.transition_bonus, fire_bonus=config.fire_bonus,
                                            fire="shaped" if config.fire_bonus > 0 else "learned")
         self._actable = actable_kinds(self.env.rules)
-        self._ore_values = torch.tensor(mining.ore_values, dtype=torch.float32, device=device)
         #: Generations of the current iteration done (a stop inside the iteration resumes after them).
         self._generations_done = 0
         #: Mainland metrics of the iteration's last generation.
@@ -143,10 +142,10 @@ class IM(MainlandAlgorithm):
     def reward(self, cls: int):
         """Island ``cls``'s reward on episodes (B, T): r_d [+ the firing term] [+ the transition bonus]
         (``island.learner_reward``, applied step-wise)."""
-        config, radius = self._reward_config, float(self.env.config.interaction_radius)
+        config = self._reward_config
         if config.fire != "shaped" and config.transition_bonus == 0:
             return None
-        return LearnerReward(cls, config, self._actable, self._ore_values, radius)
+        return LearnerReward(cls, config, self._actable)
 
     def _step(self) -> dict[str, float]:
         metrics: dict[str, float] = {}

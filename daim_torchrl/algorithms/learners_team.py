@@ -53,7 +53,7 @@ class LearnersTeamConfig:
     replay: ReplayConfig = field(default_factory=lambda: ReplayConfig(capacity=50_000, episode_capacity=1))
     """Per-class replay buffers (DA-IM's laptop presets: 50,000 rows, batch 256)."""
     reward: IslandConfig = field(default_factory=lambda: IslandConfig(fire="shaped", transition_bonus=10.0))
-    """The learner reward's settings (``island.learner_reward``: ``fire``, ``fire_reach``, ``fire_bonus``,
+    """The learner reward's settings (``island.learner_reward``: ``fire``, ``fire_bonus``,
     ``transition_bonus``), DA-IM's; the island's other fields are unused."""
     seed: int = 0
     """Root seed, split into one seed per component (``split_seeds``): same seed, same run on CPU."""
@@ -102,9 +102,7 @@ class LearnersTeam(Algorithm):
         #: (S,) the team's composition: the problem's default.
         self.composition = torch.as_tensor(mining.default_classes, dtype=torch.long, device=device)
         actable = actable_kinds(self.env.rules)
-        values = torch.tensor(mining.ore_values, dtype=torch.float32, device=device)
-        radius = float(mining.interaction_radius)
-        self.rewards = [LearnerReward(c, config.reward, actable, values, radius) for c in range(num_classes)]
+        self.rewards = [LearnerReward(c, config.reward, actable) for c in range(num_classes)]
 
     @property
     def env_config(self):

@@ -151,7 +151,6 @@ class MERL(MainlandAlgorithm):
         self._actable = actable_kinds(self.env.rules)
         self._reward_config = IslandConfig(transition_bonus=config.transition_bonus, fire_bonus=config.fire_bonus,
                                            fire="shaped" if config.fire_bonus > 0 else "learned")
-        self._ore_values = torch.tensor(mining.ore_values, dtype=torch.float32, device=device)
         #: Fractional TD3 steps carried to the next generation (``grad_steps_per_frame``).
         self._step_credit = 0.0
         #: Whether the population's last team is the learners' team migrated at the last generation.
@@ -162,8 +161,7 @@ class MERL(MainlandAlgorithm):
         """Class ``cls``'s learner reward: ``reward_scale`` x (r_d [+ the firing term] + ``transition_bonus`` x
         transitions), as ``island.learner_reward``."""
         scale, config = self.config.reward_scale, self._reward_config
-        radius = float(self.env.config.interaction_radius)
-        return LearnerReward(cls, config, self._actable, self._ore_values, radius, scale)
+        return LearnerReward(cls, config, self._actable, scale)
 
     def _step(self) -> dict[str, float]:
         cfg = self.config

@@ -122,9 +122,7 @@ class MRL(Algorithm):
             reward = IslandConfig(transition_bonus=config.transition_bonus, fire_bonus=config.fire_bonus,
                                   fire="shaped" if config.fire_bonus > 0 else "learned")
             actable = actable_kinds(self.env.rules)
-            values = torch.tensor(mining.ore_values, dtype=torch.float32, device=device)
-            self.rewards = [LearnerReward(c, reward, actable, values, float(mining.interaction_radius))
-                            for c in range(num_classes)]
+            self.rewards = [LearnerReward(c, reward, actable) for c in range(num_classes)]
         self.pools = [PolicyPool(self.actor, N, device=device) for _ in range(num_classes)]
         self._refresh_pools()
         self.w = torch.zeros(K, num_classes, N, dtype=torch.float64, device=device)

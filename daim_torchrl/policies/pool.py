@@ -432,7 +432,7 @@ class PolicyPool:
         """
         if state["cfg"] != self.architecture():
             raise ValueError(f"state holds a pool of {state['cfg']}, this pool has {self.architecture()}")
-        flat = state["flat"]  # a "parent" entry (checkpoints before issue 12) is ignored: the Lineage holds it
+        flat = state["flat"]
         if flat.dim() != 2 or flat.shape[1] != self.num_params:
             raise ValueError(f"state['flat'] must have shape (n, {self.num_params}), got {tuple(flat.shape)}")
         value = self._validated(flat, "state['flat']")

@@ -1,6 +1,6 @@
-"""DA-IM's elites and f_i (issue 11): the elite rows DA-IM archives and feeds to mu are the teams ``Mainland.tell``
-kept, and ``class_fitness="cumulative"`` feeds line 13 the sum of ("team", "class_fitness") over every team of
-the iteration's N generations, across a checkpoint inside a cut iteration too.
+"""DA-IM's elites and f_i: the elite rows DA-IM archives are the teams ``Mainland.tell`` kept, and line 13 gets
+the sum of ("team", "class_fitness") over every team of the iteration's N generations (section 4.4.1), across a
+checkpoint inside a cut iteration too.
 
 The mainland's evaluations are rewritten after ``evaluate_teams`` (phi 0 for every team: all ties; class fitness
 a known function of the team row and generation), so that the tie-break decides the elites and f_i is nonzero
@@ -88,29 +88,19 @@ def expected_elite_rows(last) -> list[int]:
     return sorted(range(len(phi)), key=lambda r: (-phi[r], -transitions[r]))[:ELITES]
 
 
-def test_elites_archived_and_fed_to_mu_are_the_teams_the_mainland_kept(rigged):
-    """Fails before issue 11: DA-IM re-ranked by phi alone (rows 0 and 1 of an all-tie generation) while the
-    mainland kept the teams with the most transitions."""
-    algo = rigged(DAIM(tiny(tie_break="transitions", class_fitness="last_elites")))
+def test_elites_archived_are_the_teams_the_mainland_kept(rigged):
+    """In an all-tie generation the mainland keeps the teams with the most transitions (``tie_break``); a re-ranking
+    by phi alone would give rows 0 and 1."""
+    algo = rigged(DAIM(tiny(tie_break="transitions")))
     seen = spy(algo)
     algo.step()
     last, rows = seen["last"], seen["elite_rows"]
     assert rows.tolist() == expected_elite_rows(last) != [0, 1]
     assert torch.equal(last[keys.POLICY_UID][rows], seen["kept_uids"])
-    torch.testing.assert_close(seen["f"], last[keys.CLASS_FITNESS][rows])
-
-
-def test_phi_ranking_gives_back_the_old_elites(rigged):
-    algo = rigged(DAIM(tiny(tie_break="transitions", class_fitness="last_elites", elite_ranking="phi")))
-    seen = spy(algo)
-    algo.step()
-    assert seen["elite_rows"].tolist() == [0, 1]  # stable sort of all-equal phi
-    assert not torch.equal(seen["last"][keys.POLICY_UID][seen["elite_rows"]], seen["kept_uids"])
 
 
 def test_cumulative_f_is_the_sum_over_every_team_of_every_generation(rigged):
     algo = rigged(DAIM(tiny(generations=3)))
-    assert algo.config.class_fitness == "cumulative"
     seen = spy(algo)
     per_generation = []
     algo.on_generation(lambda a, _: per_generation.append(a._last[0][keys.CLASS_FITNESS].clone()))
@@ -169,7 +159,7 @@ def test_recipe_override_class_blocks_reaches_the_mainland(monkeypatch):
     assert calls == [POP - ELITES] * 2  # one call per generation, every child at once
 
 
-@pytest.mark.parametrize(("field", "value"), [("class_fitness", "mean"), ("elite_ranking", "tie_break")])
+@pytest.mark.parametrize(("field", "value"), [("tie_break", "phi"), ("schedule", "async")])
 def test_options_are_validated_by_name(field, value):
     with pytest.raises(ValueError, match=field):
         tiny(**{field: value})

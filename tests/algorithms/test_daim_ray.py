@@ -19,7 +19,7 @@ from daim_torchrl.algorithms.daim_ray import RayIslands  # noqa: E402
 pytestmark = pytest.mark.slow
 
 #: The learners' team (``laptop_learners``' structure) at tiny sizes: the driver trains theta^pg between steps.
-LEARNERS = {"generation_learners": 2, "generation_updates": 2, "island_map": "mainland",
+LEARNERS = {"generation_learners": 2, "generation_updates": 2,
             "island": {"transition_bonus": 10.0}}
 
 
@@ -126,7 +126,7 @@ def test_a_checkpoint_under_ray_resumes_locally_and_under_ray(cluster, tmp_path)
 
 
 def test_island_batching_is_refused_under_ray(cluster):
-    algo = make({"island_map": "mainland", "island_batching": True})
+    algo = make({"island_batching": True})
     with pytest.raises(ConfigError, match="backend: backend=ray runs every island in its own actor"):
         RayIslands.attach(algo)
 

@@ -21,7 +21,7 @@ def tiny(**over) -> DAIM:
               "product_episodes": 1, "transition_bonus": 5.0}
     data = {"mainland": {"population_size": 6, "num_elites": 2, "mutation_unit": "team_policy",
                          "crossover": "class_blocks"},
-            "generations": 3, "island": island, "eav_states": 0, "island_map": "mainland",
+            "generations": 3, "island": island, "eav_states": 0,
             "generation_learners": R, "generation_updates": 2,
             "replay": {"capacity": 2000, "episode_capacity": 64}, "threads": 1, **over}
     return DAIM(parse("daim", data)[1])

@@ -1,10 +1,7 @@
-"""Issue 11's third round: the islands' learners credited by their class's ore transitions, trained in a team of
-learners, and that team migrated into the mainland (``IslandConfig.transition_bonus``, ``pg_teammates``,
-``DAIMConfig.migrate_learners``)."""
+"""The islands' learners credited by their class's ore transitions (``IslandConfig.transition_bonus``), and every
+island on the mainland's ore map."""
 
 from __future__ import annotations
-
-import io
 
 import pytest
 import torch
@@ -12,10 +9,9 @@ from tensordict import TensorDict
 
 from daim_torchrl import keys
 from daim_torchrl.algorithms import DAIM
-from daim_torchrl.algorithms.base import StopRequested
 from daim_torchrl.envs import make_env
 from daim_torchrl.envs.heuristics import HeuristicTeam
-from daim_torchrl.island import EliteContext, IslandConfig
+from daim_torchrl.island import IslandConfig
 from daim_torchrl.policies import ActorConfig, PolicyPool
 from daim_torchrl.recipe import parse
 from daim_torchrl.rollout import evaluate_teams
@@ -26,10 +22,10 @@ pytestmark = pytest.mark.usefixtures("one_thread")
 
 def tiny(**over):
     island = {"num_updates": 2, "es_steps": 1, "es": {"num_perturbations": 2}, "behavior": {"epochs": 1},
-              "product_episodes": 1, "pg_rollouts": 2, "pg_teammates": "learners", "transition_bonus": 5.0}
+              "product_episodes": 1, "pg_rollouts": 2, "transition_bonus": 5.0}
     data = {"mainland": {"population_size": 6, "num_elites": 2, "mutation_unit": "team_policy",
                          "crossover": "class_blocks"},
-            "generations": 2, "island": island, "migrate_learners": True, "eav_states": 0,
+            "generations": 2, "island": island, "eav_states": 0,
             "replay": {"capacity": 2000, "episode_capacity": 64}, "threads": 1, **over}
     return parse("daim", data)[1]
 
@@ -77,94 +73,25 @@ def test_transition_bonus_adds_its_weight_per_transition_to_the_learner_s_reward
     assert torch.equal(island.shaped_reward(batch), reward + 2.5 * trans)
 
 
-@pytest.mark.parametrize(("field", "value"), [("transition_bonus", -1.0), ("pg_teammates", "mainland")])
+@pytest.mark.parametrize(("field", "value"), [("transition_bonus", -1.0), ("fire_bonus", float("nan"))])
 def test_island_options_are_validated_by_name(field, value):
     with pytest.raises(ValueError, match=field):
         IslandConfig(**{field: value})
 
 
-def test_learner_teams_play_every_class_by_its_island_s_learner():
+def test_every_island_plays_on_the_mainland_s_map():
+    """Every island's env holds the mainland env's ore map (the paper's one problem instance), not the map its own
+    seed would draw; the map survives a checkpoint."""
     algo = DAIM(tiny())
-    algo.mainland.ask()
-    # one told generation so that the mainland has elites
-    result = evaluate_teams(algo.env, algo.mainland.pools, algo.mainland.population)
-    algo.mainland.tell(result[keys.PHI])
-    learners = [torch.full_like(i.learner.actor_flat(), float(c + 1)) for c, i in enumerate(algo.islands)]
-    island = algo.islands[1]
-    teams, pools, played = island._learner_teams(5, EliteContext(algo.mainland.elites, algo.mainland.pools, 0, learners))
-    assert teams.num_teams == 5 and bool((teams.policy_ids == 0).all())
-    assert torch.equal(played, teams.classes == 1)
-    for c, pool in enumerate(pools):
-        want = island.learner.actor_flat() if c == 1 else learners[c]
-        assert len(pool) == 1 and torch.equal(pool.get_flat(0)[0], want)
-    with pytest.raises(ValueError, match="learners"):
-        island._learner_teams(2, EliteContext(algo.mainland.elites, algo.mainland.pools, 0, None))
-
-
-def test_migrate_learners_places_the_learner_team_first_in_t_prime_and_logs_its_phi():
-    """After an iteration whose line 14 ran, team e of the population plays every class by that island's theta^pg
-    (its archived uid); the next iteration logs that team's phi of its first generation."""
-    algo = DAIM(tiny())
-    algo.step()
-    algo.step()  # the first step fits the behavior spaces; the archives are non-empty from here on
-    e = algo.config.mainland.num_elites
-    team = algo.mainland.population[e]
+    own = make_env("common_interest_mining", num_envs=1, seed=123)
+    assert not torch.equal(own.layout["position"], algo.env.layout["position"])
     for island in algo.islands:
-        slots = team.classes == island.cls
-        assert bool(slots.any())
-        flats = algo.mainland.pools[island.cls].get_flat(team.policy_ids[slots])
-        assert torch.equal(flats, island.learner.actor_flat().expand_as(flats))
-        uids = algo.mainland.uids[island.cls][team.policy_ids[slots]]
-        assert bool((uids == island.last_product_uids[0]).all())
-    metrics = algo.step()
-    assert 0.0 <= metrics["diag/learner_team_phi"] <= 1.0
-    off = DAIM(tiny(migrate_learners=False))
-    off.step()
-    off_team = off.mainland.population[e]
-    first = off.islands[0]
-    flats = off.mainland.pools[0].get_flat(off_team.policy_ids[off_team.classes == 0])
-    assert not torch.equal(flats, first.learner.actor_flat().expand_as(flats))
-
-
-def test_a_cut_iteration_resumes_with_the_learner_team_s_phi():
-    cfg = tiny(generations=3)
-    whole = DAIM(cfg)
-    whole.step()  # its line 14 migrates the first learners' team (the archives fill in the first iteration)
-    expected = whole.step()
-    cut = DAIM(cfg)
-    cut.step()
-    cut.should_stop = lambda: cut._generations_done == 2
-    with pytest.raises(StopRequested):
-        cut.step()
-    buffer = io.BytesIO()
-    torch.save(cut.state_dict(), buffer)
-    buffer.seek(0)
-    resumed = DAIM(cfg)
-    resumed.load_state_dict(torch.load(buffer, weights_only=False))
-    got = resumed.step()
-    def kept(metrics):  # the run's counters (iteration, frames) are the recipe checkpoint's, not the algorithm's
-        return {k: v for k, v in metrics.items() if not k.startswith("time/") and k not in ("iteration", "frames")}
-
-    assert kept(got) == kept(expected)
-    assert "diag/learner_team_phi" in got
-
-
-def test_island_map_mainland_puts_every_island_on_the_mainland_s_map():
-    """``island_map="mainland"``: every island's env holds the mainland env's ore map (the same problem instance);
-    "own" (the default) leaves each island its own map, drawn from its seed. The map survives a checkpoint."""
-    own = DAIM(tiny(island_map="own"))
-    assert not torch.equal(own.islands[0].es_env.layout["position"], own.env.layout["position"])
-    same = DAIM(tiny(island_map="mainland"))
-    for island in same.islands:
-        for k, v in same.env.layout.items():
+        for k, v in algo.env.layout.items():
             assert torch.equal(island.es_env.layout[k], v)
-    same.step()
-    state = same.state_dict()
-    fresh = DAIM(tiny(island_map="own"))
-    fresh.load_state_dict(state)
-    assert torch.equal(fresh.islands[2].es_env.layout["position"], same.env.layout["position"])
-    with pytest.raises(ValueError, match="island_map"):
-        tiny(island_map="shared")
+    algo.step()
+    fresh = DAIM(tiny(seed=5))
+    fresh.load_state_dict(algo.state_dict())
+    assert torch.equal(fresh.islands[2].es_env.layout["position"], algo.env.layout["position"])
 
 
 def test_set_layout_refuses_a_map_of_another_problem():

@@ -159,7 +159,7 @@ def test_a_field_added_after_the_run_resumes_at_its_default_only(tmp_path):
     del saved["config"]["island_batching"]
     (run_dir / "config.json").write_text(json.dumps(saved))
     changed = tiny_daim_dict(max_iterations=1, out_dir=str(tmp_path), plots=False, resume=str(run_dir))
-    changed.update(island_batching=True, island_map="mainland")
+    changed.update(island_batching=True)
     with pytest.raises(RunError, match=r"island_batching \(saved None, now True\)"):
         run_recipe("daim", changed)
     run_recipe("daim", tiny_daim_dict(max_iterations=2, out_dir=str(tmp_path), plots=False, resume=str(run_dir)))
@@ -279,7 +279,7 @@ def test_daim_recipes_default_to_laptop_learners(tmp_path, recipe):
             node = node[part]
         assert node == value, key
     assert cfg["island"]["pg_rollouts"] > 0 and cfg["mainland"]["crossover"] == "class_blocks"  # not laptop's
-    assert cfg["generation_learners"] == 16 and cfg["island_map"] == "mainland"  # not laptop_fixes'
+    assert cfg["generation_learners"] == 16  # not laptop_fixes'
 
 
 def test_compile_is_a_recipe_key():
