@@ -11,8 +11,9 @@ OpenAI-ES. :meth:`Island.step` runs Algorithm 4:
 4. N DDPG minibatches from R_i on the dense reward (line 6);
 5. theta^pg and theta^n are evaluated in elite teams and added to both archives (line 7).
 
-How theta^pg gets its class action (the fire output) is :attr:`IslandConfig.fire`: r_d depends on distance
-only, so DDPG alone gives the fire output no useful gradient (issue 11; ``docs/islands.md``).
+How theta^pg's fire output is trained is :attr:`IslandConfig.fire`, its reward :attr:`IslandConfig.reward`
+(:mod:`daim_torchrl.learner_reward`): r_d depends on distance only, so DDPG on r_d alone gives the fire output no
+useful gradient (``docs/islands.md``).
 
 The ES rollouts are the only environment use of an island; they go through
 :func:`daim_torchrl.rollout.evaluate_teams`, and their frames are counted in ``Island.frames``.
@@ -39,9 +40,10 @@ from daim_torchrl.buffers import (
     load_buffer_state_dict,
     make_buffer,
 )
-from daim_torchrl.diagnostics import actable_kinds, ore_in_reach
+from daim_torchrl.diagnostics import actable_kinds
 from daim_torchrl.envs import MiningConfig, MiningEnv
 from daim_torchrl.es import ESConfig, OpenAIES
+from daim_torchrl.learner_reward import RewardConfig, learner_reward
 from daim_torchrl.learners import DDPGConfig, DDPGLearner
 from daim_torchrl.lineage import Lineage
 from daim_torchrl.policies import ActorConfig, PolicyPool
@@ -94,32 +96,22 @@ class IslandConfig:
     """Where a candidate (ES perturbation, product) plays in its elite team. "one": in place of one uniformly
     chosen class-i slot. "team_policy": in every class-i slot that holds the same policy as that slot (all of
     them in teams that share one policy per class, ``MainlandConfig.mutation_unit="team_policy"``)."""
-    fire: Literal["learned", "parent", "shaped"] = "learned"
-    """How theta^pg's class action (the fire output, third action) is obtained; not in the paper (issue 11).
+    fire: Literal["learned", "parent"] = "learned"
+    """How theta^pg's class action (the fire output, third action) is trained (ours; docs/deviations.md).
 
-    * "learned": the paper as written: DDPG trains all three outputs of its own actor on r_d, one lineage that
-      continues across iterations. r_d depends on distance only, so the fire output gets no useful gradient.
+    * "learned": the paper as written: DDPG trains all three outputs of its own actor, one lineage that continues
+      across iterations. On r_d alone (which depends on distance only) the fire output gets no useful gradient:
+      ``reward.fire_bonus`` gives it one.
     * "parent": each iteration the DDPG actor starts from theta^n's start policy (the elite drawn by Algorithm 4
       line 3; its own weights while A^E is empty) and DDPG trains (dx, dy) only, with the fire output held as
       the parent's exact function of the state: the hidden layers and the last layer's fire row stay the
       parent's and only the last layer's (dx, dy) rows learn (``DDPGLearner.update(frozen_outputs=(2,))``).
       theta^pg's parent uid is then that elite's.
-    * "shaped": the learner's reward adds ``fire_bonus * reach(s_t) * clip(a_fire, -1, 1)`` to r_d, where
-      reach(s_t) is 1 when an ore the class can act on is in view in the stored state
-      (:func:`~daim_torchrl.diagnostics.ore_in_reach`): an algorithm-side shaping of r_d (docs/deviations.md).
     """
-    fire_bonus: float = 2.0
-    """Weight of the firing term of ``fire="shaped"`` (ours, chosen by measurement, docs/islands.md); r_d lies in
-    [0, 1]."""
-    transition_bonus: float = 0.0
-    """Added to the learner's reward per ore transition its class took part in at the step
-    (``("next", "agents", "transitions")``); not in the paper (issue 11). 0: r_d alone, which falls when the class
-    acts (the acted-on ore stops being its target), so a learner on r_d learns not to complete a transition."""
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    """The DDPG learner's reward (:mod:`daim_torchrl.learner_reward`; both bonuses 0: the paper's r_d)."""
+
     def __post_init__(self) -> None:
-        for name in ("fire_bonus", "transition_bonus"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 <= value < float("inf"):
-                raise ValueError(f"IslandConfig.{name} must be a finite number >= 0, got {value!r}")
         share = self.pg_own_share
         if isinstance(share, bool) or not isinstance(share, int | float) or not 0.0 < share <= 1.0:
             raise ValueError(f"IslandConfig.pg_own_share must be a number in (0, 1], got {share!r}")
@@ -135,8 +127,8 @@ class IslandConfig:
             raise ValueError(f"IslandConfig.pg_noise must be a finite number >= 0, got {noise!r}")
         if self.candidate_slots not in ("one", "team_policy"):
             raise ValueError(f"IslandConfig.candidate_slots must be 'one' or 'team_policy', got {self.candidate_slots!r}")
-        if self.fire not in ("learned", "parent", "shaped"):
-            raise ValueError(f"IslandConfig.fire must be 'learned', 'parent' or 'shaped', got {self.fire!r}")
+        if self.fire not in ("learned", "parent"):
+            raise ValueError(f"IslandConfig.fire must be 'learned' or 'parent', got {self.fire!r}")
 
     @property
     def num_es_steps(self) -> int:
@@ -151,43 +143,6 @@ class EliteContext:
     pools: Sequence[PolicyPool]
     generation: int = 0
     """The mainland generation the elites come from (the birth generation recorded for the island's products)."""
-
-
-def learner_reward(batch: TensorDict, cls: int, config: IslandConfig, actable: torch.Tensor) -> torch.Tensor:
-    """theta^pg's reward: r_d, + fire_bonus * reach(s_t) * clip(a_fire, -1, 1) under ``fire="shaped"``,
-    + transition_bonus * (ore transitions of the class at the step).
-
-    Args:
-        batch: replay rows (N,) of class ``cls`` (``buffers.TRANSITION_KEYS``).
-        config: the island's settings (``fire``, ``fire_bonus``, ``transition_bonus``).
-        actable: (3, num_kinds) :func:`~daim_torchrl.diagnostics.actable_kinds`.
-
-    Returns:
-        (N, 1) rewards, the shape of ``("next", "agents", "reward")``.
-    """
-    reward = batch.get(keys.NEXT_AGENT_REWARD)
-    if config.fire == "shaped":
-        obs = batch.get(keys.OBSERVATION)
-        reach = ore_in_reach(obs, cls, actable)  # (N,)
-        fire = batch.get(keys.ACTION)[..., 2].clamp(-1.0, 1.0)
-        reward = reward + (config.fire_bonus * reach.to(fire.dtype) * fire).unsqueeze(-1)
-    if config.transition_bonus > 0:
-        reward = reward + config.transition_bonus * batch.get(keys.NEXT_TRANSITIONS)
-    return reward
-
-
-@dataclass(frozen=True)
-class LearnerReward:
-    """:func:`learner_reward` of class ``cls`` times ``scale``, as a callable ``batch -> (N, 1)`` that pickles (a
-    learner in a Ray actor gets it with its update, ``algorithms.learners_ray``)."""
-
-    cls: int
-    config: IslandConfig
-    actable: torch.Tensor
-    scale: float = 1.0
-
-    def __call__(self, batch: TensorDict) -> torch.Tensor:
-        return self.scale * learner_reward(batch, self.cls, self.config, self.actable)
 
 
 @dataclass
@@ -403,7 +358,7 @@ class Island:
         self.last_product_params: torch.Tensor | None = None
         self.last_product_phi: torch.Tensor | None = None
         self.last_product_uids: torch.Tensor | None = None
-        #: (3, num_kinds) bool: the ore kinds each class acts on (the reach test of ``fire="shaped"``).
+        #: (3, num_kinds) bool: the ore kinds each class acts on (the reach test of the reward's firing term).
         self.actable = actable_kinds(self.es_env.rules)
         self._workspace: dict = {}
 
@@ -530,13 +485,12 @@ class Island:
 
     @property
     def reward_fn(self):
-        """:meth:`shaped_reward` when the config shapes r_d (``fire="shaped"`` or a transition bonus), else None
-        (the learner reads the stored r_d)."""
-        return self.shaped_reward if self.config.fire == "shaped" or self.config.transition_bonus > 0 else None
+        """:meth:`shaped_reward` when ``config.reward`` shapes r_d, else None (the learner reads the stored r_d)."""
+        return self.shaped_reward if self.config.reward.shaped else None
 
     def shaped_reward(self, batch: TensorDict) -> torch.Tensor:
-        """The learner's reward, :func:`learner_reward` for this island's class and config."""
-        return learner_reward(batch, self.cls, self.config, self.actable)
+        """The learner's reward, :func:`~daim_torchrl.learner_reward.learner_reward` for this island's class."""
+        return learner_reward(batch, self.cls, self.config.reward, self.actable)
 
     def _teams_with_class(self, teams: TeamBatch) -> TeamBatch:
         has = (teams.classes == self.cls).any(1)

@@ -6,7 +6,7 @@
 Prints, for class ``--cls``: the mean |action| of the rows in R_i and of theta^pg on the same states (a saturated
 actor has |a| near 1 on every state); the mean r_d of that class's slots in the elite teams as they are and with
 every class slot playing theta^pg (50 elite teams, drawn with replacement). With ``--fresh``, a new DDPG learner
-(seed 123, the run's DDPG settings, ``--gamma`` if given, ``--shaped``: the reward of ``fire="shaped"``) then trains for ``--rounds`` rounds of 16 noisy episodes
+(seed 123, the run's DDPG settings, ``--gamma`` if given, ``--shaped``: the island's learner reward, ``IslandConfig.reward``) then trains for ``--rounds`` rounds of 16 noisy episodes
 of its own actor (action noise 0.3, in elite teams, into R_i) and 100 minibatches, reporting r_d every 5 rounds.
 The checkpoint is only read.
 """
@@ -36,7 +36,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--fresh", action="store_true", help="train a fresh learner on its own noisy rollouts")
     parser.add_argument("--rounds", type=int, default=30)
     parser.add_argument("--gamma", type=float, default=None)
-    parser.add_argument("--shaped", action="store_true", help="train on the island's fire-shaped reward (fire=shaped)")
+    parser.add_argument("--shaped", action="store_true", help="train on the island's learner reward (IslandConfig.reward)")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     warnings.filterwarnings("ignore", message="Got conflicting batch_sizes")

@@ -1,7 +1,7 @@
 """Can the islands' learners, played together, solve the chain? Three DDPG learners, one team.
 
 A probe for issue 11 (docs/notebook.md, "Third round"). One :class:`~daim_torchrl.learners.DDPGLearner` per
-class, each trained on its own class's dense reward (r_d, plus the firing term of ``IslandConfig.fire="shaped"``
+class, each trained on its own class's dense reward (r_d, plus the firing term of ``RewardConfig.fire_bonus``
 with ``--fire-bonus``); every slot of a class is played by that class's learner, so the later stages' learners
 see targets exactly when the first stage's learner acts. Each round: ``--teams`` episodes of the learner team
 with N(0, ``--noise``^2) action noise (uniform random actions for the first ``--random-frames`` frames), every
@@ -30,7 +30,7 @@ from daim_torchrl.buffers import ClassReplayBuffers, ReplayConfig
 from daim_torchrl.compare.plan import frame_count
 from daim_torchrl.diagnostics import actable_kinds
 from daim_torchrl.envs import make_env
-from daim_torchrl.island import IslandConfig, learner_reward
+from daim_torchrl.learner_reward import RewardConfig, learner_reward
 from daim_torchrl.learners import DDPGConfig, DDPGLearner
 from daim_torchrl.policies import ActorConfig, PolicyPool
 from daim_torchrl.rollout import evaluate_learners
@@ -40,8 +40,8 @@ PROBLEMS = {"cm": "cooperative_mining", "cim": "common_interest_mining"}
 
 
 def shaped(cls: int, env, bonus: float, transition_bonus: float):
-    """Class ``cls``'s reward under ``IslandConfig(fire="shaped")`` with these bonuses (``island.learner_reward``)."""
-    config = IslandConfig(fire="shaped", fire_bonus=bonus, transition_bonus=transition_bonus)
+    """Class ``cls``'s learner reward with these bonuses (``learner_reward.learner_reward``)."""
+    config = RewardConfig(fire_bonus=bonus, transition_bonus=transition_bonus)
     actable = actable_kinds(env.rules)
     return lambda batch: learner_reward(batch, cls, config, actable)
 

@@ -19,6 +19,7 @@ from daim_torchrl.diagnostics import actable_kinds, ore_in_reach
 from daim_torchrl.envs import MiningConfig, MiningEnv, make_env
 from daim_torchrl.es import ESConfig
 from daim_torchrl.island import EliteContext, Island, IslandConfig, IslandError
+from daim_torchrl.learner_reward import RewardConfig
 from daim_torchrl.mainland import Mainland, MainlandConfig
 from daim_torchrl.policies import ActorConfig, flat_to_module, make_actor
 from daim_torchrl.rollout import evaluate_teams
@@ -199,13 +200,15 @@ def reach_rows(island: Island) -> torch.Tensor:
 def test_config_rejects_unknown_fire_options():
     with pytest.raises(ValueError, match=r"IslandConfig\.fire must"):
         IslandConfig(fire="always")
-    with pytest.raises(ValueError, match=r"IslandConfig\.fire_bonus"):
-        IslandConfig(fire_bonus=-1.0)
+    with pytest.raises(ValueError, match=r"IslandConfig\.fire must"):
+        IslandConfig(fire="shaped")  # the firing term is the reward's: IslandConfig(reward=RewardConfig(fire_bonus=...))
+    with pytest.raises(ValueError, match="fire_bonus"):
+        RewardConfig(fire_bonus=-1.0)
 
 
 def test_shaped_reward_adds_the_firing_term_where_an_actable_ore_is_in_view():
     _, island = setup()
-    island.config.fire, island.config.fire_bonus = "shaped", 0.25
+    island.config.reward = RewardConfig(fire_bonus=0.25)
     batch = island.replay.sample()
     got = island.shaped_reward(batch)
     obs, act, r = batch[keys.OBSERVATION], batch[keys.ACTION], batch[keys.NEXT_AGENT_REWARD]
@@ -217,14 +220,14 @@ def test_shaped_reward_adds_the_firing_term_where_an_actable_ore_is_in_view():
 
 @pytest.mark.parametrize("seed", [1, 3])
 def test_shaped_product_fires_next_to_an_ore_its_class_can_act_on(seed):
-    """Issue 11's Must show: with ``fire="shaped"`` theta^pg (DDPG from its random init, on the mainland's replay)
+    """With the firing term (``reward.fire_bonus``) theta^pg (DDPG from its random init, on the mainland's replay)
     fires in the scripted scene and on the replay's states with an actable ore in view.
 
     The seeds are two where ``fire="learned"`` fails (measured, same settings: its fire output in the scene is
     -0.92 and -0.59, and it fires on 0% of the within-reach replay states; on seeds 0 and 2 it happens to fire).
     """
     m, island = setup(seed, num_updates=SHAPED_UPDATES, es_steps=0)
-    island.config.fire = "shaped"
+    island.config.reward = RewardConfig(fire_bonus=2.0)
     island.step(EliteContext(m.elites, m.pools))
     pg = island.last_product_params[0]
     assert float(fire_output(pg, island.actor, excavator_scene())) > 0

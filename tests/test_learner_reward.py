@@ -1,4 +1,4 @@
-"""One learner reward (island.learner_reward) for DA-IM and every shaped baseline, and the warnings around it."""
+"""One learner reward (learner_reward.learner_reward) for DA-IM and every shaped baseline, and the warnings around it."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from daim_torchrl.algorithms import ALGORITHMS
 from daim_torchrl.compare import METHODS
 from daim_torchrl.config import apply_overrides, merge
 from daim_torchrl.diagnostics import actable_kinds
-from daim_torchrl.island import IslandConfig, LearnerReward, learner_reward
+from daim_torchrl.learner_reward import LearnerReward, RewardConfig, learner_reward
 from daim_torchrl.recipe import run_recipe
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -51,7 +51,7 @@ def test_daim_and_the_shaped_baselines_train_on_one_learner_reward():
     daim.step()
     rows = [daim.buffers[c].sample() for c in range(3)]
     assert all(float(r.get(keys.NEXT_TRANSITIONS).abs().sum()) >= 0 for r in rows)
-    reference = IslandConfig(fire="shaped", fire_bonus=2.0, transition_bonus=10.0)
+    reference = RewardConfig(fire_bonus=2.0, transition_bonus=10.0)
     actable = actable_kinds(daim.env.rules)
     expected = [learner_reward(r, c, reference, actable) for c, r in enumerate(rows)]
     # the rows must tell the terms apart: the firing term moves the reward off r_d somewhere
@@ -67,7 +67,7 @@ def test_daim_and_the_shaped_baselines_train_on_one_learner_reward():
 
 def test_a_shaped_method_without_the_bonus_is_warned_about(tmp_path):
     script = [sys.executable, str(ROOT / "recipes" / "compare.py"), f"out_dir={tmp_path}", "methods=merl_shaped",
-              "variant=merl0_shaped:merl_shaped:transition_bonus=0", "problems=cim_c3", "seeds=0", "dry_run=true"]
+              "variant=merl0_shaped:merl_shaped:reward.transition_bonus=0", "problems=cim_c3", "seeds=0", "dry_run=true"]
     done = subprocess.run(script, capture_output=True, text=True, timeout=300, check=True)
     warnings = [line for line in done.stderr.splitlines() if line.startswith("warning:")]
     assert warnings == ["warning: method merl0_shaped is named shaped but its learner reward has transition_bonus=0 "

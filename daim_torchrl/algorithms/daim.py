@@ -180,14 +180,15 @@ PRESETS: dict[str, dict[str, Any]] = {
 #: reward, theta^pg's own noisy episodes. Cumulative f_i and the mainland's elite ranking are already defaults.
 FIXES: dict[str, Any] = {
     "mainland": {"crossover": "class_blocks", "mutation_unit": "team_policy"},
-    "island": {"candidate_slots": "team_policy", "fire": "shaped", "pg_rollouts": 16, "pg_random_frames": 4000},
+    "island": {"candidate_slots": "team_policy", "reward": {"fire_bonus": 2.0}, "pg_rollouts": 16,
+               "pg_random_frames": 4000},
     "tie_break": "transitions",
 }
 PRESETS["laptop_fixes"] = merge(PRESETS["laptop"], FIXES)
 #: MERL's structure on top of the fixes (issue 11, fourth round; docs/notebook.md): the islands on the mainland's map,
 #: their learners trained and migrated as one team every generation, rewarded per ore transition of their class.
 LEARNERS: dict[str, Any] = {
-    "generation_learners": 16, "island": {"transition_bonus": 10.0},  # generation_updates: 100
+    "generation_learners": 16, "island": {"reward": {"transition_bonus": 10.0}},  # generation_updates: 100
 }
 PRESETS["laptop_learners"] = merge(PRESETS["laptop_fixes"], LEARNERS)
 

@@ -16,7 +16,6 @@ migrant team j > 0 plays the mainland's mutation operator applied to each island
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -29,7 +28,7 @@ from daim_torchrl.algorithms.mainland_based import MainlandAlgorithm
 from daim_torchrl.config import ConfigError, check_device
 from daim_torchrl.diagnostics import actable_kinds, migration_counts
 from daim_torchrl.envs import EnvConfig
-from daim_torchrl.island import IslandConfig, LearnerReward
+from daim_torchrl.learner_reward import LearnerReward, RewardConfig
 from daim_torchrl.learners import LearnerGroup, PPOConfig, PPOLearner
 from daim_torchrl.mainland import MainlandConfig
 from daim_torchrl.operators import perturb
@@ -61,10 +60,8 @@ class IMConfig:
     """Episodes of the islands' team per iteration (each island learns from its class's slots in them)."""
     migrants: int = 5
     """Teams migrated per iteration: the islands' actors, then ``migrants - 1`` teams of their mutations."""
-    transition_bonus: float = 0.0
-    """Added to r_d per ore transition of the class (``IslandConfig.transition_bonus``); 0: the paper's r_d."""
-    fire_bonus: float = 0.0
-    """> 0: the firing term of ``IslandConfig.fire="shaped"`` with this weight is added to r_d; 0: none."""
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    """Terms added to r_d (:mod:`daim_torchrl.learner_reward`, DA-IM's learner reward; both 0: the paper's r_d)."""
     seed: int = 0
     """Root seed, split into one seed per component (``split_seeds``)."""
     device: str = "cpu"
@@ -75,10 +72,6 @@ class IMConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ConfigError(name, f"must be an integer >= 1, got {value!r}")
-        for name in ("transition_bonus", "fire_bonus"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 <= value < math.inf:
-                raise ConfigError(name, f"must be a finite number >= 0, got {value!r}")
         if self.tie_break not in ("none", "transitions", "transitions_dense"):
             raise ConfigError("tie_break", f"must be 'none', 'transitions' or 'transitions_dense', got {self.tie_break!r}")
         room = self.mainland.population_size - self.mainland.num_elites
@@ -124,8 +117,6 @@ class IM(MainlandAlgorithm):
         self._composition = torch.as_tensor(mining.default_classes, dtype=torch.long, device=device)
         self.noise_generator = torch.Generator(device=device).manual_seed(seeds["noise"])
         self.mutation_generator = torch.Generator(device=device).manual_seed(seeds["mutation"])
-        self._reward_config = IslandConfig(transition_bonus=config.transition_bonus, fire_bonus=config.fire_bonus,
-                                           fire="shaped" if config.fire_bonus > 0 else "learned")
         self._actable = actable_kinds(self.env.rules)
         #: Generations of the current iteration done (a stop inside the iteration resumes after them).
         self._generations_done = 0
@@ -140,12 +131,11 @@ class IM(MainlandAlgorithm):
         return self._generations_done > 0
 
     def reward(self, cls: int):
-        """Island ``cls``'s reward on episodes (B, T): r_d [+ the firing term] [+ the transition bonus]
-        (``island.learner_reward``, applied step-wise)."""
-        config = self._reward_config
-        if config.fire != "shaped" and config.transition_bonus == 0:
+        """Island ``cls``'s reward on episodes (B, T), the learner reward of ``config.reward`` applied step-wise;
+        None when it is the stored r_d."""
+        if not self.config.reward.shaped:
             return None
-        return LearnerReward(cls, config, self._actable)
+        return LearnerReward(cls, self.config.reward, self._actable)
 
     def _step(self) -> dict[str, float]:
         metrics: dict[str, float] = {}

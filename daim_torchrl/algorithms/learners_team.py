@@ -6,7 +6,7 @@ the archives and the diversity search. Each ``step()``:
 
     the learners' team plays ``episodes`` noisy episodes              every class-c slot plays learner c
     every transition -> its class's replay buffer                      (uniform random actions first)
-    each class's learner: ``updates`` DDPG minibatches                 on island.learner_reward, all as one stack
+    each class's learner: ``updates`` DDPG minibatches     on the learner reward, all as one stack
 
 The champion (:meth:`LearnersTeam.elite_teams`) is the learners' noiseless team. Every env step counts as a frame.
 """
@@ -24,7 +24,7 @@ from daim_torchrl.buffers import ClassReplayBuffers, ReplayConfig
 from daim_torchrl.config import ConfigError, check_device
 from daim_torchrl.diagnostics import actable_kinds
 from daim_torchrl.envs import EnvConfig
-from daim_torchrl.island import IslandConfig, LearnerReward
+from daim_torchrl.learner_reward import LearnerReward, RewardConfig
 from daim_torchrl.learners import DDPGConfig, DDPGLearner, LearnerGroup
 from daim_torchrl.policies import ActorConfig, PolicyPool
 from daim_torchrl.rollout import evaluate_learners
@@ -52,9 +52,8 @@ class LearnersTeamConfig:
     learner: DDPGConfig = field(default_factory=DDPGConfig)
     replay: ReplayConfig = field(default_factory=lambda: ReplayConfig(capacity=50_000, episode_capacity=1))
     """Per-class replay buffers (DA-IM's laptop presets: 50,000 rows, batch 256)."""
-    reward: IslandConfig = field(default_factory=lambda: IslandConfig(fire="shaped", transition_bonus=10.0))
-    """The learner reward's settings (``island.learner_reward``: ``fire``, ``fire_bonus``,
-    ``transition_bonus``), DA-IM's; the island's other fields are unused."""
+    reward: RewardConfig = field(default_factory=lambda: RewardConfig(fire_bonus=2.0, transition_bonus=10.0))
+    """The learner reward (:mod:`daim_torchrl.learner_reward`), DA-IM's."""
     seed: int = 0
     """Root seed, split into one seed per component (``split_seeds``): same seed, same run on CPU."""
     device: str = "cpu"

@@ -27,7 +27,7 @@ from daim_torchrl.buffers import ClassReplayBuffers, ReplayConfig
 from daim_torchrl.config import ConfigError, check_device
 from daim_torchrl.diagnostics import actable_kinds, migration_counts
 from daim_torchrl.envs import EnvConfig
-from daim_torchrl.island import IslandConfig, LearnerReward
+from daim_torchrl.learner_reward import LearnerReward, RewardConfig
 from daim_torchrl.learners import LearnerGroup, TD3Config, TD3Learner
 from daim_torchrl.lineage import Lineage
 from daim_torchrl.mainland import Mainland, MainlandConfig
@@ -72,12 +72,9 @@ class MERLConfig:
     """A learner steps once its class's buffer holds this many rows (MERL: 10 x the batch size)."""
     reward_scale: float = 10.0
     """The learners' reward is r_d times this (MERL: 10)."""
-    transition_bonus: float = 0.0
-    """Added to r_d per ore transition of the class at the step, before scaling (``IslandConfig.transition_bonus``;
-    not MERL's: issue 11's third round)."""
-    fire_bonus: float = 0.0
-    """> 0: the firing term of ``IslandConfig.fire="shaped"`` with this weight is added to r_d, before scaling (not
-    MERL's; the islands' fix of issue 11). 0: none."""
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    """Terms added to r_d before scaling (:mod:`daim_torchrl.learner_reward`, DA-IM's learner reward; both 0:
+    MERL's r_d)."""
     tie_break: Literal["none", "transitions", "transitions_dense"] = "none"
     """Mainland ranking of equal-phi teams, as ``CCEAConfig.tie_break`` ("none": MERL's, fitness alone)."""
     shared_init: bool = True
@@ -92,7 +89,7 @@ class MERLConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ConfigError(name, f"must be an integer >= {low}, got {value!r}")
-        for name in ("learner_noise", "grad_steps_per_frame", "reward_scale", "transition_bonus", "fire_bonus"):
+        for name in ("learner_noise", "grad_steps_per_frame", "reward_scale"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 <= value < math.inf:
                 raise ConfigError(name, f"must be a finite number >= 0, got {value!r}")
@@ -149,8 +146,6 @@ class MERL(MainlandAlgorithm):
         #: (S,) the learners' team's composition: the problem's default.
         self._composition = torch.as_tensor(mining.default_classes, dtype=torch.long, device=device)
         self._actable = actable_kinds(self.env.rules)
-        self._reward_config = IslandConfig(transition_bonus=config.transition_bonus, fire_bonus=config.fire_bonus,
-                                           fire="shaped" if config.fire_bonus > 0 else "learned")
         #: Fractional TD3 steps carried to the next generation (``grad_steps_per_frame``).
         self._step_credit = 0.0
         #: Whether the population's last team is the learners' team migrated at the last generation.
@@ -158,10 +153,8 @@ class MERL(MainlandAlgorithm):
         self._workspace: dict = {}
 
     def reward(self, cls: int):
-        """Class ``cls``'s learner reward: ``reward_scale`` x (r_d [+ the firing term] + ``transition_bonus`` x
-        transitions), as ``island.learner_reward``."""
-        scale, config = self.config.reward_scale, self._reward_config
-        return LearnerReward(cls, config, self._actable, scale)
+        """Class ``cls``'s learner reward: ``reward_scale`` x the learner reward of ``config.reward``."""
+        return LearnerReward(cls, self.config.reward, self._actable, self.config.reward_scale)
 
     def _step(self) -> dict[str, float]:
         cfg = self.config

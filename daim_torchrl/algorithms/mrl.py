@@ -27,9 +27,8 @@ from daim_torchrl import keys
 from daim_torchrl.algorithms.base import Algorithm
 from daim_torchrl.alignment import composition_gradient
 from daim_torchrl.config import ConfigError, check_device
-from daim_torchrl.diagnostics import actable_kinds
 from daim_torchrl.envs import EnvConfig, MiningEnv
-from daim_torchrl.island import IslandConfig, LearnerReward
+from daim_torchrl.learner_reward import LearnerReward, RewardConfig
 from daim_torchrl.learners import LearnerGroup, PPOConfig, PPOLearner
 from daim_torchrl.policies import ActorConfig, PolicyPool
 from daim_torchrl.rollout import evaluate_teams
@@ -55,12 +54,9 @@ class MRLConfig:
     team_weight: float = 0.5
     """w of the mixed reward ``(1 - w) r_d + w * team reward`` the species train on (the env's
     ``agent_reward="mixed"``; the paper gives no value)."""
-    transition_bonus: float = 0.0
-    """Added to the species' reward per ore transition of their class (``island.learner_reward``; not MRL's: the
-    ``mrl_shaped`` comparison method). 0: none."""
-    fire_bonus: float = 0.0
-    """> 0: the firing term of ``IslandConfig.fire="shaped"`` with this weight is added to the species' reward (not
-    MRL's). 0: none."""
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    """Terms added to the species' reward (:mod:`daim_torchrl.learner_reward`, DA-IM's learner reward; not MRL's:
+    the ``mrl_shaped`` comparison method). Both 0: none."""
     reported_elites: int = 5
     """The iteration's best teams that :meth:`MRL.elite_teams` returns (Table 1's EAV; the mainlands' 5 elites)."""
     hidden_dim: int = 64
@@ -76,7 +72,7 @@ class MRLConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ConfigError(name, f"must be an integer >= 1, got {value!r}")
-        for name in ("alpha", "nu", "transition_bonus", "fire_bonus"):
+        for name in ("alpha", "nu"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 <= value < math.inf:
                 raise ConfigError(name, f"must be a finite number >= 0, got {value!r}")
@@ -116,13 +112,10 @@ class MRL(Algorithm):
                           for n in range(N)] for c in range(num_classes)]
         #: Updates every species' learner as one batched stack (one after another in Ray actors).
         self.learner_group = LearnerGroup(notify=lambda message: self.notify(message))
-        #: Per class, the species' reward on their episodes (``island.learner_reward``), or None: the stored one.
+        #: Per class, the species' reward on their episodes (``learner_reward``), or None: the stored one.
         self.rewards = [None] * num_classes
-        if config.transition_bonus > 0 or config.fire_bonus > 0:
-            reward = IslandConfig(transition_bonus=config.transition_bonus, fire_bonus=config.fire_bonus,
-                                  fire="shaped" if config.fire_bonus > 0 else "learned")
-            actable = actable_kinds(self.env.rules)
-            self.rewards = [LearnerReward(c, reward, actable) for c in range(num_classes)]
+        if config.reward.shaped:
+            self.rewards = [LearnerReward.of(c, config.reward, self.env.rules) for c in range(num_classes)]
         self.pools = [PolicyPool(self.actor, N, device=device) for _ in range(num_classes)]
         self._refresh_pools()
         self.w = torch.zeros(K, num_classes, N, dtype=torch.float64, device=device)

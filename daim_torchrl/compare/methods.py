@@ -81,9 +81,9 @@ register_method("daim_no_diversity", "daim", merge(PRESETS["laptop_learners"], {
 register_method("daim_no_alignment", "daim",
                 merge(PRESETS["laptop_learners"], {"alignment": {"alpha": 0.0, "init": "uniform"}}),
                 doc="daim with mu held uniform (alpha = 0): no team-composition alignment")
-register_method("daim_no_bonus", "daim", merge(PRESETS["laptop_learners"], {"island": {"transition_bonus": 0.0}}),
+register_method("daim_no_bonus", "daim", merge(PRESETS["laptop_learners"], {"island": {"reward": {"transition_bonus": 0.0}}}),
                 doc="daim without the transition bonus in the learner reward")
-register_method("daim_no_fire", "daim", merge(PRESETS["laptop_learners"], {"island": {"fire": "learned"}}),
+register_method("daim_no_fire", "daim", merge(PRESETS["laptop_learners"], {"island": {"reward": {"fire_bonus": 0.0}}}),
                 doc="daim without the firing term in the learner reward (the fire output learned from r_d)")
 register_method("daim_no_team", "daim", merge(PRESETS["laptop_learners"], {"generation_learners": 0}),
                 doc="daim without the learners' team trained and migrated every generation")
@@ -92,10 +92,11 @@ register_method("daim_no_team", "daim", merge(PRESETS["laptop_learners"], {"gene
 # (docs/baselines.md).
 register_method("merl", "merl", {"grad_steps_per_frame": 0.005},
                 doc="MERL (its code's values), 0.005 TD3 steps per frame per learner")
-#: DA-IM's learner reward (island.learner_reward: r_d, the firing term, the transition bonus) and tie-break, the
-#: same values daim runs with, for the baselines that have learners.
-SHAPED = {"transition_bonus": PRESETS["laptop_learners"]["island"]["transition_bonus"], "fire_bonus": 2.0,
-          "tie_break": PRESETS["laptop_fixes"]["tie_break"]}
+#: DA-IM's learner reward (learner_reward.RewardConfig: the firing term and the transition bonus on r_d), the one
+#: daim's islands train on, for the baselines that have learners.
+REWARD = dict(PRESETS["laptop_learners"]["island"]["reward"])
+#: That reward and daim's tie-break.
+SHAPED = {"reward": REWARD, "tie_break": PRESETS["laptop_fixes"]["tie_break"]}
 # MERL on daim's learner reward, unscaled, with gradient steps that let its learners learn (notebook.md, fourth
 # round's mlB: DDPG's learning rates, tau and discount, batch 256, 0.03 TD3 steps per frame, noise 0.3).
 register_method("merl_shaped", "merl", {**SHAPED, "reward_scale": 1.0, "grad_steps_per_frame": 0.03,
@@ -109,6 +110,5 @@ register_method("im_shaped", "im", dict(SHAPED), doc="IM on daim's learner rewar
 register_method("mrl", "mrl", {}, doc="Malthusian RL: 5 islands of species with adaptive shares, PPO on the mixed reward")
 # MRL's species on daim's learner reward: r_d (team_weight 0) with the firing term and the transition bonus; MRL
 # has no mainland ranking, so no tie-break.
-register_method("mrl_shaped", "mrl", {"team_weight": 0.0, "transition_bonus": SHAPED["transition_bonus"],
-                                      "fire_bonus": SHAPED["fire_bonus"]},
+register_method("mrl_shaped", "mrl", {"team_weight": 0.0, "reward": REWARD},
                 doc="MRL's species on daim's learner reward (r_d with the firing term and transition bonus)")

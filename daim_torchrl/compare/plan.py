@@ -356,15 +356,10 @@ def make_plan(settings: CompareConfig) -> Plan:
 
 
 def learner_reward_settings(algo_cfg) -> tuple[float, float] | None:
-    """(transition bonus, fire bonus) of an algorithm config's learner reward, or None where it has none."""
-    if hasattr(algo_cfg, "island"):  # DA-IM
-        island = algo_cfg.island
-        return island.transition_bonus, island.fire_bonus if island.fire == "shaped" else 0.0
-    if hasattr(algo_cfg, "reward"):  # the learners' team alone
-        return algo_cfg.reward.transition_bonus, algo_cfg.reward.fire_bonus if algo_cfg.reward.fire == "shaped" else 0.0
-    if hasattr(algo_cfg, "transition_bonus"):  # MERL, IM
-        return algo_cfg.transition_bonus, getattr(algo_cfg, "fire_bonus", 0.0)
-    return None
+    """(transition bonus, fire bonus) of an algorithm config's learner reward (``RewardConfig``: DA-IM's
+    ``island.reward``, the others' ``reward``), or None where it has none (CCEA)."""
+    reward = getattr(getattr(algo_cfg, "island", algo_cfg), "reward", None)
+    return None if reward is None else (reward.transition_bonus, reward.fire_bonus)
 
 
 def _warn_unshaped(name: str, algo_cfg) -> None:

@@ -20,7 +20,7 @@ pytestmark = pytest.mark.slow
 
 #: The learners' team (``laptop_learners``' structure) at tiny sizes: the driver trains theta^pg between steps.
 LEARNERS = {"generation_learners": 2, "generation_updates": 2,
-            "island": {"transition_bonus": 10.0}}
+            "island": {"reward": {"transition_bonus": 10.0}}}
 
 
 def make(extra: dict | None = None, seed: int = 0):

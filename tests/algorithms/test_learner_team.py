@@ -1,4 +1,4 @@
-"""The islands' learners credited by their class's ore transitions (``IslandConfig.transition_bonus``), and every
+"""The islands' learners credited by their class's ore transitions (``RewardConfig.transition_bonus``), and every
 island on the mainland's ore map."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from daim_torchrl import keys
 from daim_torchrl.algorithms import DAIM
 from daim_torchrl.envs import make_env
 from daim_torchrl.envs.heuristics import HeuristicTeam
-from daim_torchrl.island import IslandConfig
+from daim_torchrl.learner_reward import RewardConfig
 from daim_torchrl.policies import ActorConfig, PolicyPool
 from daim_torchrl.recipe import parse
 from daim_torchrl.rollout import evaluate_teams
@@ -22,7 +22,7 @@ pytestmark = pytest.mark.usefixtures("one_thread")
 
 def tiny(**over):
     island = {"num_updates": 2, "es_steps": 1, "es": {"num_perturbations": 2}, "behavior": {"epochs": 1},
-              "product_episodes": 1, "pg_rollouts": 2, "transition_bonus": 5.0}
+              "product_episodes": 1, "pg_rollouts": 2, "reward": {"transition_bonus": 5.0}}
     data = {"mainland": {"population_size": 6, "num_elites": 2, "mutation_unit": "team_policy",
                          "crossover": "class_blocks"},
             "generations": 2, "island": island, "eav_states": 0,
@@ -62,7 +62,7 @@ def test_rollout_transitions_sum_to_each_class_s_fitness():
 
 
 def test_transition_bonus_adds_its_weight_per_transition_to_the_learner_s_reward():
-    algo = DAIM(tiny(island={"transition_bonus": 2.5, "fire": "learned", "num_updates": 2, "es_steps": 1,
+    algo = DAIM(tiny(island={"reward": {"transition_bonus": 2.5}, "fire": "learned", "num_updates": 2, "es_steps": 1,
                              "es": {"num_perturbations": 2}, "behavior": {"epochs": 1}, "product_episodes": 1}))
     island = algo.islands[0]
     n = 8
@@ -74,9 +74,9 @@ def test_transition_bonus_adds_its_weight_per_transition_to_the_learner_s_reward
 
 
 @pytest.mark.parametrize(("field", "value"), [("transition_bonus", -1.0), ("fire_bonus", float("nan"))])
-def test_island_options_are_validated_by_name(field, value):
+def test_reward_options_are_validated_by_name(field, value):
     with pytest.raises(ValueError, match=field):
-        IslandConfig(**{field: value})
+        RewardConfig(**{field: value})
 
 
 def test_every_island_plays_on_the_mainland_s_map():

@@ -439,8 +439,8 @@ def test_register_method_and_variants(registries, tmp_path):
     assert METHODS["daim_learners"].overrides == METHODS["daim"].overrides
     assert METHODS["ccea_fixes"].overrides == METHODS["ccea"].overrides
     # each ablation is daim with one part changed
-    for name, part in (("daim_no_diversity", ("island", "es_steps")), ("daim_no_bonus", ("island", "transition_bonus")),
-                       ("daim_no_fire", ("island", "fire")), ("daim_no_team", ("generation_learners",)),
+    for name, part in (("daim_no_diversity", ("island", "es_steps")), ("daim_no_bonus", ("island", "reward", "transition_bonus")),
+                       ("daim_no_fire", ("island", "reward", "fire_bonus")), ("daim_no_team", ("generation_learners",)),
                        ("daim_no_alignment", ("alignment", "alpha"))):
         ablation, default = METHODS[name].overrides, METHODS["daim"].overrides
 
