@@ -115,3 +115,14 @@ def test_the_resolver_rejects_a_name_that_does_not_exist():
     assert resolve("operators.select_parents", None) and resolve("Mainland.elites", "daim_torchrl.mainland")
     assert not resolve("operators.no_such_function", None)
     assert not resolve("Mainland.no_such_attribute", "daim_torchrl.mainland")
+
+
+def test_daim_step_runs_algorithm_2_s_lines_in_order():
+    """``DAIM._step``'s statements carry their line of Algorithm 2 (``# line N``) and appear in the paper's order,
+    10 to 15, each once, in at most 30 lines."""
+    from daim_torchrl.algorithms.daim import DAIM
+
+    source = inspect.getsource(DAIM._step)
+    lines = [int(m.group(1)) for m in re.finditer(r"# lines? (\d+)", source)]
+    assert lines == [11, 10, 11, 12, 13, 14], lines  # line 11 begun beside line 10 under schedule="parallel"
+    assert len(source.splitlines()) <= 30

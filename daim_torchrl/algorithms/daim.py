@@ -24,17 +24,17 @@ from tensordict import TensorDict
 
 from daim_torchrl import keys
 from daim_torchrl.algorithms.base import StopRequested
-from daim_torchrl.algorithms.daim_diagnostics import daim_diagnostics
+from daim_torchrl.algorithms.daim_islands import BatchedIslands, LocalIslands
+from daim_torchrl.algorithms.daim_metrics import iteration_metrics
 from daim_torchrl.algorithms.mainland_based import MainlandAlgorithm
 from daim_torchrl.alignment import AlignmentConfig, TeamComposition
 from daim_torchrl.buffers import ClassReplayBuffers, EpisodeStore, ReplayConfig
 from daim_torchrl.config import ConfigError, apply_overrides, check_device, merge
 from daim_torchrl.envs import EnvConfig, MiningEnv
-from daim_torchrl.island import PRODUCT_FIELDS, EliteContext, Island, IslandConfig, run_searches
+from daim_torchrl.island import PRODUCT_FIELDS, EliteContext, Island, IslandConfig
 from daim_torchrl.learners import LearnerGroup
 from daim_torchrl.lineage import Lineage
 from daim_torchrl.mainland import Generation, Mainland, MainlandConfig
-from daim_torchrl.metrics import eav_per_class, states_from_trajectories
 from daim_torchrl.operators import tie_break_keys
 from daim_torchrl.policies import ActorConfig, PolicyPool
 from daim_torchrl.rollout import evaluate_learners, evaluate_teams
@@ -250,7 +250,6 @@ class DAIM(MainlandAlgorithm):
             Z = config.island.es.num_perturbations
             self.es_batch_env = MiningEnv(mining, num_envs=Z * num_classes, device=device, seed=seeds["es_batch"])
             self.es_batch_env.set_layout(self.env.layout)
-            self._batch_workspace: dict = {}
         self.metrics_generator = torch.Generator(device=device).manual_seed(seeds["metrics"])
         #: The learners' team of ``generation_learners``: its env (on the mainland's map), noise and pools.
         self.learner_env = None
@@ -276,127 +275,82 @@ class DAIM(MainlandAlgorithm):
         self._class_fitness_sum = torch.zeros(num_classes, dtype=torch.float64, device=device)
         #: schedule="parallel": the islands' (class, (metrics, seconds, frames)) of a cut iteration, or None.
         self._island_results: list | None = None
-        #: Who runs line 11 instead of this process (``algorithms.daim_ray.RayIslands``: the islands in Ray
-        #: actors); None: the islands run here.
-        self.islands_runner = None
+        #: Who runs line 11 (:mod:`daim_torchrl.algorithms.daim_islands`): here, one island after the other, or
+        #: batched under ``island_batching``; ``RayIslands.attach`` puts the islands in Ray actors.
+        self.islands_runner = BatchedIslands(self.es_batch_env) if config.island_batching else LocalIslands()
 
     # ------------------------------------------------------------------ Algorithm 2
     def _step(self) -> dict[str, float]:
-        cfg = self.config
-        timings = {}
-        started = None  # schedule="parallel": line 11 begun on the iteration's start state
-        if cfg.schedule == "parallel" and self._generations_done == 0 and self.mainland.elites is not None:
-            started = self._start_islands(timings)
-        t0 = time.perf_counter()
+        """One iteration of Algorithm 2's loop (lines 10-15); a cut iteration goes on at its next generation."""
+        timings: dict[str, float] = {}
+        started = self._start_islands(timings) if self._islands_alongside() else None  # line 11 begun (parallel)
+        self._run_mainland(started, timings)                                 # line 10: N generations
+        last, told, class_fitness, learner_log = self._end_mainland()
+        stepped = self._step_islands(started, timings)                       # line 11
+        self._archive_mainland(last, told.pools, told.elite_rows)            # line 12: A^E, A^N
+        update = self.composition.update(class_fitness)                      # line 13: w, mu
+        self._replace_non_elites()                                           # lines 14-15: T', T
+        return iteration_metrics(self, last, told, update, stepped, timings, learner_log)
+
+    def _islands_alongside(self) -> bool:
+        """``schedule="parallel"``: line 11 runs beside this iteration's line 10 on its start state (not on line
+        7's initial mainland run, which has no elite teams yet, nor in a cut iteration, begun before the cut)."""
+        return self.config.schedule == "parallel" and self._generations_done == 0 and self.mainland.elites is not None
+
+    def _run_mainland(self, started, timings: dict) -> None:
+        """Line 10's generations left in the iteration; on a stop the islands begun beside it are kept with it."""
+        clock = time.perf_counter()
         try:
-            self._mainland(cfg.generations - self._generations_done)  # line 10 (the rest of a cut iteration)
+            self._mainland(self.config.generations - self._generations_done)
             if self.should_stop():  # the N generations are kept; the next step starts at the islands
                 raise StopRequested
         except StopRequested:
-            if started is not None:  # the islands' results are kept with the cut iteration
+            if started is not None:
                 self._island_results = self._finish_islands(started, timings)
             raise
-        timings["time/mainland"] = time.perf_counter() - t0
-        last, told = self._last
-        last_pools = told.pools
+        timings["time/mainland"] = time.perf_counter() - clock
+
+    def _end_mainland(self) -> tuple[TensorDict, Generation, torch.Tensor, dict[str, list[float]]]:
+        """The iteration's last generation (its result and ``Generation``), line 13's f_i (section 4.4.1: summed
+        over every team of the N generations) and the learners' team's log; the counters start a new iteration."""
+        (last, told), class_fitness, learner_log = self._last, self._class_fitness_sum, self._learner_log
         self._generations_done, self._last = 0, None
-        class_fitness_sum = self._class_fitness_sum
-        self._class_fitness_sum = torch.zeros_like(class_fitness_sum)
-        metrics: dict[str, float] = {}
-        names = self.env.config.class_names
-        if cfg.schedule == "sequential":
-            stepped = self._finish_islands(self._start_islands(timings), timings)  # line 11
+        self._class_fitness_sum = torch.zeros_like(class_fitness)
+        self._learner_log = {"phi": [], "rank": []}
+        return last, told, class_fitness, learner_log
+
+    def _step_islands(self, started, timings: dict) -> list[tuple[int, tuple[dict, float, int]]]:
+        """Line 11: per stepped island its class and (metrics, seconds, frames), its frames counted. Sequential:
+        the islands step now, on this iteration's experience; parallel: those begun beside line 10, or a cut
+        iteration's saved results (none after line 7's initial run)."""
+        if self.config.schedule == "sequential":
+            stepped = self._finish_islands(self._start_islands(timings), timings)
         elif started is not None:
             stepped = self._finish_islands(started, timings)
-        else:  # a cut iteration's islands, or line 7's initial mainland run (none)
+        else:
             stepped = self._island_results or []
         self._island_results = None
-        islands = {island.cls: island for island in self.islands}
-        for cls, (out, seconds, frames) in stepped:
-            island = islands[cls]
-            self.frames += frames
-            name = names[island.cls]
-            timings[f"time/island/{name}/total"] = seconds
-            for k, v in out.items():
-                if k.startswith("time_"):  # wall-clock: grouped under time/ (not reproducible across runs)
-                    timings[f"time/island/{name}/{k[len('time_'):]}"] = v
-                else:
-                    metrics[f"island/{name}/{k}"] = v
-        elite_rows = told.elite_rows  # the last generation's elite teams, as Mainland.tell ranked them
-        self._archive_mainland(last, last_pools, elite_rows)  # line 12
-        # line 13, f_i of section 4.4.1: summed over every team of the iteration's N generations
-        update = self.composition.update(class_fitness_sum)
-        metrics.update({f"alignment/f/{name}": float(update["f"][c]) for c, name in enumerate(names)})
-        metrics.update({f"alignment/mu/{name}": float(update["mu"][c]) for c, name in enumerate(names)})
-        metrics["alignment/entropy"] = update["entropy"]
-        self._replace_non_elites()  # lines 14-15
-        if cfg.eav_states:
-            metrics.update(self._eav(last, elite_rows))
-        metrics.update(daim_diagnostics(  # diag/...: read-only (issue 11)
-            names, self.env.rules, self.islands, self.lineage, last, last_pools, elite_rows
-        ))
-        metrics.update(timings)
-        if cfg.generation_learners:
-            log = self._learner_log
-            metrics["diag/generation_learners/phi"] = sum(log["phi"]) / max(len(log["phi"]), 1)
-            if log["rank"]:
-                metrics["diag/generation_learners/migrant_rank"] = sum(log["rank"]) / len(log["rank"])
-                metrics["diag/generation_learners/migrant_best_rank"] = min(log["rank"])
-            self._learner_log = {"phi": [], "rank": []}
-        metrics["mainland/best_phi"] = float(last[keys.PHI].max())
-        metrics["mainland/best_phi_so_far"] = self.best_phi
-        if self.islands_runner is not None:  # distributed/...: bytes moved, actor restarts
-            metrics.update(self.islands_runner.metrics())
-        return metrics
+        self.frames += sum(frames for _, (_, _, frames) in stepped)
+        return stepped
 
-    def _start_islands(self, timings: dict):
-        """Line 11 begun on the current elite teams: run here (``_islands``) or submitted to the Ray actors."""
+    def _start_islands(self, timings: dict) -> tuple[list, object, float]:
+        """Line 11 begun on the current elite teams by the islands runner: the stepped islands, its handle and the
+        clock at the start."""
         elites = self.mainland.elites
         context = EliteContext(elites, self.mainland.pools, self.mainland.generation)
         active = [island for island in self.islands if bool((elites.classes == island.cls).any())]
         # Every island's product uids, reserved in class order before any steps: the same numbering whichever
-        # island finishes first (``islands_runner``).
+        # island finishes first.
         uids = self.lineage.new_uids(2 * len(active)).view(-1, 2)
         clock = time.perf_counter()
-        if self.islands_runner is not None:
-            return active, self.islands_runner.submit(active, context, uids), clock
-        return active, self._islands(active, context, uids, timings), clock
+        return active, self.islands_runner.submit(active, context, uids), clock
 
     def _finish_islands(self, started, timings: dict) -> list[tuple[int, tuple[dict, float, int]]]:
         """Per stepped island, its class and (metrics, seconds, frames), once line 11 is done."""
-        active, out, clock = started
-        if self.islands_runner is not None:
-            out = self.islands_runner.gather(out)
+        active, handle, clock = started
+        out = self.islands_runner.gather(handle)
         timings["time/islands"] = time.perf_counter() - clock
         return [(island.cls, o) for island, o in zip(active, out, strict=True)]
-
-    def _islands(self, islands: list[Island], context: EliteContext, uids: torch.Tensor,
-                 timings: dict) -> list[tuple[dict, float, int]]:
-        """Line 11 for ``islands`` (``uids``: (n, 2) their products' reserved uids): per island its step's metrics,
-        seconds and frames. One after the other
-        (``Island.step``), or with ``island_batching`` every island's ES candidates in one env call per ES step
-        (``island.run_searches``; the islands' own phases stay one after the other, and ``time/islands/es`` is the
-        shared search)."""
-        out = []
-        if not self.config.island_batching:
-            for island, product_uids in zip(islands, uids, strict=True):
-                clock, before = time.perf_counter(), island.frames
-                metrics = island.step(context, product_uids)
-                out.append((metrics, time.perf_counter() - clock, island.frames - before))
-            return out
-        begun = []
-        for island, product_uids in zip(islands, uids, strict=True):
-            clock, before = time.perf_counter(), island.frames
-            begun.append((island.begin_step(context, product_uids), time.perf_counter() - clock, before))
-        clock = time.perf_counter()
-        run_searches([state.search for state, _, _ in begun if state.search is not None], self.es_batch_env,
-                     workspace=self._batch_workspace)
-        timings["time/islands/es"] = time.perf_counter() - clock
-        for island, (state, seconds, before) in zip(islands, begun, strict=True):
-            clock = time.perf_counter()
-            metrics = island.finish_step(state)
-            out.append((metrics, seconds + time.perf_counter() - clock, island.frames - before))
-        return out
 
     def behavior_spaces(self) -> dict[int, tuple[torch.Tensor, torch.Tensor]]:
         return {i.cls: (i.elite.descriptors, i.elite.phi) for i in self.islands if len(i.elite) > 0}
@@ -497,20 +451,6 @@ class DAIM(MainlandAlgorithm):
         sampled = self.composition.sample_teams(n, archives, per_team=per_team)
         policies = [None if d is None or d.flat.shape[0] == 0 else (d.flat, d.uids) for d in sampled.draws]
         self.mainland.replace_non_elites(sampled.classes, policies)
-
-    def _eav(self, last: TensorDict, elite_rows: torch.Tensor) -> dict[str, float]:
-        """Per-class EAV of the elite archives on states from the elite teams' trajectories (Table 1)."""
-        phi = last[keys.PHI]
-        trajectories = last[keys.TRAJECTORIES][elite_rows]
-        names = self.env.config.class_names
-        states = []
-        for c in range(len(names)):
-            try:
-                states.append(states_from_trajectories(trajectories, c, self.config.eav_states, self.metrics_generator))
-            except ValueError:
-                states.append(torch.zeros(0, self.env.config.obs_dim, device=phi.device))
-        eav = eav_per_class([i.elite for i in self.islands], self.islands[0].actor, states, generator=self.metrics_generator)
-        return {f"eval/eav/{name}": float(eav[c]) for c, name in enumerate(names)}
 
     # ------------------------------------------------------------------ checkpointing
     def state_dict(self) -> dict:

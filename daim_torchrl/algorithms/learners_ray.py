@@ -8,7 +8,7 @@ stay in the driver. The same seed gives the same metrics as the learners in this
 
 What moves, per update: to the actor, the episodes (PPO: on-policy, the iteration's own) or the class buffer's new
 rows since the last update and its sampler's generator (TD3: the actor keeps a copy of the replay buffer, as DA-IM's
-island actors keep R_i); the reward (``island.LearnerReward``) and the update's arguments. Back: the statistics,
+island actors keep R_i); the reward (``learner_reward.LearnerReward``) and the update's arguments. Back: the statistics,
 the actor's parameters, the update count and the generator. Restarts and bytes: ``ray_actors.ActorGroup``.
 """
 
