@@ -6,7 +6,7 @@ batched stack (``daim_torchrl.learners.LearnerGroup``), in this process, on the 
 
 Cases, at the sizes the runs use (common interest mining, observation size 24):
 * ``ddpg x3``: DA-IM's islands' learners under the recipes' default: actor and critic 3 x 64, batch 256,
-  100 minibatch steps each (``generation_updates``);
+  100 minibatch steps each (``learners_team.updates``);
 * ``td3 x3``: MERL's learners: critics 2 x 100 (twin), batch 512, 100 critic steps each;
 * ``ppo x12``: MRL's 12 species (4 per class): 4 epochs of minibatches of 512 over 30-50 episodes of 50 steps
   each (one iteration's share).

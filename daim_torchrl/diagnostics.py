@@ -1,4 +1,4 @@
-"""Diagnostics of DA-IM's mechanisms (issue 11): does each part of Algorithms 2 and 4 do its job?
+"""Diagnostics of DA-IM's mechanisms: does each part of Algorithms 2 and 4 do its job?
 
 The paper's metrics (``metrics.py``: phi, EAV, coverage) say whether DA-IM learns; these say *why not*. Each is a
 small vectorized function with a slow reference implementation in ``tests/test_diagnostics.py``;

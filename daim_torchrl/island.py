@@ -77,7 +77,7 @@ class IslandConfig:
     pg_rollouts: int = 0
     """Elite teams in which theta^pg plays (on its candidate slots), with N(0, ``pg_noise``^2) noise on its
     actions, before each island step's DDPG minibatches; its class's transitions go to R_i and their frames
-    count. 0: the paper (R_i holds mainland experience only). Not in the paper (issue 11): trained on the
+    count. 0: the paper (R_i holds mainland experience only). Not in the paper (docs/deviations.md): trained on the
     mainland's small actions alone, the critic extrapolates and the actor saturates at a constant action."""
     pg_noise: float = 0.3
     """Std of the Gaussian action noise of ``pg_rollouts`` (the exploration noise of the DDPG benchmark in
@@ -88,7 +88,7 @@ class IslandConfig:
     2023): the mainland adds about 30x more rows per iteration to R_i than the rollouts do."""
     pg_own_share: float = 0.5
     """Share of each DDPG minibatch drawn from theta^pg's own buffer when ``pg_rollouts`` > 0, the rest from R_i
-    (0.5: RLPD's symmetric sampling; 1.0: its own episodes only, R_i unused by DDPG). Not in the paper (issue 11)."""
+    (0.5: RLPD's symmetric sampling; 1.0: its own episodes only, R_i unused by DDPG). Not in the paper."""
     pg_random_frames: int = 0
     """The ``pg_rollouts`` take uniform random actions on theta^pg's slots until they have used this many
     frames (SpinningUp TD3's ``start_steps``): action coverage for the critic before the actor acts."""
@@ -226,7 +226,7 @@ class IslandStep:
 
 def run_searches(searches: Sequence[DiversitySearch], env: MiningEnv, *, workspace: dict | None = None) -> None:
     """Run several islands' searches to their end with every ES step's candidates of all of them in one
-    ``evaluate_teams`` call of ``env`` (issue 14: Algorithm 2 runs the islands "in parallel").
+    ``evaluate_teams`` call of ``env`` (Algorithm 2 runs the islands "in parallel").
 
     The searches' teams are stacked (search k's Z teams after the earlier ones'), and per class their pools are
     concatenated once, each team's policy ids shifted by the entries before its search's; each ES step writes

@@ -1,4 +1,4 @@
-"""Parts of a run held by Ray actors, with the driver's copy of their state for restarts (issue 14).
+"""Parts of a run held by Ray actors, with the driver's copy of their state for restarts.
 
 :class:`ActorGroup` places a run's members (DA-IM's islands, ``algorithms.daim_ray``; the baselines' learners,
 ``algorithms.learners_ray``) on Ray actors, member ``m`` on actor ``m % actors``, one CPU each, fewer actors than

@@ -1,4 +1,4 @@
-"""One Ray cluster for a process: join one at an address, or start a local one on loopback (issue 14).
+"""One Ray cluster for a process: join one at an address, or start a local one on loopback.
 
 Shared by ``compare.py backend=ray`` (one task per run) and DA-IM's island actors (``algorithms.daim_ray``).
 """

@@ -1,4 +1,4 @@
-"""Compare methods over seeds and problems at a frame budget: one process per run, then a summary (issue 11).
+"""Compare methods over seeds and problems at a frame budget: one process per run, then a summary.
 
     python recipes/compare.py                                       # daim and ccea, cim_c3 and cm_c3, seeds 0-9, 3 M frames
     python recipes/compare.py name=c3 seeds=0-4 problems=cim_c3,cm_c3 jobs=2

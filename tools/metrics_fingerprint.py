@@ -41,7 +41,7 @@ RUNS: dict[str, tuple[str, dict]] = {
                          "env": {"name": "cooperative_mining"}}),
     "daim_cim": ("daim", _DAIM),
     "daim_cm_fixes": ("daim", merge(_FIXES, {"env": {"name": "cooperative_mining"}})),
-    "daim_cim_learners": ("daim", merge(_FIXES, LEARNERS, {"generation_learners": 2, "generation_updates": 3})),
+    "daim_cim_learners": ("daim", merge(_FIXES, LEARNERS, {"learners_team": {"episodes": 2, "updates": 3}})),
     "merl_cim": ("merl", {"mainland": {"population_size": 4, "num_elites": 2}, "episodes_per_team": 2,
                           "learner_rollouts": 3, "burn_in": 64, "grad_steps_per_frame": 0.01,
                           "replay": {"capacity": 5000, "batch_size": 32}, "max_iterations": 4}),
@@ -66,7 +66,7 @@ _SMOKE: dict[str, dict] = {
 
 def smoke(algorithm: str, overrides: dict) -> dict:
     """A compare method's overrides at smoke sizes: ``_SMOKE[algorithm]`` over them, keeping what the method turns
-    off (``es_steps=0``, ``generation_learners=0``) off and shrinking what it turns on (the learners' team, theta^pg's
+    off (``es_steps=0``, ``learners_team.episodes=0``) off and shrinking what it turns on (the learners' team, theta^pg's
     own episodes)."""
     fields = merge(overrides, _SMOKE[algorithm])
     if algorithm == "daim":
@@ -74,8 +74,8 @@ def smoke(algorithm: str, overrides: dict) -> dict:
         fields["island"]["es_steps"] = min(island.get("es_steps", 1), 1)
         if island.get("pg_rollouts"):
             fields["island"].update(pg_rollouts=2, pg_random_frames=100)
-        if overrides.get("generation_learners"):
-            fields.update(generation_learners=2, generation_updates=3)
+        if overrides.get("learners_team", {}).get("episodes"):
+            fields["learners_team"] = {"episodes": 2, "updates": 3}
     return fields
 
 

@@ -75,7 +75,7 @@ class Algorithm(ABC):
         """Mainland generations completed (the iteration count for algorithms without a mainland)."""
         return self.iteration
 
-    # ------------------------------------------------------------------ what a recipe may ask (issue 12)
+    # ------------------------------------------------------------------ what a recipe may ask
     # A recipe (``daim_torchrl.recipe``) reads an algorithm only through these, ``config``, ``frames``,
     # ``iteration``, ``best_phi``, the hooks, ``state_dict`` and ``checkpoint_buffers``; new algorithms
     # implement them and nothing else for the recipes' plots, video and checkpoints.

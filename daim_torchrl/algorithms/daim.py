@@ -26,6 +26,7 @@ from daim_torchrl import keys
 from daim_torchrl.algorithms.base import StopRequested
 from daim_torchrl.algorithms.daim_islands import BatchedIslands, LocalIslands
 from daim_torchrl.algorithms.daim_metrics import iteration_metrics
+from daim_torchrl.algorithms.daim_team import GenerationTeam, GenerationTeamConfig
 from daim_torchrl.algorithms.mainland_based import MainlandAlgorithm
 from daim_torchrl.alignment import AlignmentConfig, TeamComposition
 from daim_torchrl.buffers import ClassReplayBuffers, EpisodeStore, ReplayConfig
@@ -36,8 +37,8 @@ from daim_torchrl.learners import LearnerGroup
 from daim_torchrl.lineage import Lineage
 from daim_torchrl.mainland import Generation, Mainland, MainlandConfig
 from daim_torchrl.operators import tie_break_keys
-from daim_torchrl.policies import ActorConfig, PolicyPool
-from daim_torchrl.rollout import evaluate_learners, evaluate_teams
+from daim_torchrl.policies import ActorConfig
+from daim_torchrl.rollout import evaluate_teams
 from daim_torchrl.seeding import split_seeds
 from daim_torchrl.teams import TeamBatch
 
@@ -61,16 +62,9 @@ class DAIMConfig:
     """Actor width (paper: not given)."""
     tie_break: Literal["none", "transitions", "transitions_dense"] = "none"
     """Mainland ranking of equal-phi teams, as in ``CCEAConfig.tie_break`` ("none": the paper's)."""
-    generation_learners: int = 0
-    """MERL's structure inside DA-IM (issue 11; not in the paper): after every mainland generation the islands'
-    learners (each island's theta^pg) play this many noisy episodes as one team (every class-c slot plays island
-    c's learner, in the composition of the generation's best team), their transitions go to R_i, each learner
-    takes ``generation_updates`` DDPG minibatches on R_i with its reward (``Island.shaped_reward``), and the team
-    that played replaces the next population's last team (``Mainland.migrate``). Their frames count. 0: off."""
-    generation_updates: int = 100
-    """DDPG minibatches of each island's learner per generation under ``generation_learners``."""
-    generation_noise: float = 0.3
-    """Std of the Gaussian action noise of the ``generation_learners`` episodes."""
+    learners_team: GenerationTeamConfig = field(default_factory=GenerationTeamConfig)
+    """The islands' learners trained and migrated as one team every mainland generation, MERL's structure inside
+    DA-IM (:mod:`daim_torchrl.algorithms.daim_team`; not in the paper). ``episodes`` 0: off."""
     shared_init: bool = True
     """Initial teams start with one random policy per class and team (``Mainland.random``)."""
     eav_states: int = 256
@@ -83,12 +77,12 @@ class DAIMConfig:
     instead of island after island. The same search up to the candidates' episodes' spawns, which come from one
     shared env on the mainland's map (a different random stream: docs/deviations.md)."""
     schedule: Literal["sequential", "parallel"] = "sequential"
-    """When line 11 runs. "sequential": after line 10, on the experience the mainland has just collected (the code
-    before issue 14). "parallel": Algorithm 2's "do in parallel" read literally: the islands of iteration k work on
+    """When line 11 runs. "sequential": after line 10, on the experience the mainland has just collected.
+    "parallel": Algorithm 2's "do in parallel" read literally: the islands of iteration k work on
     R_i, the episodes, the archives and the elite teams as they stand when iteration k starts, while the mainland
     runs its N generations (at the same time under ``backend=ray``); the first iteration is line 7's initial mainland
     run (no elite teams yet), and the islands' frames count when both are done. Other results than "sequential".
-    Needs ``generation_learners=0`` (the mainland would train theta^pg while its island does)."""
+    Needs ``learners_team.episodes=0`` (the mainland would train theta^pg while its island does)."""
     seed: int = 0
     """Root seed, split into one seed per component (``split_seeds``): same seed, same run on CPU."""
     device: str = "cpu"
@@ -97,21 +91,18 @@ class DAIMConfig:
     def __post_init__(self) -> None:
         if isinstance(self.episodes_per_team, bool) or not isinstance(self.episodes_per_team, int) or self.episodes_per_team < 1:
             raise ConfigError("episodes_per_team", f"must be an integer >= 1, got {self.episodes_per_team!r}")
-        for name in ("generations", "eav_states", "generation_learners", "generation_updates"):
+        for name in ("generations", "eav_states"):
             value = getattr(self, name)
             low = 1 if name == "generations" else 0
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ConfigError(name, f"must be an integer >= {low}, got {value!r}")
-        noise = self.generation_noise
-        if isinstance(noise, bool) or not isinstance(noise, int | float) or not 0.0 <= noise < float("inf"):
-            raise ConfigError("generation_noise", f"must be a finite number >= 0, got {noise!r}")
         if self.tie_break not in ("none", "transitions", "transitions_dense"):
             raise ConfigError("tie_break", f"must be 'none', 'transitions' or 'transitions_dense', got {self.tie_break!r}")
         if self.schedule not in ("sequential", "parallel"):
             raise ConfigError("schedule", f"must be 'sequential' or 'parallel', got {self.schedule!r}")
-        if self.schedule == "parallel" and self.generation_learners:
+        if self.schedule == "parallel" and self.learners_team.episodes:
             raise ConfigError("schedule", "'parallel' runs the islands while the mainland trains their learners under "
-                              f"generation_learners={self.generation_learners}: set generation_learners=0")
+                              f"learners_team.episodes={self.learners_team.episodes}: set learners_team.episodes=0")
         if self.mainland.num_elites < 1:
             raise ConfigError(
                 "mainland.num_elites",
@@ -139,20 +130,19 @@ class DAIMConfig:
     @classmethod
     def laptop(cls, **overrides) -> DAIMConfig:
         """A run of about 10 minutes on 2 CPU cores: ``PRESETS["laptop"]`` (smaller population, N = 10, short ES
-        and fits). It keeps the island's ES settings (centred ranks, antithetic pairs) and changes only Z; the
-        laptop preset used to reset rank_normalize/antithetic to ``ESConfig``'s bare defaults (docs/deviations.md).
+        and fits). It keeps the island's ES settings (centred ranks, antithetic pairs) and changes only Z.
         """
         return cls.preset("laptop", **overrides)
 
     @classmethod
     def laptop_fixes(cls, **overrides) -> DAIMConfig:
-        """The laptop preset with issue 11's fixes (``PRESETS["laptop_fixes"]``, :data:`FIXES`)."""
+        """The laptop preset with the mainland's and islands' fixes (``PRESETS["laptop_fixes"]``, :data:`FIXES`)."""
         return cls.preset("laptop_fixes", **overrides)
 
     @classmethod
     def laptop_learners(cls, **overrides) -> DAIMConfig:
         """``laptop_fixes`` with the learners' team trained and migrated every generation (``PRESETS["laptop_learners"]``,
-        :data:`LEARNERS`; docs/notebook.md, fourth round)."""
+        :data:`LEARNERS`; docs/deviations.md)."""
         return cls.preset("laptop_learners", **overrides)
 
 
@@ -175,9 +165,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
 }
 
-#: Issue 11's fixes, each an option off by default (docs/deviations.md; measured in docs/notebook.md): one policy
-#: per class and team, class-block crossover, equal-phi teams ranked by ore transitions, the fire-shaped DDPG
-#: reward, theta^pg's own noisy episodes. Cumulative f_i and the mainland's elite ranking are already defaults.
+#: The fixes, each an option off by default (docs/deviations.md): one policy per class and team, class-block
+#: crossover, equal-phi teams ranked by ore transitions, the firing term in the learners' reward, theta^pg's own
+#: noisy episodes.
 FIXES: dict[str, Any] = {
     "mainland": {"crossover": "class_blocks", "mutation_unit": "team_policy"},
     "island": {"candidate_slots": "team_policy", "reward": {"fire_bonus": 2.0}, "pg_rollouts": 16,
@@ -185,10 +175,10 @@ FIXES: dict[str, Any] = {
     "tie_break": "transitions",
 }
 PRESETS["laptop_fixes"] = merge(PRESETS["laptop"], FIXES)
-#: MERL's structure on top of the fixes (issue 11, fourth round; docs/notebook.md): the islands on the mainland's map,
-#: their learners trained and migrated as one team every generation, rewarded per ore transition of their class.
+#: MERL's structure on top of the fixes (docs/deviations.md): the islands' learners trained and migrated as one
+#: team every generation, rewarded per ore transition of their class.
 LEARNERS: dict[str, Any] = {
-    "generation_learners": 16, "island": {"reward": {"transition_bonus": 10.0}},  # generation_updates: 100
+    "learners_team": {"episodes": 16}, "island": {"reward": {"transition_bonus": 10.0}},  # updates: 100
 }
 PRESETS["laptop_learners"] = merge(PRESETS["laptop_fixes"], LEARNERS)
 
@@ -251,20 +241,12 @@ class DAIM(MainlandAlgorithm):
             self.es_batch_env = MiningEnv(mining, num_envs=Z * num_classes, device=device, seed=seeds["es_batch"])
             self.es_batch_env.set_layout(self.env.layout)
         self.metrics_generator = torch.Generator(device=device).manual_seed(seeds["metrics"])
-        #: The learners' team of ``generation_learners``: its env (on the mainland's map), noise and pools.
-        self.learner_env = None
-        if config.generation_learners:
-            self.learner_env = config.env.make(config.generation_learners, device=device, seed=seeds["learners"])
-            self.learner_env.set_layout(self.env.layout)
-            self.learner_generator = torch.Generator(device=device).manual_seed(seeds["learners"])
-            self._learner_pools = [PolicyPool(actor, 1, device=device) for _ in range(num_classes)]
-            for island, pool in zip(self.islands, self._learner_pools, strict=True):
-                pool.add(island.learner.actor_flat().unsqueeze(0))
-        #: Per generation of this iteration under ``generation_learners``: the learners' team's mean phi, and the
-        #: rank (0 = best) its migrant got in the next generation.
-        self._learner_log: dict[str, list[float]] = {"phi": [], "rank": []}
-        #: Updates the islands' learners of ``generation_learners`` as one batched stack.
+        #: Updates the islands' learners of the learners' team as one batched stack.
         self.learner_group = LearnerGroup(notify=lambda message: self.notify(message))
+        #: The learners' team of ``learners_team`` (the first generation hook), or None.
+        self.learners_team = None
+        if config.learners_team.episodes:
+            self.learners_team = self.on_generation(GenerationTeam(self, config.learners_team, seeds["learners"]))
         self._workspace: dict = {}
         #: Generations of the current iteration already run, and the last one's ``evaluate_teams`` result with the
         #: :class:`Generation` ``Mainland.tell`` made of it (its pools and ranking; kept for a cut iteration).
@@ -313,10 +295,10 @@ class DAIM(MainlandAlgorithm):
     def _end_mainland(self) -> tuple[TensorDict, Generation, torch.Tensor, dict[str, list[float]]]:
         """The iteration's last generation (its result and ``Generation``), line 13's f_i (section 4.4.1: summed
         over every team of the N generations) and the learners' team's log; the counters start a new iteration."""
-        (last, told), class_fitness, learner_log = self._last, self._class_fitness_sum, self._learner_log
+        (last, told), class_fitness = self._last, self._class_fitness_sum
         self._generations_done, self._last = 0, None
         self._class_fitness_sum = torch.zeros_like(class_fitness)
-        self._learner_log = {"phi": [], "rank": []}
+        learner_log = {"phi": [], "rank": []} if self.learners_team is None else self.learners_team.take_log()
         return last, told, class_fitness, learner_log
 
     def _step_islands(self, started, timings: dict) -> list[tuple[int, tuple[dict, float, int]]]:
@@ -377,10 +359,6 @@ class DAIM(MainlandAlgorithm):
             self.episodes.extend(trajectories, policy_uid=uids.unsqueeze(1).expand(-1, trajectories.shape[1], -1))
             result.set(keys.POLICY_UID, uids)
             told = self.mainland.tell(result[keys.PHI], tie_break=tie_break_keys(result, self.config.tie_break))
-            if self.config.generation_learners:
-                if self._generations_done > 0:  # last generation's migrant is the last team of this one
-                    self._learner_log["rank"].append(float(told.rank_of(self.config.mainland.population_size - 1)))
-                self._generation_learners()
             self._last = (result, told)
             self._class_fitness_sum += result[keys.CLASS_FITNESS].to(torch.float64).sum(0)
             self._generations_done += 1
@@ -403,23 +381,7 @@ class DAIM(MainlandAlgorithm):
         and the learners' team's episodes; the islands' rollouts come on top."""
         cfg = self.config
         steps = self.env.config.max_steps
-        return cfg.generations * steps * (cfg.mainland.population_size * cfg.episodes_per_team + cfg.generation_learners)
-
-    def _generation_learners(self) -> None:
-        """``generation_learners``: the islands' learners play as one team, train on R_i, and that team replaces
-        the next population's last team (MERL's ``train(gen)`` and migration, after Mainland.tell)."""
-        cfg = self.config
-        classes = self.mainland.elites.classes[:1]  # the composition of this generation's best team
-        flats = [island.learner.actor_flat() for island in self.islands]
-        result = evaluate_learners(self.learner_env, self._learner_pools, flats, classes[0], cfg.generation_learners,
-                                   action_noise=cfg.generation_noise, generator=self.learner_generator)
-        self.frames += int(result[keys.FRAMES].sum())
-        self.buffers.extend(result[keys.TRAJECTORIES])
-        self._learner_log["phi"].append(float(result[keys.PHI].mean()))
-        ready = [island for island in self.islands if cfg.generation_updates and len(self.buffers[island.cls]) > 0]
-        self.learner_group.update([island.learner for island in ready], [self.buffers[island.cls] for island in ready],
-                                  cfg.generation_updates, reward_fns=[island.reward_fn for island in ready])
-        self.mainland.migrate_team(classes[0], flats)
+        return cfg.generations * steps * (cfg.mainland.population_size * cfg.episodes_per_team + cfg.learners_team.episodes)
 
     def _archive_mainland(self, last: TensorDict, pools: list, elite_rows: torch.Tensor) -> None:
         """Line 12: elite teams' policies to A^E and A^N; every policy of the last generation to A^N."""
@@ -465,8 +427,7 @@ class DAIM(MainlandAlgorithm):
             "metrics_generator": self.metrics_generator.get_state(),
             "best_phi": self.best_phi,
             "cut_iteration": self._cut_iteration_state(),
-            "learners": None if self.learner_env is None else {
-                "env": self.learner_env.get_rng_state(), "generator": self.learner_generator.get_state()},
+            "learners": None if self.learners_team is None else self.learners_team.state_dict(),
             "es_batch_env": None if self.es_batch_env is None else self.es_batch_env.get_rng_state(),
         }
 
@@ -481,7 +442,7 @@ class DAIM(MainlandAlgorithm):
             "order": told.order.clone(),
             "mutated": told.mutated,
             "class_fitness_sum": self._class_fitness_sum.clone(),
-            "learner_log": {k: list(v) for k, v in self._learner_log.items()},
+            "learner_log": None if self.learners_team is None else {k: list(v) for k, v in self.learners_team.log.items()},
             "island_results": self._island_results,
             # schedule="parallel": the stepped islands' products, read by the diagnostics when the iteration ends
             "island_products": None if self._island_results is None else [
@@ -500,14 +461,14 @@ class DAIM(MainlandAlgorithm):
         self.env.set_rng_state(state["env"])
         self.metrics_generator.set_state(state["metrics_generator"])
         self.best_phi = state["best_phi"]
-        if self.learner_env is not None:
-            self.learner_env.set_rng_state(state["learners"]["env"])
-            self.learner_generator.set_state(state["learners"]["generator"])
+        if self.learners_team is not None:
+            self.learners_team.load_state_dict(state["learners"])
         if self.es_batch_env is not None:
             self.es_batch_env.set_rng_state(state["es_batch_env"])
         cut = state.get("cut_iteration")
         self._generations_done, self._last, self._island_results = 0, None, None
-        self._learner_log = {"phi": [], "rank": []}
+        if self.learners_team is not None:
+            self.learners_team.log = {"phi": [], "rank": []}
         self._class_fitness_sum = torch.zeros_like(self._class_fitness_sum)
         if cut is not None:
             pools = []
@@ -523,7 +484,8 @@ class DAIM(MainlandAlgorithm):
                               self.mainland.generation)
             self._last = (result, told)
             self._class_fitness_sum = cut["class_fitness_sum"].to(self.env.device)
-            self._learner_log = {k: list(v) for k, v in cut.get("learner_log", self._learner_log).items()}
+            if self.learners_team is not None:
+                self.learners_team.log = {k: list(v) for k, v in cut["learner_log"].items()}
             self._island_results = cut.get("island_results")
             for island, products in zip(self.islands, cut.get("island_products") or [], strict=False):
                 for name, value in products.items():

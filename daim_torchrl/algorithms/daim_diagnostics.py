@@ -1,4 +1,4 @@
-"""The ``diag/...`` metrics of one DA-IM iteration, composed from :mod:`daim_torchrl.diagnostics` (issue 11)."""
+"""The ``diag/...`` metrics of one DA-IM iteration, composed from :mod:`daim_torchrl.diagnostics`."""
 
 from __future__ import annotations
 
@@ -48,7 +48,7 @@ def daim_diagnostics(
     trajectories = last[keys.TRAJECTORIES][elite_rows]
     class_fitness = last[keys.CLASS_FITNESS][elite_rows]  # (e, 3)
     products = lineage.uids_of("island_pg", "island_es")
-    migrants = lineage.uids_of("learner")  # DAIMConfig.generation_learners' teams (none by default)
+    migrants = lineage.uids_of("learner")  # DAIMConfig.learners_team's teams (none by default)
     out: dict[str, float] = {"diag/phi/elite_mean": _mean(phi)}
     for island in islands:
         c, name = island.cls, names[island.cls]

@@ -2,7 +2,7 @@
 
 ``island/<class>/...`` (each stepped island's step), ``alignment/f|mu/<class>`` and ``alignment/entropy`` (line
 13), ``eval/eav/<class>`` (Table 1's EAV of the elite archives), ``diag/...`` (:mod:`daim_torchrl.algorithms.
-daim_diagnostics`; the learners' team's, under ``generation_learners``), ``mainland/best_phi`` and
+daim_diagnostics`; the learners' team's, under ``learners_team``), ``mainland/best_phi`` and
 ``mainland/best_phi_so_far``, ``time/...`` (wall-clock, not reproducible) and the islands runner's own
 (``distributed/...`` under Ray). docs/metrics.md lists them.
 """
@@ -48,7 +48,7 @@ def iteration_metrics(daim, last: TensorDict, told: Generation, update: dict, st
         metrics.update(eav_metrics(daim, last, told.elite_rows))
     metrics.update(daim_diagnostics(names, daim.env.rules, daim.islands, daim.lineage, last, told.pools, told.elite_rows))
     metrics.update(timings)
-    if daim.config.generation_learners:
+    if daim.config.learners_team.episodes:
         metrics["diag/generation_learners/phi"] = sum(learner_log["phi"]) / max(len(learner_log["phi"]), 1)
         if learner_log["rank"]:
             metrics["diag/generation_learners/migrant_rank"] = sum(learner_log["rank"]) / len(learner_log["rank"])

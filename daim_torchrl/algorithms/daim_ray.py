@@ -1,4 +1,4 @@
-"""DA-IM's islands in Ray actors, stepping at once (issue 14; Algorithm 2 line 9, "do in parallel").
+"""DA-IM's islands in Ray actors, stepping at once (Algorithm 2 line 9, "do in parallel").
 
 :meth:`RayIslands.attach` hands line 11 of a :class:`~daim_torchrl.algorithms.daim.DAIM` to Ray: every island lives
 in an :class:`IslandWorker` actor and all of them step concurrently; the driver keeps the mainland, R_i, the
@@ -9,7 +9,7 @@ What moves, per island and iteration (the tensors' bytes, ``distributed/bytes_se
 
 * to the actor: the mainland's new rows of R_i and episodes of class i (experience), the elite teams' policies
   (parameters), the line-12 archive additions, theta^pg's learner state and R_i's sampler generator (the driver
-  trains theta^pg under ``generation_learners``), the product uids reserved by the driver;
+  trains theta^pg under ``learners_team``), the product uids reserved by the driver;
 * back: the step's metrics and frames, theta^pg's learner state and R_i's generator, the products (2 policies,
   Phi, uids) and their lineage rows; the elite archive when the driver reads it (line 14's draw, the EAV).
 
@@ -194,7 +194,7 @@ class RemoteIsland:
     def __init__(self, runner: RayIslands, local: Island) -> None:
         self.runner, self.local = runner, local
         self.cls, self.config, self.actor, self.device = local.cls, local.config, local.actor, local.device
-        self.learner = local.learner  # the driver's copy: trained here under generation_learners, synced per step
+        self.learner = local.learner  # the driver's copy: trained here by the learners' team, synced per step
         self.frames, self.iterations, self.ddpg_uid = local.frames, local.iterations, local.ddpg_uid
         for name in PRODUCT_FIELDS:
             setattr(self, name, None)

@@ -1,4 +1,4 @@
-"""The baselines' learners in Ray actors, updating at once (issue 14): IM's islands, MERL's learners, MRL's species.
+"""The baselines' learners in Ray actors, updating at once: IM's islands, MERL's learners, MRL's species.
 
 :meth:`RayLearners.attach` replaces every PPO or TD3 learner of a run (``algo.learners``, a list or a list of
 lists) by a :class:`RemoteLearner` whose learner lives in a :class:`LearnerWorker` actor. The algorithms send every

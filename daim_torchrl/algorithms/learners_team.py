@@ -1,7 +1,7 @@
 """The learners' team alone: one DDPG learner per class, trained on DA-IM's learner reward, no mainland, no islands.
 
 The control of the comparison (docs/results.md): what DA-IM's islands' learners, trained and played as one team
-every generation (``DAIMConfig.generation_learners``), reach without the mainland's population, its experience,
+every generation (``DAIMConfig.learners_team``), reach without the mainland's population, its experience,
 the archives and the diversity search. Each ``step()``:
 
     the learners' team plays ``episodes`` noisy episodes              every class-c slot plays learner c
@@ -41,11 +41,11 @@ class LearnersTeamConfig:
     hidden_dim: int = 64
     """Actor width (DA-IM's actor)."""
     episodes: int = 16
-    """Noisy episodes of the learners' team per step (``DAIMConfig.generation_learners``)."""
+    """Noisy episodes of the learners' team per step (``DAIMConfig.learners_team.episodes``)."""
     updates: int = 100
-    """DDPG minibatches of each learner per step (``DAIMConfig.generation_updates``)."""
+    """DDPG minibatches of each learner per step (``DAIMConfig.learners_team.updates``)."""
     noise: float = 0.3
-    """Std of the Gaussian action noise of those episodes (``DAIMConfig.generation_noise``)."""
+    """Std of the Gaussian action noise of those episodes (``DAIMConfig.learners_team.noise``)."""
     random_frames: int = 4000
     """Uniform random actions in the first frames (``IslandConfig.pg_random_frames``): the learners' own
     exploration, where DA-IM's buffers start from the mainland's random population."""

@@ -1,4 +1,4 @@
-"""Comparing methods: methods x problems x seeds at one frame budget, one process per run (issue 11).
+"""Comparing methods: methods x problems x seeds at one frame budget, one process per run.
 
 ``recipes/compare.py key=value ...`` (:func:`main`) plans every run, checks every input before any work, runs
 ``jobs=`` run processes at a time and summarizes the finished runs. Everything goes to ``<out_dir>/<name>/``::

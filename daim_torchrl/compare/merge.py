@@ -48,8 +48,8 @@ def read_comparisons(directories: Sequence[Path], budget: int) -> Curves:
     """The curves of every run in ``directories`` (each a compare output: ``summary.csv`` and ``ends.csv``).
 
     A run's curve holds its last value to its end-of-run frames (``ends.csv``), and to ``budget`` when
-    ``stop_solved`` ended it (its running max is 1.0, the maximum). A directory without ``ends.csv`` (written
-    since 2026-12-22) ends each curve at its last logged generation.
+    ``stop_solved`` ended it (its running max is 1.0, the maximum). A directory without ``ends.csv`` ends each
+    curve at its last logged generation.
 
     Raises:
         FileNotFoundError: a directory has no ``summary.csv`` (named).

@@ -85,7 +85,7 @@ register_method("daim_no_bonus", "daim", merge(PRESETS["laptop_learners"], {"isl
                 doc="daim without the transition bonus in the learner reward")
 register_method("daim_no_fire", "daim", merge(PRESETS["laptop_learners"], {"island": {"reward": {"fire_bonus": 0.0}}}),
                 doc="daim without the firing term in the learner reward (the fire output learned from r_d)")
-register_method("daim_no_team", "daim", merge(PRESETS["laptop_learners"], {"generation_learners": 0}),
+register_method("daim_no_team", "daim", merge(PRESETS["laptop_learners"], {"learners_team": {"episodes": 0}}),
                 doc="daim without the learners' team trained and migrated every generation")
 # MERL at its public code's values (MERLConfig's defaults) but its gradient steps: 1 TD3 step per frame per learner
 # would be about 10 CPU hours per million frames here; 0.005 gives 37 steps per learner per 7,500-frame generation
@@ -97,8 +97,8 @@ register_method("merl", "merl", {"grad_steps_per_frame": 0.005},
 REWARD = dict(PRESETS["laptop_learners"]["island"]["reward"])
 #: That reward and daim's tie-break.
 SHAPED = {"reward": REWARD, "tie_break": PRESETS["laptop_fixes"]["tie_break"]}
-# MERL on daim's learner reward, unscaled, with gradient steps that let its learners learn (notebook.md, fourth
-# round's mlB: DDPG's learning rates, tau and discount, batch 256, 0.03 TD3 steps per frame, noise 0.3).
+# MERL on daim's learner reward, unscaled, with gradient steps that let its learners learn (DDPG's learning rates,
+# tau and discount, batch 256, 0.03 TD3 steps per frame, noise 0.3; docs/baselines.md).
 register_method("merl_shaped", "merl", {**SHAPED, "reward_scale": 1.0, "grad_steps_per_frame": 0.03,
                                         "learner_noise": 0.3, "replay": {"batch_size": 256},
                                         "learner": {"actor_lr": 1e-4, "critic_lr": 1e-3, "tau": 0.005, "gamma": 0.99}},

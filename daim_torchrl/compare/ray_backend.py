@@ -1,4 +1,4 @@
-"""``compare.py backend=ray``: every run of a comparison is one Ray task (issue 14).
+"""``compare.py backend=ray``: every run of a comparison is one Ray task.
 
 A task runs the same run process as ``backend=local`` (``python -c ... run_one``, its output appended to the run's
 log) on whatever node Ray gives it, one CPU each; the driver gathers the outcomes as today and writes the same

@@ -263,14 +263,13 @@ class DDPGLearner:
             buffer: the class's replay buffer R_i (a TorchRL ``TensorDictReplayBuffer`` with a ``batch_size``,
                 e.g. ``ClassReplayBuffers[cls]``), rows as in the module docstring.
             num_steps: minibatches N (paper: 1000 per island step).
-            frozen_outputs: action components the actor does not learn (``(2,)``: the fire output, issue 11).
-                They stay the same function of the state, bit for bit: the hidden layers and these outputs'
-                rows of the last layer are held at their values from the start of the call (restored after
-                every optimizer step, as Adam's weight decay would move them), and the actor loss's gradient
-                through them is blocked; only the other outputs' rows of the last layer learn. (Holding only the
-                last-layer rows is not enough: measured on CIM replay, the mainland's policies have fire
-                pre-activations of about 0.02, and 100 to 1000 minibatches of hidden-layer learning flipped the
-                fire decision on 19% to 64% of the states for 3 of 4 policies.) The actor's forward is unchanged.
+            frozen_outputs: action components the actor does not learn (``(2,)``: the fire output,
+                ``IslandConfig.fire="parent"``). They stay the same function of the state, bit for bit: the hidden
+                layers and these outputs' rows of the last layer are held at their values from the start of the
+                call (restored after every optimizer step, as Adam's weight decay would move them), and the actor
+                loss's gradient through them is blocked; only the other outputs' rows of the last layer learn
+                (holding the last-layer rows alone would let hidden-layer learning flip the fire decision:
+                docs/islands.md). The actor's forward is unchanged.
             reward_fn: ``batch -> (N, 1)`` rewards replacing ``("next", "agents", "reward")`` in every sampled
                 minibatch (reward shaping; the buffer itself is not changed). ``None``: the stored reward.
 

@@ -1,7 +1,7 @@
 # DA-IM on cooperative mining. Defaults come from the Python dataclasses: daim_schema is DAIMConfig(),
 # the preset group (laptop | laptop_fixes | laptop_learners | paper) is DAIMConfig.laptop() / .laptop_fixes() / ... The
-# default, laptop_learners, is the laptop preset with issue 11's fixes and MERL's structure (the islands' learners
-# trained and migrated as one team every generation; docs/deviations.md, docs/notebook.md' final table);
+# default, laptop_learners, is the laptop preset with the mainland's and islands' fixes and MERL's structure (the
+# islands' learners trained and migrated as one team every generation; docs/deviations.md);
 # preset=laptop runs the paper's algorithm as written. This file only names the problem and the run.
 defaults:
   - daim_schema

@@ -19,7 +19,7 @@ from daim_torchrl.algorithms.daim_ray import RayIslands  # noqa: E402
 pytestmark = pytest.mark.slow
 
 #: The learners' team (``laptop_learners``' structure) at tiny sizes: the driver trains theta^pg between steps.
-LEARNERS = {"generation_learners": 2, "generation_updates": 2,
+LEARNERS = {"learners_team": {"episodes": 2, "updates": 2},
             "island": {"reward": {"transition_bonus": 10.0}}}
 
 

@@ -59,6 +59,6 @@ def test_a_checkpoint_inside_a_cut_iteration_resumes_exactly(tmp_path):
     assert resumed.frames == whole.frames
 
 
-def test_parallel_with_generation_learners_is_refused():
+def test_parallel_with_the_learners_team_is_refused():
     with pytest.raises(ConfigError, match="schedule: 'parallel' runs the islands while the mainland trains"):
-        make(generation_learners=2)
+        make(learners_team={"episodes": 2})

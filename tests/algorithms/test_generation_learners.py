@@ -1,5 +1,6 @@
-"""``DAIMConfig.generation_learners``: MERL's structure inside DA-IM (issue 11). After every mainland generation
-the islands' learners play as one team, train on R_i, and that team becomes the next population's last team."""
+"""``DAIMConfig.learners_team`` (``algorithms.daim_team.GenerationTeam``): MERL's structure inside DA-IM. After every
+mainland generation the islands' learners play as one team, train on R_i, and that team becomes the next
+population's last team."""
 
 from __future__ import annotations
 
@@ -22,7 +23,7 @@ def tiny(**over) -> DAIM:
     data = {"mainland": {"population_size": 6, "num_elites": 2, "mutation_unit": "team_policy",
                          "crossover": "class_blocks"},
             "generations": 3, "island": island, "eav_states": 0,
-            "generation_learners": R, "generation_updates": 2,
+            "learners_team": {"episodes": R, "updates": 2},
             "replay": {"capacity": 2000, "episode_capacity": 64}, "threads": 1, **over}
     return DAIM(parse("daim", data)[1])
 
@@ -30,13 +31,14 @@ def tiny(**over) -> DAIM:
 def test_every_generation_migrates_the_learners_team_they_played():
     algo = tiny()
     played, checked = [], []
-    original = algo._generation_learners
+    original = algo.generation_hooks[0]
+    assert original is algo.learners_team  # the first generation hook
 
-    def capture():  # the learners as they enter this generation's learner phase (before its updates)
+    def capture(a, metrics):  # the learners as they enter this generation's learner phase (before its updates)
         played.append([i.learner.actor_flat() for i in algo.islands])
-        original()
+        original(a, metrics)
 
-    algo._generation_learners = capture
+    algo.generation_hooks[0] = capture
 
     def hook(a, _metrics):
         last = a.mainland.population[a.config.mainland.population_size - 1 :]
@@ -61,7 +63,7 @@ def test_every_generation_migrates_the_learners_team_they_played():
 
 
 def test_the_learners_frames_count(rollout_frames):
-    algo, off = tiny(), tiny(generation_learners=0)
+    algo, off = tiny(), tiny(learners_team={"episodes": 0})
     algo.step()
     off.step()
     assert algo.frames - off.frames >= 3 * R  # at least one step per learner episode and generation
@@ -100,13 +102,14 @@ def test_resume_inside_an_iteration_is_exact():
 
 def test_off_by_default_and_checked():
     from daim_torchrl.algorithms import DAIMConfig
+    from daim_torchrl.algorithms.daim_team import GenerationTeamConfig
     from daim_torchrl.config import ConfigError
 
-    assert DAIMConfig().generation_learners == 0
-    with pytest.raises(ConfigError, match="generation_noise"):
-        DAIMConfig(generation_noise=-1.0)
-    with pytest.raises(ConfigError, match="generation_learners"):
-        DAIMConfig(generation_learners=-2)
+    assert DAIMConfig().learners_team.episodes == 0 and DAIM(DAIMConfig.laptop()).learners_team is None
+    with pytest.raises(ConfigError, match=r"learners_team\.noise"):
+        GenerationTeamConfig(noise=-1.0)
+    with pytest.raises(ConfigError, match=r"learners_team\.episodes"):
+        GenerationTeamConfig(episodes=-2)
 
 
 def test_several_episodes_per_mainland_team_count_their_frames_and_feed_every_episode():

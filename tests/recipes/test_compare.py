@@ -440,7 +440,7 @@ def test_register_method_and_variants(registries, tmp_path):
     assert METHODS["ccea_fixes"].overrides == METHODS["ccea"].overrides
     # each ablation is daim with one part changed
     for name, part in (("daim_no_diversity", ("island", "es_steps")), ("daim_no_bonus", ("island", "reward", "transition_bonus")),
-                       ("daim_no_fire", ("island", "reward", "fire_bonus")), ("daim_no_team", ("generation_learners",)),
+                       ("daim_no_fire", ("island", "reward", "fire_bonus")), ("daim_no_team", ("learners_team", "episodes")),
                        ("daim_no_alignment", ("alignment", "alpha"))):
         ablation, default = METHODS[name].overrides, METHODS["daim"].overrides
 

@@ -279,7 +279,7 @@ def test_daim_recipes_default_to_laptop_learners(tmp_path, recipe):
             node = node[part]
         assert node == value, key
     assert cfg["island"]["pg_rollouts"] > 0 and cfg["mainland"]["crossover"] == "class_blocks"  # not laptop's
-    assert cfg["generation_learners"] == 16  # not laptop_fixes'
+    assert cfg["learners_team"]["episodes"] == 16  # not laptop_fixes'
 
 
 def test_compile_is_a_recipe_key():
