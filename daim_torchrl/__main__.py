@@ -11,6 +11,7 @@ from pathlib import Path
 def main(argv: list[str] | None = None) -> None:
     from daim_torchrl import __version__
     from daim_torchrl.algorithms import ALGORITHMS, PRESETS, DAIMConfig
+    from daim_torchrl.algorithms.daim import PRESET_DOCS
     from daim_torchrl.envs import ENVS
     from daim_torchrl.recipe import RECIPES
 
@@ -31,12 +32,11 @@ def main(argv: list[str] | None = None) -> None:
     for name, (algorithm, problem) in RECIPES.items():
         print(f"  {name:<10} {algorithm:<5} on {problem}")
     print("\npresets of the daim recipes (preset=<name>):")
+    width = max(map(len, PRESETS))
     for name in PRESETS:
         cfg = DAIMConfig.preset(name)
-        print(
-            f"  {name:<7} population {cfg.mainland.population_size}, N = {cfg.generations} generations and "
-            f"{cfg.island.num_updates} island updates per iteration"
-        )
+        print(f"  {name:<{width}}  {PRESET_DOCS[name]}; population {cfg.mainland.population_size}, "
+              f"N = {cfg.generations}")
     print(f"\nenvironments (make_env): {', '.join(ENVS)}")
     print(f"algorithms: {', '.join(ALGORITHMS)}")
     recipes_dir = Path(__file__).resolve().parents[1] / "recipes"

@@ -42,3 +42,14 @@ def test_daim_runs_a_recipe_with_overrides(tmp_path):
     assert bad.stderr.strip().splitlines() == [
         "error: env.bogus: unknown key; allowed under env: coupling, name, randomize_layout"
     ]
+
+
+def test_every_preset_has_its_own_description(capsys):
+    from daim_torchrl.algorithms import PRESETS
+    from daim_torchrl.algorithms.daim import PRESET_DOCS
+
+    assert set(PRESET_DOCS) == set(PRESETS) and len(set(PRESET_DOCS.values())) == len(PRESETS)
+    main([])
+    out = capsys.readouterr().out
+    for name, doc in PRESET_DOCS.items():
+        assert f"{name}" in out and doc in out

@@ -182,6 +182,16 @@ LEARNERS: dict[str, Any] = {
 }
 PRESETS["laptop_learners"] = merge(PRESETS["laptop_fixes"], LEARNERS)
 
+#: One line per preset: what it runs (``python -m daim_torchrl`` lists them).
+PRESET_DOCS: dict[str, str] = {
+    "laptop": "the paper's algorithm at laptop scale (compare method daim_paper)",
+    "paper": "the paper's settings: N = 1000 generations and island updates per iteration",
+    "laptop_fixes": "laptop, with one policy per class and team, class-block crossover, the transitions tie-break, "
+                    "the firing term and theta^pg's own episodes",
+    "laptop_learners": "laptop_fixes, with the learners' team trained and migrated every generation and the "
+                       "transition bonus: the recipes' default (compare method daim)",
+}
+
 
 class DAIM(MainlandAlgorithm):
     """DA-IM (Algorithm 2). ``step()`` is one iteration: N generations, the islands, alignment.
