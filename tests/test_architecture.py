@@ -44,4 +44,21 @@ def test_an_import_inside_a_function_and_a_package_init_count(tmp_path):
 def test_architecture_page_is_current():
     page = ROOT / "docs" / "architecture.md"
     block = GRAPH.generated_block(page.read_text())
-    assert block == GRAPH.render(GRAPH.graph()), "run: python tools/import_graph.py --write docs/architecture.md"
+    want = GRAPH.render(GRAPH.graph()) + GRAPH.render_sizes()
+    assert block == want, "run: python tools/import_graph.py --write docs/architecture.md"
+
+
+def test_sizes_count_config_fields_and_leaves(tmp_path):
+    """``sizes`` on a hand-made package: 2 config dataclasses with 3 fields, one nested (2 + 1 = 3 leaves of
+    DAIMConfig), ``DAIM._step`` of 3 lines, the largest class and file."""
+    package = tmp_path / "pkg"
+    package.mkdir()
+    text = (
+        "from dataclasses import dataclass, field\n\n\n@dataclass\nclass SubConfig:\n    x: int = 1\n    y: int = 2\n\n\n"
+        "@dataclass\nclass DAIMConfig:\n    sub: SubConfig = field(default_factory=SubConfig)\n\n\n"
+        "class DAIM:\n    def _step(self):\n        a = 1\n        return a\n")
+    (package / "a.py").write_text(text)
+    got = GRAPH.sizes(package)
+    assert got["config dataclasses"] == "2" and got["their fields"] == "3"
+    assert got["`DAIMConfig` leaf fields"] == "2" and got["`DAIM._step` lines"] == "3"
+    assert got["largest class (lines, methods)"] == "`a.DAIM` (4, 1)" and got["largest file (lines)"] == f"`a.py` ({len(text.splitlines())})"
