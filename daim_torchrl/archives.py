@@ -861,4 +861,4 @@ class NoveltyArchive(Archive):
 
 
 #: Every archive class by registry name (contract tests run over all of them).
-ARCHIVES: dict[str, type[Archive]] = {cls.name: cls for cls in (EliteArchive, NoveltyArchive)}
+ARCHIVES: dict[str, type[Archive]] = {class_index.name: class_index for class_index in (EliteArchive, NoveltyArchive)}

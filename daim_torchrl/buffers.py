@@ -224,8 +224,8 @@ class MixedReplay:
             return torch.cat([b.sample(m) for b, m in zip(ready, sizes, strict=True)])
 
 
-def _class_mask(trajectories: TensorDictBase, cls: int) -> torch.Tensor:
-    return trajectories.get(keys.AGENT_CLASS) == cls
+def _class_mask(trajectories: TensorDictBase, class_index: int) -> torch.Tensor:
+    return trajectories.get(keys.AGENT_CLASS) == class_index
 
 
 class ClassReplayBuffers:
@@ -257,8 +257,8 @@ class ClassReplayBuffers:
     def __len__(self) -> int:
         return len(self.buffers)
 
-    def __getitem__(self, cls: int) -> TensorDictReplayBuffer:
-        return self.buffers[cls]
+    def __getitem__(self, class_index: int) -> TensorDictReplayBuffer:
+        return self.buffers[class_index]
 
     def __iter__(self):
         return iter(self.buffers)
@@ -286,7 +286,7 @@ class ClassReplayBuffers:
         """Per class, the (n_c,) rows :meth:`extend` adds to its buffer (another holder of R_c extends with them)."""
         valid = trajectories.get(keys.VALID)
         rows = trajectories.select(*TRANSITION_KEYS)
-        return [rows[valid & _class_mask(trajectories, cls)] for cls in range(len(self.buffers))]
+        return [rows[valid & _class_mask(trajectories, class_index)] for class_index in range(len(self.buffers))]
 
     def state_dict(self) -> dict:
         """Per class, :func:`buffer_state_dict` (the filled rows only, compactly; cursor, sampler RNG)."""
@@ -327,8 +327,8 @@ class EpisodeStore:
     def __len__(self) -> int:
         return len(self.stores)
 
-    def __getitem__(self, cls: int) -> TensorDictReplayBuffer:
-        return self.stores[cls]
+    def __getitem__(self, class_index: int) -> TensorDictReplayBuffer:
+        return self.stores[class_index]
 
     def extend(self, trajectories: TensorDictBase, policy_uid: torch.Tensor | None = None) -> list[int]:
         """Add every episode of ``trajectories`` (batch dims (..., T)) to the store of its slot's class.
@@ -358,14 +358,14 @@ class EpisodeStore:
         episodes.set(keys.POLICY_UID, policy_uid.reshape(lead).long().unsqueeze(-1).expand(*lead, T))
         cls_per_episode = trajectories.get(keys.AGENT_CLASS)[..., 0]
         has_data = trajectories.get(keys.VALID).any(-1)
-        return [episodes[(cls_per_episode == cls) & has_data] for cls in range(len(self.stores))]
+        return [episodes[(cls_per_episode == class_index) & has_data] for class_index in range(len(self.stores))]
 
-    def episodes(self, cls: int, policy_uid: torch.Tensor | None = None) -> TensorDict:
-        """All stored episodes of class ``cls`` (n, T), optionally only those of the given policy tags."""
-        store = self.stores[cls]
+    def episodes(self, class_index: int, policy_uid: torch.Tensor | None = None) -> TensorDict:
+        """All stored episodes of class ``class_index`` (n, T), optionally only those of the given policy tags."""
+        store = self.stores[class_index]
         data = store[: len(store)] if len(store) else None
         if data is None:
-            raise ValueError(f"EpisodeStore: no episodes stored for class {cls}")
+            raise ValueError(f"EpisodeStore: no episodes stored for class {class_index}")
         if policy_uid is not None:
             data = data[torch.isin(data.get(keys.POLICY_UID)[:, 0], policy_uid.to(data.device))]
         return data

@@ -59,14 +59,14 @@ def actable_kinds(rules: MiningRules) -> torch.Tensor:
     """
     required = rules.required  # (kinds, stages, 3)
     stages = required.shape[1]
-    cls = torch.arange(NUM_CLASSES, device=required.device)
+    class_index = torch.arange(NUM_CLASSES, device=required.device)
     stage = rules.act_stage.to(required.device)
-    acts = required[:, stage.clamp(max=stages - 1), cls]  # (kinds, 3): required[k, stage[c], c]
+    acts = required[:, stage.clamp(max=stages - 1), class_index]  # (kinds, 3): required[k, stage[c], c]
     return (acts & (stage < stages)).T.contiguous()
 
 
 def ore_within(
-    observation: torch.Tensor, cls: torch.Tensor | int, actable: torch.Tensor, values: torch.Tensor, radius: float
+    observation: torch.Tensor, class_index: torch.Tensor | int, actable: torch.Tensor, values: torch.Tensor, radius: float
 ) -> torch.Tensor:
     """Whether an ore the observer's class can act on lies within ``radius`` (>= 1) of it, read off the state.
 
@@ -76,7 +76,7 @@ def ore_within(
     default maps).
 
     Args:
-        observation, cls, actable: as :func:`ore_in_reach`.
+        observation, class_index, actable: as :func:`ore_in_reach`.
         values: ``(num_kinds,)`` ore values v_k (``MiningConfig.ore_values``).
         radius: the distance, e.g. ``MiningConfig.interaction_radius``.
 
@@ -87,10 +87,10 @@ def ore_within(
         raise ValueError(f"radius must be >= 1 (the density floor), got {radius!r}")
     ores = _ore_densities(observation, actable)
     threshold = torch.as_tensor(values, dtype=ores.dtype, device=ores.device).unsqueeze(-1) / radius  # (kinds, 1)
-    return _any_actable((ores >= threshold * (1 - 1e-6)).any(-1), cls, actable)
+    return _any_actable((ores >= threshold * (1 - 1e-6)).any(-1), class_index, actable)
 
 
-def ore_in_reach(observation: torch.Tensor, cls: torch.Tensor | int, actable: torch.Tensor) -> torch.Tensor:
+def ore_in_reach(observation: torch.Tensor, class_index: torch.Tensor | int, actable: torch.Tensor) -> torch.Tensor:
     """Whether an ore the observer's class can act on lies within its observation range, read off the state.
 
     The ore part of an observation (equation 3) holds, per ore kind and quadrant, ``sum v_k / max(d, 1)`` over
@@ -102,13 +102,13 @@ def ore_in_reach(observation: torch.Tensor, cls: torch.Tensor | int, actable: to
 
     Args:
         observation: ``(..., obs_dim)`` states, ``obs_dim = 4 * (3 + num_kinds)``.
-        cls: the observer's class, an int or a ``(...)`` int64 tensor (one class per state).
+        class_index: the observer's class, an int or a ``(...)`` int64 tensor (one class per state).
         actable: ``(3, num_kinds)`` bool, :func:`actable_kinds`.
 
     Returns:
         ``(...)`` bool.
     """
-    return _any_actable((_ore_densities(observation, actable) > 0).any(-1), cls, actable)
+    return _any_actable((_ore_densities(observation, actable) > 0).any(-1), class_index, actable)
 
 
 def _ore_densities(observation: torch.Tensor, actable: torch.Tensor) -> torch.Tensor:
@@ -122,16 +122,16 @@ def _ore_densities(observation: torch.Tensor, actable: torch.Tensor) -> torch.Te
     return observation[..., 4 * NUM_CLASSES :].unflatten(-1, (num_kinds, 4))
 
 
-def _any_actable(per_kind: torch.Tensor, cls: torch.Tensor | int, actable: torch.Tensor) -> torch.Tensor:
-    """(...) bool: ``per_kind`` (..., num_kinds) holds for some kind the observer's class ``cls`` acts on."""
-    cls = torch.as_tensor(cls, dtype=torch.long, device=per_kind.device)
-    return (per_kind & actable.to(per_kind.device)[cls]).any(-1)
+def _any_actable(per_kind: torch.Tensor, class_index: torch.Tensor | int, actable: torch.Tensor) -> torch.Tensor:
+    """(...) bool: ``per_kind`` (..., num_kinds) holds for some kind the observer's class ``class_index`` acts on."""
+    class_index = torch.as_tensor(class_index, dtype=torch.long, device=per_kind.device)
+    return (per_kind & actable.to(per_kind.device)[class_index]).any(-1)
 
 
 def reach_states(
-    trajectories: TensorDictBase, cls: int, actable: torch.Tensor, max_states: int = MAX_REACH_STATES
+    trajectories: TensorDictBase, class_index: int, actable: torch.Tensor, max_states: int = MAX_REACH_STATES
 ) -> tuple[torch.Tensor, int, int]:
-    """The valid states of class ``cls``'s slots with an actable ore in view (:func:`ore_in_reach`).
+    """The valid states of class ``class_index``'s slots with an actable ore in view (:func:`ore_in_reach`).
 
     Deterministic (no random draw, so the diagnostics consume nothing of any component's random stream): all
     such states in storage order, or ``max_states`` of them at an even stride when there are more.
@@ -140,7 +140,7 @@ def reach_states(
         trajectories: batch dims ``(*B)`` with ``("agents", "observation")`` ``(*B, obs_dim)``, ``"valid"`` and
             ``("agents", "class")`` broadcastable to ``(*B)``, e.g. the elite teams' ``evaluate_teams``
             trajectories ``(num_teams, E, team_size, T)``.
-        cls: the class.
+        class_index: the class.
         actable: ``(3, num_kinds)`` bool, :func:`actable_kinds`.
         max_states: most states returned (>= 1).
 
@@ -153,9 +153,9 @@ def reach_states(
     batch = trajectories.batch_size
     obs = trajectories.get(keys.OBSERVATION).reshape(-1, trajectories.get(keys.OBSERVATION).shape[-1])
     valid = torch.broadcast_to(trajectories.get(keys.VALID).to(torch.bool), batch).reshape(-1)
-    of_class = torch.broadcast_to(trajectories.get(keys.AGENT_CLASS) == cls, batch).reshape(-1)
+    of_class = torch.broadcast_to(trajectories.get(keys.AGENT_CLASS) == class_index, batch).reshape(-1)
     own = valid & of_class
-    candidates = obs[own & ore_in_reach(obs, cls, actable)]
+    candidates = obs[own & ore_in_reach(obs, class_index, actable)]
     n = candidates.shape[0]
     if n > max_states:
         candidates = candidates[torch.arange(max_states, device=obs.device) * n // max_states]

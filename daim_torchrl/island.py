@@ -179,8 +179,8 @@ class DiversitySearch:
         island = self.island
         candidates = self.es.ask()
         if not bool(torch.isfinite(candidates).all()):
-            raise IslandError(f"island {island.cls}, iteration {island.iterations}: ES step {self.step} is non-finite")
-        self.pools[island.cls].set_flat(self.ids, candidates)
+            raise IslandError(f"island {island.class_index}, iteration {island.iterations}: ES step {self.step} is non-finite")
+        self.pools[island.class_index].set_flat(self.ids, candidates)
         return candidates
 
     def tell(self, result: TensorDict) -> None:
@@ -262,12 +262,12 @@ def run_searches(searches: Sequence[DiversitySearch], env: MiningEnv, *, workspa
         teams = search.teams
         shift = torch.tensor(offsets[k], dtype=torch.long, device=teams.classes.device)[teams.classes]
         shifted.append(TeamBatch(teams.classes, teams.policy_ids + shift))
-        ids.append(search.ids + offsets[k][search.island.cls])
+        ids.append(search.ids + offsets[k][search.island.class_index])
     teams = TeamBatch.cat(shifted)
     rows = torch.tensor([0] + [s.teams.num_teams for s in searches]).cumsum(0).tolist()
     while not searches[0].done:
         for search, merged_ids in zip(searches, ids, strict=True):
-            merged[search.island.cls].set_flat(merged_ids, search.ask())
+            merged[search.island.class_index].set_flat(merged_ids, search.ask())
         result = evaluate_teams(env, merged, teams, workspace=workspace)
         for k, search in enumerate(searches):
             search.tell(result[rows[k] : rows[k + 1]])
@@ -300,12 +300,12 @@ class Island:
     """One class's island (Algorithm 4).
 
     Args:
-        cls: the agent class i.
+        class_index: the agent class i.
         config: island settings.
         actor: architecture of the class's policies.
         env_config: the mining problem (the ES evaluation env is built from it).
         replay: R_i, the class's replay buffer (a TorchRL replay buffer filled by the mainland).
-        episodes: the episode store the behavior space trains on (class ``cls`` is used).
+        episodes: the episode store the behavior space trains on (class ``class_index`` is used).
         lineage: the run's :class:`~daim_torchrl.lineage.Lineage` (shared with the mainland: one uid counter, one
             phylogeny); the island draws its products' uids from it and records them.
         device: device of every component.
@@ -314,7 +314,7 @@ class Island:
 
     def __init__(
         self,
-        cls: int,
+        class_index: int,
         config: IslandConfig,
         *,
         actor: ActorConfig,
@@ -325,7 +325,7 @@ class Island:
         device: torch.device | str = "cpu",
         seed: int = 0,
     ) -> None:
-        self.cls = cls
+        self.class_index = class_index
         self.config = config
         self.actor = actor
         self.device = torch.device(device)
@@ -398,8 +398,8 @@ class Island:
         self.last_product_params = self.last_product_phi = self.last_product_uids = None
         clock = time.perf_counter()
         # Line 2: update_projection.
-        if len(self.episode_store[self.cls]) > 0:
-            fit = self.behavior.fit(self.episode_store.episodes(self.cls))
+        if len(self.episode_store[self.class_index]) > 0:
+            fit = self.behavior.fit(self.episode_store.episodes(self.class_index))
             state.metrics["behavior_loss"] = float(fit["loss"])
             self.elite.update_projection(self.behavior)
             self.novelty.update_projection(self.behavior)
@@ -452,19 +452,19 @@ class Island:
             try:
                 stats = self.learner.update(replay, cfg.num_updates, **options)
             except (FloatingPointError, RuntimeError) as err:
-                raise IslandError(f"island {self.cls}, iteration {self.iterations}: DDPG failed: {err}") from err
+                raise IslandError(f"island {self.class_index}, iteration {self.iterations}: DDPG failed: {err}") from err
             metrics.update({"ddpg_loss_actor": stats["loss_actor"], "ddpg_loss_value": stats["loss_value"]})
         metrics["time_ddpg"], clock = time.perf_counter() - clock, time.perf_counter()
         # Line 7: add theta^pg and theta^n to both archives.
         products = torch.stack([self.learner.actor_flat(), theta])
         if not bool(torch.isfinite(products).all()):
-            raise IslandError(f"island {self.cls}, iteration {self.iterations}: non-finite ES or DDPG parameters")
+            raise IslandError(f"island {self.class_index}, iteration {self.iterations}: non-finite ES or DDPG parameters")
         phi, episodes = self.evaluate_policies(products, teams, context.pools)
         self.last_product_params, self.last_product_phi = products, phi
         if self.behavior.fitted:
             descriptors = self.behavior.encode(episodes)
             if not bool(torch.isfinite(descriptors).all()):
-                raise IslandError(f"island {self.cls}, iteration {self.iterations}: non-finite descriptors")
+                raise IslandError(f"island {self.class_index}, iteration {self.iterations}: non-finite descriptors")
             uids = self.lineage.new_uids(2) if state.product_uids is None else state.product_uids
             uids = uids.to(self.device)
             self.last_product_uids = uids
@@ -472,7 +472,7 @@ class Island:
             for archive in (self.elite, self.novelty):
                 archive.add(products, phi, descriptors, episodes=episodes, uids=uids, parent_uids=parents)
             for k, origin in enumerate(("island_pg", "island_es")):
-                self.lineage.record(uids[k : k + 1], parents[k : k + 1], cls=self.cls, generation=context.generation,
+                self.lineage.record(uids[k : k + 1], parents[k : k + 1], class_index=self.class_index, generation=context.generation,
                                     origin=origin)
             metrics["product_phi_pg"], metrics["product_phi_es"] = float(phi[0]), float(phi[1])
             metrics["product_rd_pg"], metrics["product_rd_es"] = (float(x) for x in self.last_product_rd)
@@ -490,34 +490,34 @@ class Island:
 
     def shaped_reward(self, batch: TensorDict) -> torch.Tensor:
         """The learner's reward, :func:`~daim_torchrl.learner_reward.learner_reward` for this island's class."""
-        return learner_reward(batch, self.cls, self.config.reward, self.actable)
+        return learner_reward(batch, self.class_index, self.config.reward, self.actable)
 
     def _teams_with_class(self, teams: TeamBatch) -> TeamBatch:
-        has = (teams.classes == self.cls).any(1)
+        has = (teams.classes == self.class_index).any(1)
         if not bool(has.any()):
-            raise ValueError(f"island {self.cls}: no elite team has a slot of class {self.cls}")
+            raise ValueError(f"island {self.class_index}: no elite team has a slot of class {self.class_index}")
         return teams[has.nonzero().squeeze(1)]
 
     def _candidate_teams(self, n: int, teams: TeamBatch, pools: Sequence[PolicyPool]):
         """``n`` teams drawn from ``teams``, each with one class slot replaced by candidate k (k = 0..n-1).
 
-        Returns the teams (indices into compact per-call pools), the pools (class ``cls`` holds the team-mates
+        Returns the teams (indices into compact per-call pools), the pools (class ``class_index`` holds the team-mates
         of that class first, then ``n`` candidate entries), the (n,) chosen slot of each team, the first candidate
         entry, and the (n, S) bool slots where the candidate plays (``config.candidate_slots``).
         """
         g = self.generator
         pick = torch.randint(teams.num_teams, (n,), generator=g, device=self.device)
         chosen = teams.to(self.device)[pick]
-        is_cls = (chosen.classes == self.cls).float()
+        is_cls = (chosen.classes == self.class_index).float()
         slot = torch.multinomial(is_cls, 1, generator=g).squeeze(1)  # a uniform class slot of each team
         rows = torch.arange(n, device=self.device)
         played = torch.zeros_like(chosen.classes, dtype=torch.bool)  # (n, S): the candidate's slots
         if self.config.candidate_slots == "team_policy":
-            played = (chosen.classes == self.cls) & (chosen.policy_ids == chosen.policy_ids[rows, slot].unsqueeze(1))
+            played = (chosen.classes == self.class_index) & (chosen.policy_ids == chosen.policy_ids[rows, slot].unsqueeze(1))
         played[rows, slot] = True
         compact, local_pools = compact_teams(chosen, pools)
         ids = compact.policy_ids
-        candidates = local_pools[self.cls]
+        candidates = local_pools[self.class_index]
         first = len(candidates)
         candidates.add(torch.zeros(n, candidates.num_params, device=self.device))
         ids[played] = (first + rows).unsqueeze(1).expand_as(ids)[played]
@@ -558,7 +558,7 @@ class Island:
         n = self.config.pg_rollouts
         es_teams, local_pools, _, first, played = self._candidate_teams(n, context.teams, context.pools)
         ids = torch.arange(first, first + n, device=self.device)
-        local_pools[self.cls].set_flat(ids, self.learner.actor_flat().expand(n, -1))
+        local_pools[self.class_index].set_flat(ids, self.learner.actor_flat().expand(n, -1))
         result = evaluate_teams(
             self.es_env, local_pools, es_teams, workspace=self._workspace,
             action_noise=self.config.pg_noise, noise_slots=played, generator=self.generator,
@@ -579,7 +579,7 @@ class Island:
         n = products.shape[0] * E
         es_teams, local_pools, slot, first, played = self._candidate_teams(n, teams, pools)
         ids = torch.arange(first, first + n, device=self.device)
-        local_pools[self.cls].set_flat(ids, products.repeat_interleave(E, 0))
+        local_pools[self.class_index].set_flat(ids, products.repeat_interleave(E, 0))
         env = self.es_env
         result = evaluate_teams(env, local_pools, es_teams, workspace=self._workspace)
         self.frames += int(result[keys.FRAMES].sum())

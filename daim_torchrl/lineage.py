@@ -25,9 +25,9 @@ class Lineage:
     Examples:
         >>> lineage = Lineage()
         >>> first = lineage.new_uids(3)
-        >>> lineage.record(first, torch.full((3,), -1), cls=0, generation=0, origin="initial")
+        >>> lineage.record(first, torch.full((3,), -1), class_index=0, generation=0, origin="initial")
         >>> child = lineage.new_uids(1)
-        >>> lineage.record(child, first[:1], cls=0, generation=1, origin="mutation")
+        >>> lineage.record(child, first[:1], class_index=0, generation=1, origin="mutation")
         >>> lineage["parent_uid"].tolist(), lineage.uids_of("mutation").tolist()
         ([-1, -1, -1, 0], [3])
     """
@@ -49,7 +49,7 @@ class Lineage:
         self.next_uid += n
         return out
 
-    def record(self, uids: torch.Tensor, parent_uids: torch.Tensor, *, cls: int, generation: int, origin: str) -> None:
+    def record(self, uids: torch.Tensor, parent_uids: torch.Tensor, *, class_index: int, generation: int, origin: str) -> None:
         """Append policies ``uids`` (n,) with their ``parent_uids`` (n,) (-1: none), class, generation and origin."""
         if origin not in ORIGINS:
             raise ValueError(f"origin must be one of {ORIGINS}, got {origin!r}")
@@ -57,7 +57,7 @@ class Lineage:
         if uids.numel() != parent_uids.numel():
             raise ValueError(f"record: {uids.numel()} uids but {parent_uids.numel()} parent uids")
         n = uids.numel()
-        part = {"uid": uids, "parent_uid": parent_uids, "cls": torch.full((n,), cls, dtype=torch.long, device=self.device),
+        part = {"uid": uids, "parent_uid": parent_uids, "cls": torch.full((n,), class_index, dtype=torch.long, device=self.device),
                 "generation": torch.full((n,), generation, dtype=torch.long, device=self.device),
                 "origin": torch.full((n,), ORIGINS.index(origin), dtype=torch.long, device=self.device)}
         for k, v in part.items():

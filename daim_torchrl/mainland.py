@@ -205,7 +205,7 @@ class Mainland:
         self.lineage = Lineage(self.device) if lineage is None else lineage
         self.uids = [self.lineage.new_uids(len(p)) for p in self.pools]
         for c, u in enumerate(self.uids):
-            self.lineage.record(u, torch.full_like(u, -1), cls=c, generation=0, origin="initial")
+            self.lineage.record(u, torch.full_like(u, -1), class_index=c, generation=0, origin="initial")
         self._asked = False
         #: The :class:`Generation` the last ``tell`` acted on (as it returned it); ``None`` before the first
         #: ``tell`` and after ``load_state_dict`` (not checkpointed).
@@ -403,7 +403,7 @@ class Mainland:
             fresh.flat[keep.numel() :] = children
         n = mutating.numel()
         child_uids = self.lineage.new_uids(n)
-        self.lineage.record(child_uids, self.uids[c][parents], cls=c, generation=self.generation + 1, origin="mutation")
+        self.lineage.record(child_uids, self.uids[c][parents], class_index=c, generation=self.generation + 1, origin="mutation")
         kept = keep_mask.nonzero().squeeze(1)
         flat_ids[kept] = torch.searchsorted(keep, flat_ids[kept])
         flat_ids[mutating] = keep.numel() + torch.arange(n, device=self.device)
@@ -493,7 +493,7 @@ class Mainland:
                 policies.append(None)
                 continue
             uid = self.lineage.new_uids(1)
-            self.lineage.record(uid, torch.full_like(uid, -1), cls=c, generation=self.generation, origin=origin)
+            self.lineage.record(uid, torch.full_like(uid, -1), class_index=c, generation=self.generation, origin=origin)
             policies.append((flat.to(self.device).unsqueeze(0).expand(k, -1), uid.expand(k)))
         self.migrate(classes, policies)
 

@@ -434,7 +434,7 @@ def expected_action_variance(
 
 def states_from_trajectories(
     trajectories: TensorDictBase,
-    cls: int | None,
+    class_index: int | None,
     num_states: int,
     generator: torch.Generator | None = None,
 ) -> torch.Tensor:
@@ -442,9 +442,9 @@ def states_from_trajectories(
 
     Args:
         trajectories: a TensorDict with batch dims ``(*B)`` holding ``("agents", "observation")`` ``(*B, obs_dim)``,
-            ``"valid"`` and, unless ``cls`` is None, ``("agents", "class")``, both broadcastable to ``(*B)``:
+            ``"valid"`` and, unless ``class_index`` is None, ``("agents", "class")``, both broadcastable to ``(*B)``:
             e.g. ``evaluate_teams(...)["trajectories"]`` of the elite teams, ``(num_teams, E, team_size, T)``.
-        cls: class id whose slots are sampled; None for every slot (e.g. an archive's single-class
+        class_index: class id whose slots are sampled; None for every slot (e.g. an archive's single-class
             ``archive.episodes``, ``(n, T)``).
         num_states: number of states ``m`` to draw (>= 1), uniformly without replacement among the valid steps
             of the class's slots; all of them (in storage order) when there are fewer.
@@ -468,7 +468,7 @@ def states_from_trajectories(
         raise TypeError(f"trajectories must be a TensorDict, got {type(trajectories).__name__}")
     if isinstance(num_states, bool) or not isinstance(num_states, int) or num_states < 1:
         raise ValueError(f"num_states must be an integer >= 1, got {num_states!r}")
-    needed = [keys.OBSERVATION, keys.VALID] + ([] if cls is None else [keys.AGENT_CLASS])
+    needed = [keys.OBSERVATION, keys.VALID] + ([] if class_index is None else [keys.AGENT_CLASS])
     present = set(trajectories.keys(True))
     missing = [k for k in needed if k not in present]
     if missing:
@@ -478,8 +478,8 @@ def states_from_trajectories(
     if obs.shape[: len(batch)] != batch or obs.dim() != len(batch) + 1:
         raise ValueError(f"{keys.OBSERVATION} must have shape (*batch, obs_dim), got {tuple(obs.shape)}")
     mask = torch.broadcast_to(trajectories.get(keys.VALID).to(torch.bool), batch)
-    if cls is not None:
-        mask = mask & torch.broadcast_to(trajectories.get(keys.AGENT_CLASS) == cls, batch)
+    if class_index is not None:
+        mask = mask & torch.broadcast_to(trajectories.get(keys.AGENT_CLASS) == class_index, batch)
     candidates = obs.reshape(-1, obs.shape[-1])[mask.reshape(-1)]
     if candidates.shape[0] <= num_states:
         return candidates.clone()

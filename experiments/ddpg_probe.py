@@ -41,7 +41,7 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(1)
     warnings.filterwarnings("ignore", message="Got conflicting batch_sizes")
     algo = load_run(args.run)
-    c, m, island, env = args.cls, algo.mainland, algo.islands[args.cls], algo.env
+    c, m, island, env = args.class_index, algo.mainland, algo.islands[args.class_index], algo.env
     elites = m.population[: algo.config.mainland.num_elites]
     g = torch.Generator().manual_seed(0)
 

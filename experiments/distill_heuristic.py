@@ -465,7 +465,7 @@ def probe_run(algo, flat: torch.Tensor, *, episodes: int = 4, max_products: int 
     pools = algo.mainland.pools
     rows = []
     for island in algo.islands:
-        c = island.cls
+        c = island.class_index
         pairs = int((elites.classes == c).sum())
         if pairs == 0 or not island.behavior.fitted:
             rows.append({"class": c, "pairs": pairs})

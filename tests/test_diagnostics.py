@@ -196,7 +196,7 @@ def test_daim_logs_the_diagnostics_and_they_do_not_change_the_run(monkeypatch):
         assert logged[f"diag/phi/{name}/pg"] == logged[f"island/{name}/product_phi_pg"]
     assert not any(math.isnan(v) for k, v in logged.items() if k.startswith("diag/"))
     # Read-only: the same run without the diagnostics logs the same values and ends in the same state.
-    import daim_torchrl.algorithms.daim as daim_module
+    import daim_torchrl.algorithms.daim_metrics as daim_module
 
     monkeypatch.setattr(daim_module, "daim_diagnostics", lambda *args, **kwargs: {})
     other = tiny_daim()

@@ -194,7 +194,7 @@ def fire_layer(flat: torch.Tensor, actor_cfg) -> tuple[torch.Tensor, torch.Tenso
 def reach_rows(island: Island) -> torch.Tensor:
     rows = island.replay[: len(island.replay)]
     obs = rows[keys.OBSERVATION]
-    return obs[ore_in_reach(obs, island.cls, island.actable)]
+    return obs[ore_in_reach(obs, island.class_index, island.actable)]
 
 
 def test_config_rejects_unknown_fire_options():

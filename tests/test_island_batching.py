@@ -46,7 +46,7 @@ def test_every_candidate_plays_with_its_own_islands_team_mates(monkeypatch):
                                 replay=first.replay, episodes=first.episode_store, lineage=m.lineage, seed=cls)
                          for cls in (1, 2)]
     for island in islands[1:]:
-        island.behavior.fit(island.episode_store.episodes(island.cls))
+        island.behavior.fit(island.episode_store.episodes(island.class_index))
     context = EliteContext(m.elites, m.pools)
     searches = [i.start_search(i.learner.actor_flat(), context) for i in islands]
     calls = []

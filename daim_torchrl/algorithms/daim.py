@@ -330,7 +330,7 @@ class DAIM(MainlandAlgorithm):
         clock at the start."""
         elites = self.mainland.elites
         context = EliteContext(elites, self.mainland.pools, self.mainland.generation)
-        active = [island for island in self.islands if bool((elites.classes == island.cls).any())]
+        active = [island for island in self.islands if bool((elites.classes == island.class_index).any())]
         # Every island's product uids, reserved in class order before any steps: the same numbering whichever
         # island finishes first.
         uids = self.lineage.new_uids(2 * len(active)).view(-1, 2)
@@ -342,10 +342,10 @@ class DAIM(MainlandAlgorithm):
         active, handle, clock = started
         out = self.islands_runner.gather(handle)
         timings["time/islands"] = time.perf_counter() - clock
-        return [(island.cls, o) for island, o in zip(active, out, strict=True)]
+        return [(island.class_index, o) for island, o in zip(active, out, strict=True)]
 
     def behavior_spaces(self) -> dict[int, tuple[torch.Tensor, torch.Tensor]]:
-        return {i.cls: (i.elite.descriptors, i.elite.phi) for i in self.islands if len(i.elite) > 0}
+        return {i.class_index: (i.elite.descriptors, i.elite.phi) for i in self.islands if len(i.elite) > 0}
 
     @property
     def mid_iteration(self) -> bool:
@@ -401,12 +401,12 @@ class DAIM(MainlandAlgorithm):
         trajectories = last[keys.TRAJECTORIES][:, 0]  # (T, S, steps)
         classes, ids, uids = last[keys.AGENT_CLASS], last[keys.POLICY_ID], last[keys.POLICY_UID]
         for island in self.islands:
-            mask = classes == island.cls
+            mask = classes == island.class_index
             if not bool(mask.any()):
                 continue
             team_of_slot = torch.arange(phi.numel(), device=phi.device).unsqueeze(1).expand_as(mask)[mask]
             episodes = trajectories[mask].select(*EpisodeStore.EPISODE_KEYS)
-            flat = pools[island.cls].get_flat(ids[mask])
+            flat = pools[island.class_index].get_flat(ids[mask])
             for elite in (True, False):
                 rows = is_elite[team_of_slot] if elite else torch.ones_like(team_of_slot, dtype=torch.bool)
                 island.add_policies(

@@ -51,7 +51,7 @@ def daim_diagnostics(
     migrants = lineage.uids_of("learner")  # DAIMConfig.learners_team's teams (none by default)
     out: dict[str, float] = {"diag/phi/elite_mean": _mean(phi)}
     for island in islands:
-        c, name = island.cls, names[island.cls]
+        c, name = island.class_index, names[island.class_index]
         out[f"diag/best_team/{name}/transitions"] = float(class_fitness[0, c])
         out[f"diag/elite_teams/{name}/transitions"] = _mean(class_fitness[:, c])
         in_class = classes == c

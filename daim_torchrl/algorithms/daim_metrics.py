@@ -33,8 +33,8 @@ def iteration_metrics(daim, last: TensorDict, told: Generation, update: dict, st
     names = daim.env.config.class_names
     metrics: dict[str, float] = {}
     timings = dict(timings)
-    for cls, (out, seconds, _) in stepped:
-        name = names[cls]
+    for class_index, (out, seconds, _) in stepped:
+        name = names[class_index]
         timings[f"time/island/{name}/total"] = seconds
         for k, v in out.items():
             if k.startswith("time_"):  # wall-clock: grouped under time/ (not reproducible across runs)

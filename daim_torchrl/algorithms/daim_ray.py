@@ -64,35 +64,35 @@ class IslandWorker:
         torch.set_num_threads(spec.threads)
         self.spec = spec
         self.islands: dict[int, Island] = {}
-        for cls, state in states.items():
-            self.load(cls, state)
+        for class_index, state in states.items():
+            self.load(class_index, state)
 
     def ready(self) -> bool:
         """True once built (the driver waits for it at start-up)."""
         return True
 
-    def load(self, cls: int, state: dict) -> None:
-        """(Re)build island ``cls`` from :meth:`snapshot`'s state."""
+    def load(self, class_index: int, state: dict) -> None:
+        """(Re)build island ``class_index`` from :meth:`snapshot`'s state."""
         spec = self.spec
         replay = make_buffer(spec.replay.capacity, spec.replay.batch_size, spec.device, 0)
         episodes = EpisodeStore(spec.num_classes, spec.replay, device=spec.device)
-        island = Island(cls, spec.island, actor=spec.actor, env_config=spec.env, replay=replay, episodes=episodes,
+        island = Island(class_index, spec.island, actor=spec.actor, env_config=spec.env, replay=replay, episodes=episodes,
                         lineage=Lineage(spec.device), device=spec.device)
         island.load_state_dict(state["island"])
         load_buffer_state_dict(replay, state["replay"])
-        load_buffer_state_dict(episodes[cls], state["episodes"])
+        load_buffer_state_dict(episodes[class_index], state["episodes"])
         island.es_env.set_layout(state["layout"])
-        self.islands[cls] = island
+        self.islands[class_index] = island
 
-    def snapshot(self, cls: int) -> dict:
+    def snapshot(self, class_index: int) -> dict:
         """The island's whole state: its ``state_dict``, R_i, its class's episodes and its env's map."""
-        island = self.islands[cls]
+        island = self.islands[class_index]
         return {"island": island.state_dict(), "replay": buffer_state_dict(island.replay),
-                "episodes": buffer_state_dict(island.episode_store[cls]), "layout": island.es_env.layout}
+                "episodes": buffer_state_dict(island.episode_store[class_index]), "layout": island.es_env.layout}
 
-    def step(self, cls: int, request: dict) -> dict:
+    def step(self, class_index: int, request: dict) -> dict:
         """New experience and the driver's learner state in, one :meth:`Island.step`, its results out."""
-        island = self.islands[cls]
+        island = self.islands[class_index]
         self._receive(island, request)
         clock, before = time.perf_counter(), island.frames
         lineage = island.lineage
@@ -105,12 +105,12 @@ class IslandWorker:
             "lineage": lineage.rows(start), **{name: getattr(island, name, None) for name in PRODUCT_FIELDS},
         }
 
-    def receive(self, cls: int, request: dict) -> None:
+    def receive(self, class_index: int, request: dict) -> None:
         """Experience and archive additions only (an island that does not step this iteration)."""
-        self._receive(self.islands[cls], request)
+        self._receive(self.islands[class_index], request)
 
     def _receive(self, island: Island, request: dict) -> None:
-        store = island.episode_store[island.cls]
+        store = island.episode_store[island.class_index]
         for buffer, name in ((island.replay, "replay"), (store, "episode")):
             skip_rows(buffer, request.get(f"{name}_skip", 0))
             for rows in request[f"{name}_rows"]:
@@ -122,17 +122,17 @@ class IslandWorker:
         if request.get("replay_rng") is not None:
             island.replay._rng.set_state(request["replay_rng"])
 
-    def elite(self, cls: int, full: bool) -> dict:
+    def elite(self, class_index: int, full: bool) -> dict:
         """The elite archive's Phi and uids (and, if ``full``, its parameter vectors and descriptors)."""
-        archive = self.islands[cls].elite
+        archive = self.islands[class_index].elite
         out = {"phi": archive.phi.clone(), "uids": archive.uids.clone()}
         if full:
             out["flat"], out["descriptors"] = archive.flat.clone(), archive.descriptors.clone()
         return out
 
-    def rows(self, cls: int, indices: torch.Tensor) -> torch.Tensor:
+    def rows(self, class_index: int, indices: torch.Tensor) -> torch.Tensor:
         """(n, P) parameter vectors of elite entries ``indices``."""
-        return self.islands[cls].elite.flat[indices].clone()
+        return self.islands[class_index].elite.flat[indices].clone()
 
 
 class EliteView:
@@ -193,7 +193,7 @@ class RemoteIsland:
 
     def __init__(self, runner: RayIslands, local: Island) -> None:
         self.runner, self.local = runner, local
-        self.cls, self.config, self.actor, self.device = local.cls, local.config, local.actor, local.device
+        self.class_index, self.config, self.actor, self.device = local.class_index, local.config, local.actor, local.device
         self.learner = local.learner  # the driver's copy: trained here by the learners' team, synced per step
         self.frames, self.iterations, self.ddpg_uid = local.frames, local.iterations, local.ddpg_uid
         for name in PRODUCT_FIELDS:
@@ -266,8 +266,8 @@ class RayIslands(ActorGroup):
         self.spec = IslandSpec(daim.config.island, islands[0].actor, daim.env.config, daim.config.replay,
                                len(islands), str(daim.config.device), threads)
         self.proxies = [RemoteIsland(self, island) for island in islands]
-        self._by_cls = {p.cls: p for p in self.proxies}
-        super().__init__(IslandWorker, self.spec, [p.cls for p in self.proxies], self._local_state, what="island",
+        self._by_cls = {p.class_index: p for p in self.proxies}
+        super().__init__(IslandWorker, self.spec, [p.class_index for p in self.proxies], self._local_state, what="island",
                          address=address, device=str(daim.config.device), notify=notify)
         daim.buffers.listeners.append(lambda rows: self._queue("pending_replay", rows))
         daim.episodes.listeners.append(lambda rows: self._queue("pending_episodes", rows))
@@ -289,18 +289,18 @@ class RayIslands(ActorGroup):
 
     def _queue(self, field: str, rows_per_class: list) -> None:
         for proxy in self.proxies:
-            rows = rows_per_class[proxy.cls]
+            rows = rows_per_class[proxy.class_index]
             if rows.batch_size[0]:
                 getattr(proxy, field).append(rows)
 
-    def _local_state(self, cls: int) -> dict:
-        """The driver's state of island ``cls`` (a (re)start); its pending rows are in the driver's buffers, so
+    def _local_state(self, class_index: int) -> dict:
+        """The driver's state of island ``class_index`` (a (re)start); its pending rows are in the driver's buffers, so
         they are dropped from the next message."""
-        proxy = self._by_cls[cls]
+        proxy = self._by_cls[class_index]
         proxy.pending_replay, proxy.pending_episodes = [], []
         local = proxy.local
-        return {"island": local.state_dict(), "replay": buffer_state_dict(self.daim.buffers[cls]),
-                "episodes": buffer_state_dict(self.daim.episodes[cls]), "layout": local.es_env.layout}
+        return {"island": local.state_dict(), "replay": buffer_state_dict(self.daim.buffers[class_index]),
+                "episodes": buffer_state_dict(self.daim.episodes[class_index]), "layout": local.es_env.layout}
 
     def call(self, proxy: RemoteIsland, method: str, *args, full: bool = False):
         """A message that reads the island: ``elite`` (after the pending additions, sent as a logged
@@ -308,20 +308,20 @@ class RayIslands(ActorGroup):
         if method == "elite":
             self._flush(proxy)
             args = (full,)
-        return self.reply(proxy.cls, self.request(proxy.cls, method, *args, log=False))
+        return self.reply(proxy.class_index, self.request(proxy.class_index, method, *args, log=False))
 
     def _flush(self, proxy: RemoteIsland) -> None:
         if self.restart_all:  # before taking the pending rows: a start copies the driver's buffers, rows included
             self.start()
         request = proxy.take_pending()
         if request["replay_rows"] or request["episode_rows"] or request["additions"]:
-            self.send(proxy.cls, "receive", request)
+            self.send(proxy.class_index, "receive", request)
 
     def sync(self, proxy: RemoteIsland) -> None:
         """Copy the actor's island into :attr:`RemoteIsland.local` (a checkpoint, or an attribute only the
         actor has); the copy is the state a restart starts from."""
         self._flush(proxy)
-        state = self.snapshot(proxy.cls)
+        state = self.snapshot(proxy.class_index)
         proxy.local.load_state_dict(state["island"])
         proxy.elite.invalidate()
 
@@ -338,17 +338,17 @@ class RayIslands(ActorGroup):
             # Copies: a logged message is sent again after a restart, with the values it had when first sent.
             request.update(context=context, product_uids=product_uids,
                            learner=copy.deepcopy(proxy.learner.state_dict()),
-                           replay_rng=self.daim.buffers[proxy.cls]._rng.get_state())
-            submitted.append((proxy, self.request(proxy.cls, "step", request, log=True)))
+                           replay_rng=self.daim.buffers[proxy.class_index]._rng.get_state())
+            submitted.append((proxy, self.request(proxy.class_index, "step", request, log=True)))
         return submitted
 
     def gather(self, submitted: list) -> list[tuple]:
         """The replies of :meth:`submit`'s steps applied to the driver; per island (metrics, seconds, frames)."""
         out = []
         for proxy, message in submitted:
-            reply = self.reply(proxy.cls, message)
+            reply = self.reply(proxy.class_index, message)
             proxy.learner.load_state_dict(reply["learner"])
-            self.daim.buffers[proxy.cls]._rng.set_state(reply["replay_rng"])
+            self.daim.buffers[proxy.class_index]._rng.set_state(reply["replay_rng"])
             self.daim.lineage.append(reply["lineage"])
             proxy.frames, proxy.iterations = reply["total_frames"], reply["iterations"]
             for name in PRODUCT_FIELDS:

@@ -77,8 +77,8 @@ class GenerationTeam:
         daim.frames += int(result[keys.FRAMES].sum())
         daim.buffers.extend(result[keys.TRAJECTORIES])
         self.log["phi"].append(float(result[keys.PHI].mean()))
-        ready = [island for island in daim.islands if cfg.updates and len(daim.buffers[island.cls]) > 0]
-        daim.learner_group.update([island.learner for island in ready], [daim.buffers[island.cls] for island in ready],
+        ready = [island for island in daim.islands if cfg.updates and len(daim.buffers[island.class_index]) > 0]
+        daim.learner_group.update([island.learner for island in ready], [daim.buffers[island.class_index] for island in ready],
                                   cfg.updates, reward_fns=[island.reward_fn for island in ready])
         daim.mainland.migrate_team(classes[0], flats)
         metrics["frames"] = float(daim.frames)

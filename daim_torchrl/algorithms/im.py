@@ -130,12 +130,12 @@ class IM(MainlandAlgorithm):
     def mid_iteration(self) -> bool:
         return self._generations_done > 0
 
-    def reward(self, cls: int):
-        """Island ``cls``'s reward on episodes (B, T), the learner reward of ``config.reward`` applied step-wise;
+    def reward(self, class_index: int):
+        """Island ``class_index``'s reward on episodes (B, T), the learner reward of ``config.reward`` applied step-wise;
         None when it is the stored r_d."""
         if not self.config.reward.shaped:
             return None
-        return LearnerReward(cls, self.config.reward, self._actable)
+        return LearnerReward(class_index, self.config.reward, self._actable)
 
     def _step(self) -> dict[str, float]:
         metrics: dict[str, float] = {}
@@ -206,9 +206,9 @@ class IM(MainlandAlgorithm):
             if k > 1:
                 mutants, _ = perturb(actor.expand(k - 1, -1), self.config.mainland, self.mutation_generator)
             uids = lineage.new_uids(k)
-            lineage.record(uids[:1], torch.full_like(uids[:1], -1), cls=c, generation=generation, origin="island_pg")
+            lineage.record(uids[:1], torch.full_like(uids[:1], -1), class_index=c, generation=generation, origin="island_pg")
             if k > 1:
-                lineage.record(uids[1:], uids[:1].expand(k - 1), cls=c, generation=generation, origin="island_mutation")
+                lineage.record(uids[1:], uids[:1].expand(k - 1), class_index=c, generation=generation, origin="island_mutation")
             flats = torch.cat([actor, mutants])
             policies.append((flats.repeat_interleave(m, 0), uids.to(self.mainland.device).repeat_interleave(m)))
         self.mainland.migrate(classes, policies)

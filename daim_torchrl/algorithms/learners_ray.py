@@ -189,7 +189,7 @@ class RayLearners(ActorGroup):
     def __init__(self, algo, *, address: str = "", threads: int = 1, notify=None) -> None:
         nested = isinstance(algo.learners[0], list)
         flat = [learner for group in algo.learners for learner in group] if nested else list(algo.learners)
-        kinds = {key: next(k for k, cls in _KINDS.items() if isinstance(learner, cls)) for key, learner in enumerate(flat)}
+        kinds = {key: next(k for k, class_index in _KINDS.items() if isinstance(learner, class_index)) for key, learner in enumerate(flat)}
         buffers = getattr(algo, "buffers", None) if "td3" in kinds.values() else None
         replay = None if buffers is None else ReplayConfig(capacity=buffers[0].storage.max_size,
                                                            batch_size=buffers[0].batch_size)

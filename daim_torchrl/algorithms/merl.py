@@ -152,9 +152,9 @@ class MERL(MainlandAlgorithm):
         self._migrated = False
         self._workspace: dict = {}
 
-    def reward(self, cls: int):
-        """Class ``cls``'s learner reward: ``reward_scale`` x the learner reward of ``config.reward``."""
-        return LearnerReward(cls, self.config.reward, self._actable, self.config.reward_scale)
+    def reward(self, class_index: int):
+        """Class ``class_index``'s learner reward: ``reward_scale`` x the learner reward of ``config.reward``."""
+        return LearnerReward(class_index, self.config.reward, self._actable, self.config.reward_scale)
 
     def _step(self) -> dict[str, float]:
         cfg = self.config

@@ -63,9 +63,9 @@ def elite_rollout(method: str, algorithm, *, episodes: int = 4, seed: int = 0) -
     return EliteRollout(method, algorithm, pools, teams, result)
 
 
-def class_policies(rollout: EliteRollout, cls: int) -> torch.Tensor:
-    """(k,) the distinct pool ids of class ``cls`` in the rollout's elite teams, in first-seen order."""
-    ids = rollout.teams.policy_ids[rollout.teams.classes == cls]
+def class_policies(rollout: EliteRollout, class_index: int) -> torch.Tensor:
+    """(k,) the distinct pool ids of class ``class_index`` in the rollout's elite teams, in first-seen order."""
+    ids = rollout.teams.policy_ids[rollout.teams.classes == class_index]
     unique, inverse = torch.unique(ids, return_inverse=True)
     first = torch.full((unique.numel(),), ids.numel(), dtype=torch.long, device=ids.device)
     first.scatter_reduce_(0, inverse, torch.arange(ids.numel(), device=ids.device), "amin")
@@ -125,15 +125,15 @@ def write_eav_table(path: Path, values: Mapping[tuple[str, str], Mapping[int, to
 
 
 @torch.no_grad()
-def projected_policies(behavior, rollout: EliteRollout, cls: int) -> tuple[torch.Tensor, torch.Tensor]:
+def projected_policies(behavior, rollout: EliteRollout, class_index: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Descriptors (k, d) in ``behavior`` (a fitted :class:`~daim_torchrl.behavior.BehaviorSpace` of class
-    ``cls``) of the rollout's distinct class-``cls`` elite policies, each from its first episode in the first slot
+    ``class_index``) of the rollout's distinct class-``class_index`` elite policies, each from its first episode in the first slot
     it plays, and their fitness (k,): the mean phi of the elite teams it plays in."""
-    ids = class_policies(rollout, cls)
+    ids = class_policies(rollout, class_index)
     teams = rollout.teams
     if ids.numel() == 0:
         return torch.zeros(0, behavior.cfg.latent_dim), torch.zeros(0)
-    plays = (teams.classes == cls).unsqueeze(0) & (teams.policy_ids.unsqueeze(0) == ids.view(-1, 1, 1))  # (k, n, S)
+    plays = (teams.classes == class_index).unsqueeze(0) & (teams.policy_ids.unsqueeze(0) == ids.view(-1, 1, 1))  # (k, n, S)
     flat = plays.flatten(1).float().argmax(1)  # the first (team, slot) of each policy
     team, slot = flat // teams.team_size, flat % teams.team_size
     episodes = rollout.result[keys.TRAJECTORIES][team, 0, slot].select(*EpisodeStore.EPISODE_KEYS)  # (k, T)
@@ -152,18 +152,18 @@ def _plane(descriptors: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return mean, v[:2].T
 
 
-def plot_behavior_projection(daim: EliteRollout, others: Sequence[EliteRollout], cls: int, path: Path, *,
+def plot_behavior_projection(daim: EliteRollout, others: Sequence[EliteRollout], class_index: int, path: Path, *,
                              title: str) -> Path | None:
-    """Figure 6: DA-IM's elite archive of class ``cls`` (panel A) and each method's elite policies of that class
+    """Figure 6: DA-IM's elite archive of class ``class_index`` (panel A) and each method's elite policies of that class
     projected into DA-IM's behavior space, colored by fitness, on one plane. None when DA-IM's space is unfitted."""
-    island = daim.algorithm.islands[cls]
+    island = daim.algorithm.islands[class_index]
     if not island.behavior.fitted or len(island.elite) == 0:
         return None
     from daim_torchrl.plots import _pyplot, _save
 
     panels = [(f"{daim.method}: elite archive", island.elite.descriptors.cpu(), island.elite.phi.cpu())]
     for rollout in [daim, *others]:
-        d, phi = projected_policies(island.behavior, rollout, cls)
+        d, phi = projected_policies(island.behavior, rollout, class_index)
         panels.append((f"{rollout.method}: elite teams' policies", d.cpu(), phi.cpu()))
     mean, plane = _plane(panels[0][1].float())
     points = [((d.float() - mean) @ plane) for _, d, _ in panels]
@@ -218,15 +218,15 @@ def write_diversity(plan, finished: Sequence, *, episodes: int = 4, num_states: 
             others = [r for r in rollouts if not hasattr(r.algorithm, "islands")]
             cls_name = FIGURE6_CLASS.get(problem.key)
             if not shown and daim and cls_name in class_names:
-                cls = class_names.index(cls_name)
+                class_index = class_names.index(cls_name)
                 path = plot_behavior_projection(
-                    daim[0], [*daim[1:], *others], cls, root / f"behavior_{problem.label}.png",
+                    daim[0], [*daim[1:], *others], class_index, root / f"behavior_{problem.label}.png",
                     title=f"{plan.settings.name}: {problem.label}, {cls_name}s, seed {seed}, in {daim[0].method}'s "
                           "behavior space (principal plane of its elite archive)")
                 if path is not None:
                     figures.append(path)
                     shown = True
-                tree = plot_phylogeny(daim[0].algorithm, cls, root / f"phylogeny_{problem.label}.png",
+                tree = plot_phylogeny(daim[0].algorithm, class_index, root / f"phylogeny_{problem.label}.png",
                                       title=f"{plan.settings.name}: {problem.label}, seed {seed}: the {cls_name} island's "
                                             f"diversity search in {daim[0].method} (size: descendants)")
                 if tree is not None:

@@ -39,13 +39,13 @@ def _row(row_of: torch.Tensor, uids: torch.Tensor) -> torch.Tensor:
     return torch.where(ok, row_of[uids.clamp(0, max(row_of.numel() - 1, 0))], torch.full_like(uids, -1))
 
 
-def island_tree(lineage: Lineage, cls: int) -> dict[str, torch.Tensor]:
-    """The Figure 5 tree of class ``cls``: ``rows`` (m,) lineage rows of its nodes, ``parent`` (m,) index of each
+def island_tree(lineage: Lineage, class_index: int) -> dict[str, torch.Tensor]:
+    """The Figure 5 tree of class ``class_index``: ``rows`` (m,) lineage rows of its nodes, ``parent`` (m,) index of each
     node's nearest ancestor node (-1 for a root) and ``descendants`` (m,) (:func:`descendant_counts`)."""
     uid, parent_uid, origin = lineage["uid"], lineage["parent_uid"], lineage["origin"]
     row_of = torch.full((int(uid.max()) + 1 if uid.numel() else 0,), -1, dtype=torch.long, device=uid.device)
     row_of[uid] = torch.arange(uid.numel(), device=uid.device)
-    products = (lineage["cls"] == cls) & torch.isin(origin, torch.tensor([ORIGINS.index("island_pg"),
+    products = (lineage["cls"] == class_index) & torch.isin(origin, torch.tensor([ORIGINS.index("island_pg"),
                                                                           ORIGINS.index("island_es")]))
     es = products & (origin == ORIGINS.index("island_es"))
     starts = _row(row_of, parent_uid[es])
@@ -85,15 +85,15 @@ def _layout(parent: np.ndarray) -> np.ndarray:
     return y
 
 
-def plot_phylogeny(algorithm, cls: int, path: Path, *, title: str) -> Path | None:
-    """Figure 5 for island ``cls`` of a DA-IM ``algorithm`` (its ``lineage`` and ``islands``); None without
+def plot_phylogeny(algorithm, class_index: int, path: Path, *, title: str) -> Path | None:
+    """Figure 5 for island ``class_index`` of a DA-IM ``algorithm`` (its ``lineage`` and ``islands``); None without
     island products."""
     lineage = algorithm.lineage
-    tree = island_tree(lineage, cls)
+    tree = island_tree(lineage, class_index)
     rows = tree["rows"]
     if rows.numel() == 0:
         return None
-    island = algorithm.islands[cls]
+    island = algorithm.islands[class_index]
     uids = lineage["uid"][rows]
     phi = torch.full((rows.numel(),), float("nan"))
     for archive in (island.novelty, island.elite):

@@ -55,14 +55,14 @@ class HeuristicTeam:
         cfg = self.config
         rules = self._tables(td.device if td.device is not None else torch.device("cpu"))
         pos = td.get(keys.AGENT_POSITION)  # (B, S, 2)
-        cls = td.get(keys.AGENT_CLASS)  # (B, S)
+        class_index = td.get(keys.AGENT_CLASS)  # (B, S)
         ore_pos = td.get(keys.ORE_POSITION)  # (B, K, 2)
         kind = td.get(keys.ORE_KIND)  # (B, K)
         stage = td.get(keys.ORE_STAGE)
         value = td.get(keys.ORE_VALUE)
         ns = cfg.num_stages
 
-        onehot = torch.nn.functional.one_hot(cls, NUM_CLASSES).to(pos.dtype)  # (B, S, 3)
+        onehot = torch.nn.functional.one_hot(class_index, NUM_CLASSES).to(pos.dtype)  # (B, S, 3)
         count = onehot.sum(1)  # (B, 3)
         centroid = torch.einsum("bsc,bsd->bcd", onehot, pos) / count.clamp(min=1).unsqueeze(-1)  # (B, 3, 2)
 
@@ -83,12 +83,12 @@ class HeuristicTeam:
         target = score.argmin(1)  # (B, 3)
         has_target = torch.isfinite(score.amin(1))  # (B, 3)
 
-        slot_target = target.gather(1, cls)  # (B, S)
+        slot_target = target.gather(1, class_index)  # (B, S)
         goal = ore_pos.gather(1, slot_target.unsqueeze(-1).expand(-1, -1, 2))  # (B, S, 2)
         delta = goal - pos
         norm = torch.linalg.vector_norm(delta, dim=-1, keepdim=True)
         move = delta / norm.clamp(min=cfg.max_speed)
-        move = torch.where(has_target.gather(1, cls).unsqueeze(-1), move, torch.zeros_like(move))
+        move = torch.where(has_target.gather(1, class_index).unsqueeze(-1), move, torch.zeros_like(move))
         fire = torch.ones_like(move[..., :1])
         return torch.cat([move, fire], -1)
 

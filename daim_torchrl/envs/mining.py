@@ -535,13 +535,13 @@ class MiningEnv(EnvBase):
             obs (B, S, obs_dim), dense reward (B, S, 1), refined (B, K) bool.
         """
         B, S = self.num_envs, self.team_size
-        pos, cls, radius = st["position"], st["class"], st["observation_radius"]
+        pos, class_index, radius = st["position"], st["class"], st["observation_radius"]
         kind, stage = st["ore_kind"], st["ore_stage"]
         if geometry is None:
             geometry = _geometry(pos, st["ore_position"])
         dx, dy, dist = geometry
         # Per-(observer class, ore kind, ore stage) tables, looked up per (agent, ore) pair (B, S, K).
-        pair = (cls * self._codes).unsqueeze(-1) + (kind * (self.config.num_stages + 1) + stage).unsqueeze(1)
+        pair = (class_index * self._codes).unsqueeze(-1) + (kind * (self.config.num_stages + 1) + stage).unsqueeze(1)
         sensed_ore = self._senses_table[pair]
         target = self._rewarded_table[pair]
 
@@ -555,7 +555,7 @@ class MiningEnv(EnvBase):
         # 1/max(d, 1) for agents, v/max(d, 1) for ores, 0 outside the radius or for what is not sensed
         weight = _less_equal(dist, radius.unsqueeze(-1)) * sensed * (numerator.unsqueeze(1) / clamped)
         # Slot of each pair: 4 * block (agent class, then 3 + ore kind) + quadrant (q0..q3, see quadrant()).
-        block = (torch.cat([cls, kind + NUM_CLASSES], 1) * 4).float().unsqueeze(1)  # (B, 1, N)
+        block = (torch.cat([class_index, kind + NUM_CLASSES], 1) * 4).float().unsqueeze(1)  # (B, 1, N)
         slot = (_quadrant_float(dx, dy) + block).long()
         obs = torch.zeros(B, S, self.config.obs_dim, device=self.device).scatter_add_(2, slot, weight)
         refined = stage == self.config.num_stages

@@ -150,10 +150,10 @@ def draw_frame(
     radius = max(2.0, AGENT_RADIUS * scale)
     outline = max(1.0, radius / 3)
     fired = np.zeros(len(agent_class), dtype=bool) if firing is None else np.asarray(firing, bool).reshape(-1)
-    for (r, c), cls, f in zip(agent_rc, agent_class, fired, strict=True):
+    for (r, c), class_index, f in zip(agent_rc, agent_class, fired, strict=True):
         if f:
             _disc(img, r, c, radius + outline, _BLACK)
-        _disc(img, r, c, radius, class_colors[cls])
+        _disc(img, r, c, radius, class_colors[class_index])
     return np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
 

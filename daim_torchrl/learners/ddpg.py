@@ -261,7 +261,7 @@ class DDPGLearner:
 
         Args:
             buffer: the class's replay buffer R_i (a TorchRL ``TensorDictReplayBuffer`` with a ``batch_size``,
-                e.g. ``ClassReplayBuffers[cls]``), rows as in the module docstring.
+                e.g. ``ClassReplayBuffers[class_index]``), rows as in the module docstring.
             num_steps: minibatches N (paper: 1000 per island step).
             frozen_outputs: action components the actor does not learn (``(2,)``: the fire output,
                 ``IslandConfig.fire="parent"``). They stay the same function of the state, bit for bit: the hidden

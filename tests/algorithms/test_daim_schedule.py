@@ -32,7 +32,7 @@ def test_the_first_iteration_is_the_initial_mainland_run_and_the_islands_read_th
         step = island.step
 
         def spy(context, uids=None, island=island, step=step):
-            seen.append((island.cls, len(island.replay), algo.mainland.generation))
+            seen.append((island.class_index, len(island.replay), algo.mainland.generation))
             return step(context, uids)
 
         island.step = spy

@@ -17,7 +17,7 @@ def random_lineage(n: int = 300, seed: int = 0) -> Lineage:
         uid = lineage.new_uids(1)
         parent = int(torch.randint(-1, i, (1,), generator=g)) if i else -1
         origin = ORIGINS[int(torch.randint(len(ORIGINS), (1,), generator=g))]
-        lineage.record(uid, torch.tensor([parent]), cls=i % 2, generation=i // 10, origin=origin)
+        lineage.record(uid, torch.tensor([parent]), class_index=i % 2, generation=i // 10, origin=origin)
     return lineage
 
 

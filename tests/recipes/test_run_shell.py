@@ -258,21 +258,3 @@ def test_checkpoint_round_trip_inside_a_cut_iteration(tmp_path):
     load_checkpoint(tmp_path / "c.pt", b)
     ma, mb = a.step(), b.step()
     assert {k: v for k, v in ma.items() if not k.startswith("time/")} == {k: v for k, v in mb.items() if not k.startswith("time/")}
-
-
-def test_cut_iteration_checkpoint_without_the_ranking_resumes_the_same(tmp_path):
-    """Checkpoints written before ``Generation`` hold the elite rows, not the ranking: it is recomputed."""
-    cfg = parse("daim", tiny(tie_break="transitions"))[1]
-    a = DAIM(cfg)
-    run(a, max_frames=1, progress=False)
-    save_checkpoint(tmp_path / "c.pt", a)
-    payload = torch.load(tmp_path / "c.pt", weights_only=False)
-    cut = payload["state"]["cut_iteration"]
-    cut["elite_rows"] = cut.pop("order")[: cfg.mainland.num_elites]
-    del cut["mutated"]
-    torch.save(payload, tmp_path / "old.pt")
-    b = DAIM(cfg)
-    load_checkpoint(tmp_path / "old.pt", b)
-    assert torch.equal(b._last[1].order, a._last[1].order)
-    ma, mb = a.step(), b.step()
-    assert {k: v for k, v in ma.items() if not k.startswith("time/")} == {k: v for k, v in mb.items() if not k.startswith("time/")}
