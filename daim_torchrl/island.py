@@ -33,16 +33,12 @@ from daim_torchrl import keys
 from daim_torchrl.archives import EliteArchive, NoveltyArchive
 from daim_torchrl.behavior import BehaviorConfig, BehaviorSpace
 from daim_torchrl.buffers import (
-    TRANSITION_KEYS,
     EpisodeStore,
-    MixedReplay,
-    buffer_state_dict,
-    load_buffer_state_dict,
-    make_buffer,
 )
 from daim_torchrl.diagnostics import actable_kinds
 from daim_torchrl.envs import MiningConfig, MiningEnv
 from daim_torchrl.es import ESConfig, OpenAIES
+from daim_torchrl.explorer import ExploreConfig, Explorer
 from daim_torchrl.learner_reward import RewardConfig, learner_reward
 from daim_torchrl.learners import DDPGConfig, DDPGLearner
 from daim_torchrl.lineage import Lineage
@@ -74,24 +70,9 @@ class IslandConfig:
     """Policies kept in the novelty archive (least recently seen evicted)."""
     product_episodes: int = 2
     """Elite teams each island product (theta^pg, theta^n) is evaluated in to get its Phi and episode."""
-    pg_rollouts: int = 0
-    """Elite teams in which theta^pg plays (on its candidate slots), with N(0, ``pg_noise``^2) noise on its
-    actions, before each island step's DDPG minibatches; its class's transitions go to R_i and their frames
-    count. 0: the paper (R_i holds mainland experience only). Not in the paper (docs/deviations.md): trained on the
-    mainland's small actions alone, the critic extrapolates and the actor saturates at a constant action."""
-    pg_noise: float = 0.3
-    """Std of the Gaussian action noise of ``pg_rollouts`` (the exploration noise of the DDPG benchmark in
-    docs/notebook.md; MERL's learners use 0.4 on a separate set of rollouts)."""
-    pg_buffer_capacity: int = 20_000
-    """Rows of theta^pg's own replay buffer (its ``pg_rollouts`` transitions). Each DDPG minibatch is half from
-    R_i, half from it (:class:`~daim_torchrl.buffers.MixedReplay`, symmetric sampling as in RLPD, Ball et al.
-    2023): the mainland adds about 30x more rows per iteration to R_i than the rollouts do."""
-    pg_own_share: float = 0.5
-    """Share of each DDPG minibatch drawn from theta^pg's own buffer when ``pg_rollouts`` > 0, the rest from R_i
-    (0.5: RLPD's symmetric sampling; 1.0: its own episodes only, R_i unused by DDPG). Not in the paper."""
-    pg_random_frames: int = 0
-    """The ``pg_rollouts`` take uniform random actions on theta^pg's slots until they have used this many
-    frames (SpinningUp TD3's ``start_steps``): action coverage for the critic before the actor acts."""
+    explore: ExploreConfig = field(default_factory=ExploreConfig)
+    """theta^pg's own noisy episodes in elite teams and their replay (:mod:`daim_torchrl.explorer`; ``rollouts`` 0:
+    none, the paper)."""
     candidate_slots: Literal["one", "team_policy"] = "one"
     """Where a candidate (ES perturbation, product) plays in its elite team. "one": in place of one uniformly
     chosen class-i slot. "team_policy": in every class-i slot that holds the same policy as that slot (all of
@@ -112,19 +93,12 @@ class IslandConfig:
     """The DDPG learner's reward (:mod:`daim_torchrl.learner_reward`; both bonuses 0: the paper's r_d)."""
 
     def __post_init__(self) -> None:
-        share = self.pg_own_share
-        if isinstance(share, bool) or not isinstance(share, int | float) or not 0.0 < share <= 1.0:
-            raise ValueError(f"IslandConfig.pg_own_share must be a number in (0, 1], got {share!r}")
-        for name in ("num_updates", "novelty_k", "elite_capacity", "novelty_capacity", "product_episodes", "pg_rollouts",
-                     "pg_random_frames", "pg_buffer_capacity"):
+        for name in ("num_updates", "novelty_k", "elite_capacity", "novelty_capacity", "product_episodes"):
             value = getattr(self, name)
-            if not isinstance(value, int) or value < (0 if name in ("num_updates", "pg_rollouts", "pg_random_frames") else 1):
+            if not isinstance(value, int) or value < (0 if name == "num_updates" else 1):
                 raise ValueError(f"IslandConfig.{name} must be a positive integer, got {value!r}")
         if self.es_steps is not None and (not isinstance(self.es_steps, int) or self.es_steps < 0):
             raise ValueError(f"IslandConfig.es_steps must be a non-negative integer or None, got {self.es_steps!r}")
-        noise = self.pg_noise
-        if isinstance(noise, bool) or not isinstance(noise, int | float) or not 0.0 <= noise < float("inf"):
-            raise ValueError(f"IslandConfig.pg_noise must be a finite number >= 0, got {noise!r}")
         if self.candidate_slots not in ("one", "team_policy"):
             raise ValueError(f"IslandConfig.candidate_slots must be 'one' or 'team_policy', got {self.candidate_slots!r}")
         if self.fire not in ("learned", "parent"):
@@ -334,10 +308,10 @@ class Island:
         self.lineage = lineage
         seeds = split_seeds(seed, ("ddpg", "behavior", "es", "env", "sample", "own_replay"))
         self.learner = DDPGLearner(actor, config.ddpg, device=device, seed=seeds["ddpg"])
-        #: theta^pg's own transitions (``pg_rollouts``), or None.
-        self.own_replay = None
-        if config.pg_rollouts:
-            self.own_replay = make_buffer(config.pg_buffer_capacity, replay.batch_size, self.device, seeds["own_replay"])
+        #: theta^pg's own episodes and their replay (``config.explore.rollouts`` > 0), or None.
+        self.explorer = None
+        if config.explore.rollouts:
+            self.explorer = Explorer(config.explore, replay.batch_size, self.device, seeds["own_replay"])
         self.behavior = BehaviorSpace(
             actor.obs_dim, actor.action_dim, env_config.max_steps, config.behavior, device=device, seed=seeds["behavior"]
         )
@@ -349,8 +323,6 @@ class Island:
         self.generator = torch.Generator(device=self.device).manual_seed(seeds["sample"])
         self.es_generator = torch.Generator(device=self.device).manual_seed(seeds["es"])
         self.frames = 0
-        #: Frames of :meth:`explore` so far (for ``pg_random_frames``).
-        self.explore_frames = 0
         self.iterations = 0
         self.ddpg_uid = int(lineage.new_uids(1)[0])  # the DDPG actor is one lineage; each archived copy gets a new uid
         #: (2, P) parameters and (2,) Phi of the last step's theta^pg and theta^n (archived or not), or None;
@@ -442,13 +414,9 @@ class Island:
             if self.reward_fn is not None:
                 options["reward_fn"] = self.reward_fn
             replay = self.replay
-            if cfg.pg_rollouts:
-                metrics["pg_rollout_frames"] = float(self.explore(context))
-                if cfg.pg_own_share >= 1.0:
-                    replay = self.own_replay
-                else:
-                    replay = MixedReplay(self.replay, self.own_replay, batch_size=self.replay.batch_size,
-                                         shares=(1.0 - cfg.pg_own_share, cfg.pg_own_share))
+            if self.explorer is not None:
+                metrics["pg_rollout_frames"] = float(self.explorer.explore(self, context))
+                replay = self.explorer.minibatches(self.replay)
             try:
                 stats = self.learner.update(replay, cfg.num_updates, **options)
             except (FloatingPointError, RuntimeError) as err:
@@ -550,28 +518,6 @@ class Island:
         search.run(self.es_env, workspace=self._workspace)
         return search.result()
 
-    def explore(self, context: EliteContext) -> int:
-        """``pg_rollouts`` episodes of theta^pg with action noise in elite teams; its transitions to
-        :attr:`own_replay`.
-
-        Returns the frames used (added to :attr:`frames`)."""
-        n = self.config.pg_rollouts
-        es_teams, local_pools, _, first, played = self._candidate_teams(n, context.teams, context.pools)
-        ids = torch.arange(first, first + n, device=self.device)
-        local_pools[self.class_index].set_flat(ids, self.learner.actor_flat().expand(n, -1))
-        result = evaluate_teams(
-            self.es_env, local_pools, es_teams, workspace=self._workspace,
-            action_noise=self.config.pg_noise, noise_slots=played, generator=self.generator,
-            random_actions=self.explore_frames < self.config.pg_random_frames,
-        )
-        frames = int(result[keys.FRAMES].sum())
-        self.frames += frames
-        self.explore_frames += frames
-        trajectories = result[keys.TRAJECTORIES][:, 0]  # (n, S, T)
-        rows = trajectories.get(keys.VALID) & played.unsqueeze(-1)
-        self.own_replay.extend(trajectories.select(*TRANSITION_KEYS)[rows])
-        return frames
-
     def evaluate_policies(self, products: torch.Tensor, teams: TeamBatch, pools: Sequence[PolicyPool]):
         """Phi (n,) and one episode (n, T) of policies ``products`` (n, P) of this class, each played in
         ``product_episodes`` teams drawn from ``teams`` (its Phi is the mean over them)."""
@@ -628,8 +574,7 @@ class Island:
             "generator": self.generator.get_state(),
             "es_generator": self.es_generator.get_state(),
             "frames": self.frames,
-            "explore_frames": self.explore_frames,
-            "own_replay": None if self.own_replay is None else buffer_state_dict(self.own_replay),
+            "explorer": None if self.explorer is None else self.explorer.state_dict(),
             "iterations": self.iterations,
             "ddpg_uid": self.ddpg_uid,
         }
@@ -643,9 +588,8 @@ class Island:
         self.generator.set_state(state["generator"])
         self.es_generator.set_state(state["es_generator"])
         self.frames = state["frames"]
-        self.explore_frames = state.get("explore_frames", 0)
-        if self.own_replay is not None and state.get("own_replay") is not None:
-            load_buffer_state_dict(self.own_replay, state["own_replay"])
+        if self.explorer is not None:
+            self.explorer.load_state_dict(state["explorer"])
         self.iterations = state["iterations"]
         self.ddpg_uid = state["ddpg_uid"]
 

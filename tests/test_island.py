@@ -18,6 +18,7 @@ from daim_torchrl.buffers import (
 from daim_torchrl.diagnostics import actable_kinds, ore_in_reach
 from daim_torchrl.envs import MiningConfig, MiningEnv, make_env
 from daim_torchrl.es import ESConfig
+from daim_torchrl.explorer import ExploreConfig
 from daim_torchrl.island import EliteContext, Island, IslandConfig, IslandError
 from daim_torchrl.learner_reward import RewardConfig
 from daim_torchrl.mainland import Mainland, MainlandConfig
@@ -300,44 +301,46 @@ def test_config_rejects_unknown_candidate_slots():
 
 @pytest.mark.parametrize("noise", [0.0, 0.3])
 def test_explore_adds_theta_pg_s_own_transitions_to_r_i_and_counts_their_frames(noise):
-    """pg_rollouts=3: theta^pg's own buffer holds the valid steps of its slots in 3 elite teams (R_i is not
+    """explore.rollouts=3: theta^pg's own buffer holds the valid steps of its slots in 3 elite teams (R_i is not
     touched), the island's frames grow by their team steps; with no noise the stored actions are theta^pg's own,
     with noise they are not."""
-    m, island = setup(pg_rollouts=3, pg_noise=noise)
+    m, island = setup(explore=ExploreConfig(rollouts=3, noise=noise))
     before, frames = len(island.replay), island.frames
-    used = island.explore(EliteContext(m.elites, m.pools))
+    used = island.explorer.explore(island, EliteContext(m.elites, m.pools))
     assert used == island.frames - frames and 0 < used <= 3 * 50
     assert len(island.replay) == before
-    added = len(island.own_replay)
+    added = len(island.explorer.replay)
     assert used <= added <= used * m.population.team_size  # 1 to S class slots per team step
-    rows = island.own_replay.storage[:added]
+    rows = island.explorer.replay.storage[:added]
     with torch.no_grad():
         own = island.learner.actor(rows.clone())[keys.ACTION]
     same = torch.allclose(own, rows[keys.ACTION], atol=1e-6)
     assert same == (noise == 0.0)
 
 
-def test_config_rejects_bad_pg_rollouts():
-    with pytest.raises(ValueError, match="pg_rollouts"):
-        IslandConfig(pg_rollouts=-1)
-    with pytest.raises(ValueError, match="pg_noise"):
-        IslandConfig(pg_noise=float("nan"))
+def test_config_rejects_bad_explore_settings():
+    with pytest.raises(ValueError, match=r"explore\.rollouts"):
+        ExploreConfig(rollouts=-1)
+    with pytest.raises(ValueError, match=r"explore\.noise"):
+        ExploreConfig(noise=float("nan"))
+    with pytest.raises(ValueError, match=r"explore\.own_share"):
+        ExploreConfig(own_share=0.0)
 
 
-def test_pg_rollouts_step_trains_on_both_buffers_and_resumes_exactly():
-    """An island step with pg_rollouts (random actions first) runs DDPG on R_i + its own buffer; a copy restored
+def test_explored_step_trains_on_both_buffers_and_resumes_exactly():
+    """An island step with its own episodes (random actions first) runs DDPG on R_i + its own buffer; a copy restored
     from state_dict after one step makes the same second step (products, own buffer, frames)."""
-    m, island = setup(pg_rollouts=2, pg_random_frames=60)
+    m, island = setup(explore=ExploreConfig(rollouts=2, random_frames=60))
     context = EliteContext(m.elites, m.pools)
     out = island.step(context)
     assert out["pg_rollout_frames"] > 0 and "ddpg_loss_actor" in out
-    assert island.explore_frames == out["pg_rollout_frames"]
+    assert island.explorer.frames == out["pg_rollout_frames"]
     state, replay = island.state_dict(), buffer_state_dict(island.replay)  # R_i is the caller's (DA-IM saves it)
-    _, other = setup(pg_rollouts=2, pg_random_frames=60)
+    _, other = setup(explore=ExploreConfig(rollouts=2, random_frames=60))
     other.load_state_dict(state)
     other.lineage.load_state_dict(island.lineage.state_dict())  # the lineage too is the caller's (DA-IM's)
     load_buffer_state_dict(other.replay, replay)
     for isl in (island, other):
         isl.step(context)
     assert torch.equal(island.last_product_params, other.last_product_params)
-    assert len(island.own_replay) == len(other.own_replay) and other.explore_frames == island.explore_frames
+    assert len(island.explorer.replay) == len(other.explorer.replay) and other.explorer.frames == island.explorer.frames

@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SMALL = {
     "daim": {"mainland": {"population_size": 6, "num_elites": 2}, "learners_team": {"episodes": 2, "updates": 1},
              "island": {"num_updates": 1, "es_steps": 1, "es": {"num_perturbations": 2}, "behavior": {"epochs": 1},
-                        "product_episodes": 1, "pg_rollouts": 2}, "replay": {"capacity": 2000, "episode_capacity": 64}},
+                        "product_episodes": 1, "explore": {"rollouts": 2}}, "replay": {"capacity": 2000, "episode_capacity": 64}},
     "merl": {"mainland": {"population_size": 4, "num_elites": 2}, "episodes_per_team": 1, "learner_rollouts": 2},
     "im": {"mainland": {"population_size": 6, "num_elites": 2}, "island_rollouts": 2, "migrants": 2},
     "learners_team": {"episodes": 2},

@@ -32,7 +32,7 @@ _ISLAND = {"num_updates": 2, "es_steps": 1, "es": {"num_perturbations": 2}, "beh
            "product_episodes": 1}
 _DAIM = {"mainland": {"population_size": 6, "num_elites": 2}, "generations": 2, "island": _ISLAND,
          "eav_states": 16, "replay": {"capacity": 2000, "episode_capacity": 64}, "max_iterations": 3}
-_FIXES = merge(_DAIM, FIXES, {"island": {"pg_rollouts": 2, "pg_random_frames": 100}})
+_FIXES = merge(_DAIM, FIXES, {"island": {"explore": {"rollouts": 2, "random_frames": 100}}})
 
 #: name -> (algorithm, recipe fields) of each fingerprinted run.
 RUNS: dict[str, tuple[str, dict]] = {
@@ -72,8 +72,8 @@ def smoke(algorithm: str, overrides: dict) -> dict:
     if algorithm == "daim":
         island = overrides.get("island", {})
         fields["island"]["es_steps"] = min(island.get("es_steps", 1), 1)
-        if island.get("pg_rollouts"):
-            fields["island"].update(pg_rollouts=2, pg_random_frames=100)
+        if island.get("explore", {}).get("rollouts"):
+            fields["island"]["explore"] = {"rollouts": 2, "random_frames": 100}
         if overrides.get("learners_team", {}).get("episodes"):
             fields["learners_team"] = {"episodes": 2, "updates": 3}
     return fields

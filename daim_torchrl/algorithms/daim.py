@@ -170,8 +170,8 @@ PRESETS: dict[str, dict[str, Any]] = {
 #: noisy episodes.
 FIXES: dict[str, Any] = {
     "mainland": {"crossover": "class_blocks", "mutation_unit": "team_policy"},
-    "island": {"candidate_slots": "team_policy", "reward": {"fire_bonus": 2.0}, "pg_rollouts": 16,
-               "pg_random_frames": 4000},
+    "island": {"candidate_slots": "team_policy", "reward": {"fire_bonus": 2.0},
+               "explore": {"rollouts": 16, "random_frames": 4000}},
     "tie_break": "transitions",
 }
 PRESETS["laptop_fixes"] = merge(PRESETS["laptop"], FIXES)

@@ -47,7 +47,7 @@ class LearnersTeamConfig:
     noise: float = 0.3
     """Std of the Gaussian action noise of those episodes (``DAIMConfig.learners_team.noise``)."""
     random_frames: int = 4000
-    """Uniform random actions in the first frames (``IslandConfig.pg_random_frames``): the learners' own
+    """Uniform random actions in the first frames (``ExploreConfig.random_frames``): the learners' own
     exploration, where DA-IM's buffers start from the mainland's random population."""
     learner: DDPGConfig = field(default_factory=DDPGConfig)
     replay: ReplayConfig = field(default_factory=lambda: ReplayConfig(capacity=50_000, episode_capacity=1))

@@ -81,7 +81,7 @@ class PPOConfig:
     """Transitions per minibatch (TorchRL recipe: 64; ours 512, for CPU time: a ``ClipPPOLoss`` step's fixed cost
     dominates, docs/performance.md)."""
     action_std: float = 0.3
-    """Std of the Gaussian policy around the actor's output, fixed (ours: the islands' ``pg_noise``; the recipe
+    """Std of the Gaussian policy around the actor's output, fixed (ours: the islands' ``explore.noise``; the recipe
     learns a state-independent scale, which a fixed noise in ``evaluate_teams`` cannot follow)."""
     critic_hidden_dim: int = 64
     """Width of the critic's hidden layers (the actor's)."""

@@ -13,7 +13,7 @@ TINY = {
     "ccea": {"mainland": {"population_size": 6, "num_elites": 2}},
     "daim": {"mainland": {"population_size": 6, "num_elites": 2}, "generations": 1,
              "island": {"num_updates": 2, "es_steps": 1, "es": {"num_perturbations": 2}, "behavior": {"epochs": 1},
-                        "product_episodes": 1, "pg_rollouts": 2},
+                        "product_episodes": 1, "explore": {"rollouts": 2}},
              "eav_states": 16, "replay": {"capacity": 2000, "episode_capacity": 64}},
     "merl": {"mainland": {"population_size": 4, "num_elites": 2}, "episodes_per_team": 2, "learner_rollouts": 3,
              "burn_in": 64, "grad_steps_per_frame": 0.01, "replay": {"capacity": 5000, "batch_size": 32}},

@@ -22,7 +22,7 @@ pytestmark = pytest.mark.usefixtures("one_thread")
 
 def tiny(**over):
     island = {"num_updates": 2, "es_steps": 1, "es": {"num_perturbations": 2}, "behavior": {"epochs": 1},
-              "product_episodes": 1, "pg_rollouts": 2, "reward": {"transition_bonus": 5.0}}
+              "product_episodes": 1, "explore": {"rollouts": 2}, "reward": {"transition_bonus": 5.0}}
     data = {"mainland": {"population_size": 6, "num_elites": 2, "mutation_unit": "team_policy",
                          "crossover": "class_blocks"},
             "generations": 2, "island": island, "eav_states": 0,

@@ -278,7 +278,7 @@ def test_daim_recipes_default_to_laptop_learners(tmp_path, recipe):
         for part in key.split("."):
             node = node[part]
         assert node == value, key
-    assert cfg["island"]["pg_rollouts"] > 0 and cfg["mainland"]["crossover"] == "class_blocks"  # not laptop's
+    assert cfg["island"]["explore"]["rollouts"] > 0 and cfg["mainland"]["crossover"] == "class_blocks"  # not laptop's
     assert cfg["learners_team"]["episodes"] == 16  # not laptop_fixes'
 
 
