@@ -8,6 +8,7 @@ depend on the machine's speed (a local Ray cluster of this machine's CPUs).
 
 from __future__ import annotations
 
+import argparse
 import os
 import warnings
 
@@ -18,6 +19,7 @@ from daim_torchrl.algorithms.daim_ray import RayIslands
 
 
 def main() -> None:
+    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args()
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     warnings.simplefilter("ignore")  # the clamp warning where the machine has fewer CPUs than islands
     torch.set_num_threads(1)

@@ -32,7 +32,7 @@ from daim_torchrl.teams import TeamBatch
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("run", type=Path, help="a DA-IM run directory (config.json and checkpoint.pt)")
-    parser.add_argument("--cls", type=int, default=0, help="class id (0, 1, 2)")
+    parser.add_argument("--cls", dest="class_index", type=int, default=0, help="class id (0, 1, 2)")
     parser.add_argument("--fresh", action="store_true", help="train a fresh learner on its own noisy rollouts")
     parser.add_argument("--rounds", type=int, default=30)
     parser.add_argument("--gamma", type=float, default=None)

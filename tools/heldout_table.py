@@ -6,7 +6,8 @@
 Reads every ``docs/data/<batch>/`` holding ``evals.csv`` whose runs are on the held-out seeds (10 and up), takes
 each run's champion ``eval_phi`` at ``--frames`` (its first evaluation at or past it; a run stopped by
 ``stop_solved`` holds its last), and tables per problem and method the IQM and mean over seeds with stratified
-bootstrap 95% intervals and the probability that ``daim`` improves on the method (rliable). The README block names
+bootstrap 95% intervals, the probability that ``daim`` improves on the method (rliable) and on how many seeds
+both ran ``daim`` scores higher (a seed draws the problem's map, so the same seed is the same instance). The README block names
 ``daim`` and its strongest rival (the other method with the highest IQM) per problem. ``tests/test_heldout.py``
 checks that both files hold what this computes.
 """
@@ -54,20 +55,30 @@ def _ordered(methods) -> list[str]:
     return sorted(methods, key=lambda m: (ORDER.index(m) if m in ORDER else len(ORDER), m))
 
 
+def paired_wins(daim: dict[int, float] | None, other: dict[int, float]) -> str:
+    """``"w/n"``: on how many of the n seeds both ran ``daim``'s ``eval_phi`` is above the other method's (the same
+    seed draws the same map for both), or "" without ``daim``."""
+    if daim is None:
+        return ""
+    shared = sorted(set(daim) & set(other))
+    return f"{sum(daim[s] > other[s] for s in shared)}/{len(shared)}"
+
+
 def results_block(table: dict, frames: int, sources: list[Path]) -> str:
     label = f"{frames / 1e6:g} M"
     lines = [f"`eval_phi` at {label} frames on the held-out seeds (`python tools/heldout_table.py --write`, from "
              + ", ".join(f"`docs/data/{p.name}/`" for p in sources) + "):", ""]
     for (problem, coupling), methods in sorted(table.items()):
         lines += [f"**{PROBLEMS.get(problem, problem)}, c={coupling}**", "",
-                  "| method | seeds | IQM | mean | P(daim > method) |", "|---|---|---|---|---|"]
+                  "| method | seeds | IQM | mean | P(daim > method) | daim higher, same seed |",
+                  "|---|---|---|---|---|---|"]
         est = iqm_and_mean({m: np.array(list(v.values())) for m, v in methods.items()})
         daim = np.array(list(methods["daim"].values())) if "daim" in methods else None
         for method in _ordered(methods):
             poi = "" if daim is None or method == "daim" else str(probability_of_improvement(
                 daim, np.array(list(methods[method].values()))))
             lines.append(f"| `{method}` | {len(methods[method])} | {est[method]['iqm']} | {est[method]['mean']} | "
-                         f"{poi} |")
+                         f"{poi} | {paired_wins(methods.get('daim'), methods[method]) if method != 'daim' else ''} |")
         lines.append("")
     return "\n".join(lines).rstrip() + "\n"
 
