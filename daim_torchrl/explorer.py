@@ -10,7 +10,6 @@ replay (``own_share`` of it from the latter, symmetric sampling as in RLPD, Ball
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
@@ -23,7 +22,7 @@ from daim_torchrl.buffers import (
     load_buffer_state_dict,
     make_buffer,
 )
-from daim_torchrl.config import ConfigError
+from daim_torchrl.config import ConfigError, check_finite, check_integer
 from daim_torchrl.rollout import evaluate_teams
 
 
@@ -46,12 +45,8 @@ class ExploreConfig:
 
     def __post_init__(self) -> None:
         for name, low in (("rollouts", 0), ("random_frames", 0), ("buffer_capacity", 1)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise ConfigError(f"explore.{name}", f"must be an integer >= {low}, got {value!r}")
-        noise = self.noise
-        if isinstance(noise, bool) or not isinstance(noise, int | float) or not 0.0 <= noise < math.inf:
-            raise ConfigError("explore.noise", f"must be a finite number >= 0, got {noise!r}")
+            check_integer(f"explore.{name}", getattr(self, name), low=low)
+        check_finite("explore.noise", self.noise)
         share = self.own_share
         if isinstance(share, bool) or not isinstance(share, int | float) or not 0.0 < share <= 1.0:
             raise ConfigError("explore.own_share", f"must be a number in (0, 1], got {share!r}")

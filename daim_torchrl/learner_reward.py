@@ -15,14 +15,13 @@ class acts (the acted-on ore stops being its target).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDictBase
 
 from daim_torchrl import keys
-from daim_torchrl.config import ConfigError
+from daim_torchrl.config import check_finite
 from daim_torchrl.diagnostics import actable_kinds, ore_in_reach
 
 
@@ -37,9 +36,7 @@ class RewardConfig:
 
     def __post_init__(self) -> None:
         for name in ("fire_bonus", "transition_bonus"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 <= value < math.inf:
-                raise ConfigError(name, f"must be a finite number >= 0, got {value!r}")
+            check_finite(name, getattr(self, name))
 
     @property
     def shaped(self) -> bool:

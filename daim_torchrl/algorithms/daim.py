@@ -30,7 +30,7 @@ from daim_torchrl.algorithms.daim_team import GenerationTeam, GenerationTeamConf
 from daim_torchrl.algorithms.mainland_based import MainlandAlgorithm
 from daim_torchrl.alignment import AlignmentConfig, TeamComposition
 from daim_torchrl.buffers import ClassReplayBuffers, EpisodeStore, ReplayConfig
-from daim_torchrl.config import ConfigError, apply_overrides, check_device, merge
+from daim_torchrl.config import ConfigError, apply_overrides, check_device, check_integer, merge
 from daim_torchrl.envs import EnvConfig, MiningEnv
 from daim_torchrl.island import PRODUCT_FIELDS, EliteContext, Island, IslandConfig
 from daim_torchrl.learners import LearnerGroup
@@ -89,13 +89,8 @@ class DAIMConfig:
     """torch device: "cpu", "cuda", "cuda:<index>" or "mps"; checked against what this machine has."""
 
     def __post_init__(self) -> None:
-        if isinstance(self.episodes_per_team, bool) or not isinstance(self.episodes_per_team, int) or self.episodes_per_team < 1:
-            raise ConfigError("episodes_per_team", f"must be an integer >= 1, got {self.episodes_per_team!r}")
-        for name in ("generations", "eav_states"):
-            value = getattr(self, name)
-            low = 1 if name == "generations" else 0
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise ConfigError(name, f"must be an integer >= {low}, got {value!r}")
+        for name, low in (("episodes_per_team", 1), ("generations", 1), ("eav_states", 0)):
+            check_integer(name, getattr(self, name), low=low)
         if self.tie_break not in ("none", "transitions", "transitions_dense"):
             raise ConfigError("tie_break", f"must be 'none', 'transitions' or 'transitions_dense', got {self.tie_break!r}")
         if self.schedule not in ("sequential", "parallel"):
@@ -275,7 +270,7 @@ class DAIM(MainlandAlgorithm):
     def _step(self) -> dict[str, float]:
         """One iteration of Algorithm 2's loop (lines 10-15); a cut iteration goes on at its next generation."""
         timings: dict[str, float] = {}
-        started = self._start_islands(timings) if self._islands_alongside() else None  # line 11 begun (parallel)
+        started = self._start_islands() if self._islands_alongside() else None  # line 11 begun (parallel)
         self._run_mainland(started, timings)                                 # line 10: N generations
         last, told, class_fitness, learner_log = self._end_mainland()
         stepped = self._step_islands(started, timings)                       # line 11
@@ -316,7 +311,7 @@ class DAIM(MainlandAlgorithm):
         the islands step now, on this iteration's experience; parallel: those begun beside line 10, or a cut
         iteration's saved results (none after line 7's initial run)."""
         if self.config.schedule == "sequential":
-            stepped = self._finish_islands(self._start_islands(timings), timings)
+            stepped = self._finish_islands(self._start_islands(), timings)
         elif started is not None:
             stepped = self._finish_islands(started, timings)
         else:
@@ -325,7 +320,7 @@ class DAIM(MainlandAlgorithm):
         self.frames += sum(frames for _, (_, _, frames) in stepped)
         return stepped
 
-    def _start_islands(self, timings: dict) -> tuple[list, object, float]:
+    def _start_islands(self) -> tuple[list, object, float]:
         """Line 11 begun on the current elite teams by the islands runner: the stepped islands, its handle and the
         clock at the start."""
         elites = self.mainland.elites

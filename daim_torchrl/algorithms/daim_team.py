@@ -12,13 +12,12 @@ Not in the paper (docs/deviations.md), where the islands' products reach the mai
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
 
 from daim_torchrl import keys
-from daim_torchrl.config import ConfigError
+from daim_torchrl.config import check_finite, check_integer
 from daim_torchrl.policies import PolicyPool
 from daim_torchrl.rollout import evaluate_learners
 
@@ -36,12 +35,8 @@ class GenerationTeamConfig:
 
     def __post_init__(self) -> None:
         for name in ("episodes", "updates"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise ConfigError(f"learners_team.{name}", f"must be an integer >= 0, got {value!r}")
-        noise = self.noise
-        if isinstance(noise, bool) or not isinstance(noise, int | float) or not 0.0 <= noise < math.inf:
-            raise ConfigError("learners_team.noise", f"must be a finite number >= 0, got {noise!r}")
+            check_integer(f"learners_team.{name}", getattr(self, name))
+        check_finite("learners_team.noise", self.noise)
 
 
 class GenerationTeam:

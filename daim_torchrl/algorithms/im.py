@@ -25,7 +25,7 @@ from daim_torchrl import keys
 from daim_torchrl.algorithms.base import StopRequested
 from daim_torchrl.algorithms.ccea import CCEA, CCEAConfig
 from daim_torchrl.algorithms.mainland_based import MainlandAlgorithm
-from daim_torchrl.config import ConfigError, check_device
+from daim_torchrl.config import ConfigError, check_device, check_integer
 from daim_torchrl.diagnostics import actable_kinds, migration_counts
 from daim_torchrl.envs import EnvConfig
 from daim_torchrl.learner_reward import LearnerReward, RewardConfig
@@ -69,9 +69,7 @@ class IMConfig:
 
     def __post_init__(self) -> None:
         for name in ("generations", "island_rollouts", "migrants"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ConfigError(name, f"must be an integer >= 1, got {value!r}")
+            check_integer(name, getattr(self, name), low=1)
         if self.tie_break not in ("none", "transitions", "transitions_dense"):
             raise ConfigError("tie_break", f"must be 'none', 'transitions' or 'transitions_dense', got {self.tie_break!r}")
         room = self.mainland.population_size - self.mainland.num_elites

@@ -13,7 +13,6 @@ The champion (:meth:`LearnersTeam.elite_teams`) is the learners' noiseless team.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import torch
@@ -21,8 +20,7 @@ import torch
 from daim_torchrl import keys
 from daim_torchrl.algorithms.base import Algorithm
 from daim_torchrl.buffers import ClassReplayBuffers, ReplayConfig
-from daim_torchrl.config import ConfigError, check_device
-from daim_torchrl.diagnostics import actable_kinds
+from daim_torchrl.config import check_device, check_finite, check_integer
 from daim_torchrl.envs import EnvConfig
 from daim_torchrl.learner_reward import LearnerReward, RewardConfig
 from daim_torchrl.learners import DDPGConfig, DDPGLearner, LearnerGroup
@@ -61,11 +59,8 @@ class LearnersTeamConfig:
 
     def __post_init__(self) -> None:
         for name, low in (("episodes", 1), ("updates", 0), ("random_frames", 0)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise ConfigError(name, f"must be an integer >= {low}, got {value!r}")
-        if isinstance(self.noise, bool) or not isinstance(self.noise, int | float) or not 0.0 <= self.noise < math.inf:
-            raise ConfigError("noise", f"must be a finite number >= 0, got {self.noise!r}")
+            check_integer(name, getattr(self, name), low=low)
+        check_finite("noise", self.noise)
         ActorConfig(obs_dim=1, hidden_dim=self.hidden_dim)
         check_device(self.device)
 
@@ -100,8 +95,7 @@ class LearnersTeam(Algorithm):
             pool.add(learner.actor_flat().unsqueeze(0))
         #: (S,) the team's composition: the problem's default.
         self.composition = torch.as_tensor(mining.default_classes, dtype=torch.long, device=device)
-        actable = actable_kinds(self.env.rules)
-        self.rewards = [LearnerReward(c, config.reward, actable) for c in range(num_classes)]
+        self.rewards = [LearnerReward.of(c, config.reward, self.env.rules) for c in range(num_classes)]
 
     @property
     def env_config(self):

@@ -15,7 +15,6 @@ every slot of class c in the learners' team plays learner c. Choices and MERL's 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -24,7 +23,7 @@ import torch
 from daim_torchrl import keys
 from daim_torchrl.algorithms.mainland_based import MainlandAlgorithm
 from daim_torchrl.buffers import ClassReplayBuffers, ReplayConfig
-from daim_torchrl.config import ConfigError, check_device
+from daim_torchrl.config import ConfigError, check_device, check_finite, check_integer
 from daim_torchrl.diagnostics import actable_kinds, migration_counts
 from daim_torchrl.envs import EnvConfig
 from daim_torchrl.learner_reward import LearnerReward, RewardConfig
@@ -85,14 +84,10 @@ class MERLConfig:
     """torch device, checked against what this machine has."""
 
     def __post_init__(self) -> None:
-        for name, low in (("episodes_per_team", 1), ("learner_rollouts", 1), ("burn_in", 1)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise ConfigError(name, f"must be an integer >= {low}, got {value!r}")
+        for name in ("episodes_per_team", "learner_rollouts", "burn_in"):
+            check_integer(name, getattr(self, name), low=1)
         for name in ("learner_noise", "grad_steps_per_frame", "reward_scale"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 <= value < math.inf:
-                raise ConfigError(name, f"must be a finite number >= 0, got {value!r}")
+            check_finite(name, getattr(self, name))
         if self.tie_break not in ("none", "transitions", "transitions_dense"):
             raise ConfigError("tie_break", f"must be 'none', 'transitions' or 'transitions_dense', got {self.tie_break!r}")
         if self.mainland.population_size - self.mainland.num_elites < 1:

@@ -18,7 +18,6 @@ reports the average and the best team; the other choices are in docs/baselines.m
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 
 import torch
@@ -26,7 +25,7 @@ import torch
 from daim_torchrl import keys
 from daim_torchrl.algorithms.base import Algorithm
 from daim_torchrl.alignment import composition_gradient
-from daim_torchrl.config import ConfigError, check_device
+from daim_torchrl.config import ConfigError, check_device, check_finite, check_integer
 from daim_torchrl.envs import EnvConfig, MiningEnv
 from daim_torchrl.learner_reward import LearnerReward, RewardConfig
 from daim_torchrl.learners import LearnerGroup, PPOConfig, PPOLearner
@@ -69,13 +68,9 @@ class MRLConfig:
 
     def __post_init__(self) -> None:
         for name in ("islands", "episodes_per_island", "species_per_class", "reported_elites"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ConfigError(name, f"must be an integer >= 1, got {value!r}")
+            check_integer(name, getattr(self, name), low=1)
         for name in ("alpha", "nu"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 <= value < math.inf:
-                raise ConfigError(name, f"must be a finite number >= 0, got {value!r}")
+            check_finite(name, getattr(self, name))
         w = self.team_weight
         if isinstance(w, bool) or not isinstance(w, int | float) or not 0.0 <= w <= 1.0:
             raise ConfigError("team_weight", f"must be a number in [0, 1], got {w!r}")
