@@ -29,19 +29,6 @@ from daim_torchrl.learners.stack import (
 )
 
 
-def _actor_params(learner: DDPGLearner) -> list[torch.Tensor]:
-    return list(learner.loss.actor_network_params.values(True, True))
-
-
-def _critic_params(learner: DDPGLearner) -> list[torch.Tensor]:
-    return list(learner.loss.value_network_params.values(True, True))
-
-
-def _targets(learner: DDPGLearner) -> list[torch.Tensor]:
-    return (list(learner.loss.target_actor_network_params.values(True, True))
-            + list(learner.loss.target_value_network_params.values(True, True)))
-
-
 class DDPGStack(LearnerStack):
     """DDPG updates of L learners at once, with the results each learner's own :meth:`DDPGLearner.update` gives.
 
@@ -106,9 +93,8 @@ class DDPGStack(LearnerStack):
         """
         cfg = self.learners[0].cfg
         data = self.minibatches(buffers, num_steps, reward_fns)
-        actor_layout, actor, actor_adam = self.gather(_actor_params, lambda x: x.actor_optimizer)
-        critic_layout, critic, critic_adam = self.gather(_critic_params, lambda x: x.critic_optimizer)
-        target_layout, target, _ = self.gather(_targets)
+        networks = self.gather_actor_critic("value")
+        (actor_layout, actor, actor_adam), (critic_layout, critic, critic_adam), (target_layout, target, _) = networks
         split = len(actor_layout.shapes)
         distance = DISTANCE[cfg.loss_function]
         tau = 1 - (1 - cfg.tau)  # SoftUpdate's weight, eps = 1 - tau
@@ -143,18 +129,11 @@ class DDPGStack(LearnerStack):
                 sums += both
                 done += 1
         finally:
-            self._write_back(actor_layout, actor, actor_adam, critic_layout, critic, critic_adam,
-                             target_layout, target, done)
+            self.scatter_actor_critic("value", networks)
+            for learner in self.learners:
+                learner.num_updates += done
         means = (sums / num_steps).T.tolist()
         return [{"loss_actor": m[0], "loss_value": m[1], "num_steps": num_steps} for m in means]
-
-    def _write_back(self, actor_layout, actor, actor_adam, critic_layout, critic, critic_adam, target_layout, target,
-                    done: int) -> None:
-        self.scatter(_actor_params, actor_layout, actor, lambda x: x.actor_optimizer, actor_adam)
-        self.scatter(_critic_params, critic_layout, critic, lambda x: x.critic_optimizer, critic_adam)
-        self.scatter(_targets, target_layout, target)
-        for learner in self.learners:
-            learner.num_updates += done
 
 
 __all__ = ["DDPGStack"]

@@ -286,6 +286,26 @@ class LearnerStack:
                            steps=torch.tensor(steps, dtype=torch.float64, device=flat.device))
         return layout, flat, adam
 
+    def gather_actor_critic(self, critic: str) -> tuple[tuple, tuple, tuple]:
+        """:meth:`gather` of the three networks of a TorchRL actor-critic loss whose critic parameters are
+        ``loss.<critic>_network_params`` (DDPG: "value", TD3: "qvalue"): ``(actor, critic, targets)``, each
+        ``(layout, flat, adam)``; the actor and critic with their learners' ``actor_optimizer`` and
+        ``critic_optimizer``, the targets (target actor then target critic) without one."""
+        actor = self.gather(loss_tensors("actor_network_params"), lambda x: x.actor_optimizer)
+        value = self.gather(loss_tensors(f"{critic}_network_params"), lambda x: x.critic_optimizer)
+        targets = self.gather(loss_tensors("target_actor_network_params", f"target_{critic}_network_params"))
+        return actor, value, targets
+
+    def scatter_actor_critic(self, critic: str, networks: tuple[tuple, tuple, tuple]) -> None:
+        """:meth:`scatter` of :meth:`gather_actor_critic`'s ``networks`` back into every learner."""
+        (actor_layout, actor, actor_adam), (value_layout, value, value_adam), (target_layout, target, _) = networks
+        self.scatter(loss_tensors("actor_network_params"), actor_layout, actor, lambda x: x.actor_optimizer,
+                     actor_adam)
+        self.scatter(loss_tensors(f"{critic}_network_params"), value_layout, value, lambda x: x.critic_optimizer,
+                     value_adam)
+        self.scatter(loss_tensors("target_actor_network_params", f"target_{critic}_network_params"), target_layout,
+                     target)
+
     def scatter(self, tensors_of: Callable, layout: FlatLayout, flat: torch.Tensor, optimizer_of: Callable | None = None,
                 adam: StackedAdam | None = None) -> None:
         """Write ``flat`` (L, P) back into each learner's tensors, and ``adam``'s moments and counts into each
@@ -306,6 +326,14 @@ class LearnerStack:
                         continue
                     optimizer.state[p] = {"step": torch.tensor(count, dtype=torch.float32),
                                           "exp_avg": avg.clone(), "exp_avg_sq": sq.clone()}
+
+
+def loss_tensors(*names: str) -> Callable:
+    """``learner -> its tensors of learner.loss.<name>`` for each of ``names`` in turn (TorchRL's functional
+    parameters, ``values(True, True)`` order: the layout order of :func:`linear_layers`)."""
+    def tensors_of(learner) -> list[torch.Tensor]:
+        return [t for name in names for t in getattr(learner.loss, name).values(True, True)]
+    return tensors_of
 
 
 def check_finite(losses: torch.Tensor, names: Sequence[str], stack: str, step: int, num_steps: int) -> None:

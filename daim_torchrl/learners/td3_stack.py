@@ -23,19 +23,6 @@ from daim_torchrl.learners.stack import DISTANCE, LearnerStack, check_finite, li
 from daim_torchrl.learners.td3 import TD3Learner
 
 
-def _actor_params(learner: TD3Learner) -> list[torch.Tensor]:
-    return list(learner.loss.actor_network_params.values(True, True))
-
-
-def _critic_params(learner: TD3Learner) -> list[torch.Tensor]:
-    return list(learner.loss.qvalue_network_params.values(True, True))
-
-
-def _targets(learner: TD3Learner) -> list[torch.Tensor]:
-    return (list(learner.loss.target_actor_network_params.values(True, True))
-            + list(learner.loss.target_qvalue_network_params.values(True, True)))
-
-
 def _twins(params: Sequence[torch.Tensor]) -> list[torch.Tensor]:
     """(L, 2, ...) critic-pair tensors -> (2L, ...), learner-major (a copy: the rows of a flat matrix do not merge
     into one dimension; call it after every step's parameter change)."""
@@ -100,9 +87,8 @@ class TD3Stack(LearnerStack):
         cfg = self.learners[0].cfg
         L = len(self)
         data = self.minibatches(buffers, num_steps, reward_fns)
-        actor_layout, actor, actor_adam = self.gather(_actor_params, lambda x: x.actor_optimizer)
-        critic_layout, critic, critic_adam = self.gather(_critic_params, lambda x: x.critic_optimizer)
-        target_layout, target, _ = self.gather(_targets)
+        networks = self.gather_actor_critic("qvalue")
+        (actor_layout, actor, actor_adam), (critic_layout, critic, critic_adam), (target_layout, target, _) = networks
         split = len(actor_layout.shapes)
         actor_leaves, critic_leaves = actor_layout.leaves(actor), critic_layout.leaves(critic)
         targets = target_layout.views(target)
@@ -153,9 +139,7 @@ class TD3Stack(LearnerStack):
                     actor_steps += due.to(actor_steps.dtype)
                 value_sum += loss_value.detach()
         finally:
-            self.scatter(_actor_params, actor_layout, actor, lambda x: x.actor_optimizer, actor_adam)
-            self.scatter(_critic_params, critic_layout, critic, lambda x: x.critic_optimizer, critic_adam)
-            self.scatter(_targets, target_layout, target)
+            self.scatter_actor_critic("qvalue", networks)
             for learner, generator, count in zip(self.learners, generators, counts.tolist(), strict=True):
                 learner.num_updates = count
                 learner._noise_state = generator.get_state()
