@@ -43,7 +43,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
-    algo = DAIM(DAIMConfig.laptop(seed=args.seed))
+    algo = DAIM(DAIMConfig.daim_paper(seed=args.seed))
     for _ in range(args.iterations):
         metrics = algo.step()
     start = time.perf_counter()

@@ -1,6 +1,6 @@
 """Frames per second of the whole DA-IM loop (learning included), split into mainland, ES, DDPG and autoencoder.
 
-    python benchmarks/daim_iteration.py --preset laptop --iterations 3
+    python benchmarks/daim_iteration.py --preset daim_paper --iterations 3
     python benchmarks/daim_iteration.py --preset paper --generations 20 --iterations 1
 
 ``--generations`` overrides N of the mainland only (the paper preset's 1000 generations take about 8 minutes
@@ -20,7 +20,7 @@ from daim_torchrl.algorithms import DAIM, PRESETS, DAIMConfig
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--preset", choices=sorted(PRESETS), default="laptop")
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="daim_paper")
     parser.add_argument("--generations", type=int, default=None)
     parser.add_argument("--iterations", type=int, default=2)
     parser.add_argument("--threads", type=int, default=2)

@@ -23,7 +23,7 @@ def main() -> None:
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     warnings.simplefilter("ignore")  # the clamp warning where the machine has fewer CPUs than islands
     torch.set_num_threads(1)
-    for preset in ("laptop_fixes", "laptop_learners"):
+    for preset in ("daim_fixes", "daim"):
         algo = DAIM(DAIMConfig.preset(preset))
         runner = RayIslands.attach(algo)
         for i in range(3):

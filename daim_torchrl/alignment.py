@@ -10,7 +10,8 @@ is the probability that a team slot belongs to class ``i``:
   (:meth:`TeamComposition.update`).
 * Algorithm 2 lines 14-15: the ``|T| - e`` non-elite teams are replaced by teams whose composition is drawn
   from ``mu`` and whose policies are drawn from the elite archive ``A^E_i`` of each slot's class, with
-  probability proportional to the archived fitness ``Phi`` (:meth:`TeamComposition.sample_teams`).
+  probability proportional to the archived fitness ``Phi`` (:meth:`TeamComposition.sample_teams`; another
+  selection weighting for an objective that can be negative: ``TeamComposition(..., weighting="rank")``).
 
 Every sampled team keeps at least ``min_per_class`` agents (default: the coupling ``c``) of every class that
 some ore kind needs (:func:`required_classes`), so that every ore kind can be finished; see
@@ -19,15 +20,16 @@ some ore kind needs (:func:`required_classes`), so that every ore kind can be fi
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Literal, Protocol
 
 import torch
 
+from daim_torchrl.archives.elite import Weighting, weighting_of
 from daim_torchrl.envs.config import NUM_CLASSES, MiningConfig, mining_rules
 from daim_torchrl.teams import TeamBatch
+from daim_torchrl.validation import Validated, param
 
 __all__ = [
     "AlignmentConfig",
@@ -41,7 +43,7 @@ __all__ = [
 
 
 @dataclass
-class AlignmentConfig:
+class AlignmentConfig(Validated):
     """Settings of the composition update and of team sampling (Algorithm 2 lines 6, 13, 14).
 
     Examples:
@@ -50,22 +52,22 @@ class AlignmentConfig:
         >>> AlignmentConfig(nu=-1.0)
         Traceback (most recent call last):
         ...
-        ValueError: AlignmentConfig.nu must be a finite float >= 0, got -1.0
+        daim_torchrl.config.ConfigError: AlignmentConfig.nu: must be a finite number >= 0, got -1.0
     """
 
-    alpha: float = 1e-5
+    alpha: float = param(1e-5, ge=0)
     """Adaptation rate alpha of Algorithm 2 line 13. Paper section 4.4.2: 1e-5."""
-    nu: float = 0.01
+    nu: float = param(0.01, ge=0)
     """Entropy regularization rate nu of Algorithm 2 line 13. Paper section 4.4.2: 0.01."""
     init: Literal["uniform", "random"] = "random"
     """Initial weights. "random": ``w ~ N(0, init_std^2)`` drawn from the composition's generator, as the paper
     says ("the weights w^I are randomly initialized", section 3); "uniform": ``w = 0``, ``mu = 1/I``."""
-    init_std: float = 0.01
+    init_std: float = param(0.01, ge=0)
     """Standard deviation of the "random" initialization. Paper: not given. Our choice: 0.01 keeps every
     ``mu_i`` within about 1% (relative) of ``1/I``, so the random start does not outweigh the learned signal:
     with alpha = 1e-5 one update moves ``w`` by about ``alpha * mu_i * (f_i - mean f)``, i.e. 1e-5 to 1e-3
     for ore counts in the tens to hundreds. Only read with ``init="random"``."""
-    min_per_class: int | None = None
+    min_per_class: int | None = param(None, ge=0)
     """Minimum number of agents of each required class in every sampled team. ``None``: the coupling ``c``
     (given to :class:`TeamComposition` or taken from the :class:`MiningConfig`; 0 without one): an ore stage needs ``c`` agents
     of its class at once, so a team with fewer than ``c`` agents of a required class can never finish the ore
@@ -77,31 +79,8 @@ class AlignmentConfig:
     (:func:`repair_compositions`); one pass, bounded time. "resample": redraw the invalid teams from
     ``Categorical(mu)`` up to ``max_resamples`` rounds (rejection sampling, which draws exactly from
     ``Categorical^S(mu)`` conditioned on the minimum), then repair the teams still invalid."""
-    max_resamples: int = 10
+    max_resamples: int = param(10, ge=0)
     """Rounds of redrawing with ``repair="resample"`` before falling back to the repair. Our choice."""
-
-    def __post_init__(self) -> None:
-        def check(name: str, ok: bool, allowed: str) -> None:
-            if not ok:
-                raise ValueError(f"AlignmentConfig.{name} must be {allowed}, got {getattr(self, name)!r}")
-
-        def real(x: object) -> bool:
-            return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
-
-        def integer(x: object) -> bool:
-            return isinstance(x, int) and not isinstance(x, bool)
-
-        check("alpha", real(self.alpha) and self.alpha >= 0, "a finite float >= 0 (0: mu never moves)")
-        check("nu", real(self.nu) and self.nu >= 0, "a finite float >= 0")
-        check("init", self.init in ("uniform", "random"), "'uniform' or 'random'")
-        check("init_std", real(self.init_std) and self.init_std >= 0, "a finite float >= 0")
-        check(
-            "min_per_class",
-            self.min_per_class is None or (integer(self.min_per_class) and self.min_per_class >= 0),
-            "None (the coupling) or an integer >= 0",
-        )
-        check("repair", self.repair in ("repair", "resample"), "'repair' or 'resample'")
-        check("max_resamples", integer(self.max_resamples) and self.max_resamples >= 0, "an integer >= 0")
 
 
 def required_classes(problem: str) -> torch.Tensor:
@@ -240,7 +219,8 @@ class ClassDraw:
 
 class EliteSource(Protocol):
     """What :meth:`TeamComposition.sample_teams` reads of a class's elite archive (``archives.EliteArchive``
-    has it; any store of policies that can draw by fitness can stand in)."""
+    has it; any store of policies that can draw by fitness can stand in). ``sample`` is called with
+    ``weighting=`` only by a composition built with a ``weighting``; otherwise ``sample(n, generator=...)``."""
 
     device: torch.device
 
@@ -254,8 +234,11 @@ class EliteSource(Protocol):
     def uids(self) -> torch.Tensor:
         """(len,) int64 ids."""
 
-    def sample(self, n: int, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """(n,) indices and their (n, P) vectors, drawn with replacement."""
+    def sample(
+        self, n: int, generator: torch.Generator | None = None, *, weighting: str | Weighting = "proportional"
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(n,) indices and their (n, P) vectors, drawn with replacement, weighted by ``weighting(Phi)`` (its
+        own weighting when not given)."""
 
 
 @dataclass(frozen=True)
@@ -327,6 +310,35 @@ class TeamComposition:
     per redraw round that has invalid teams), then per class with slots in :meth:`sample_teams` one
     :meth:`EliteArchive.sample`.
 
+    Credit scale and alpha: one :meth:`update` moves ``w_k`` by ``alpha * mu_k * (f_k - sum_j mu_j f_j)`` (the
+    entropy term aside), so what sets the step is the product of ``alpha`` and the spread of the credits ``f``,
+    not either alone. With ``mu`` uniform over 3 classes and one class credited ``F`` more than the others, one
+    update gives ``w`` a spread of ``alpha * F``: at ``alpha * F = 1e-4`` (the paper's ``alpha = 1e-5`` with
+    credits of order 10) ``mu`` stays within 0.001 of 1/3 over 100 updates; at ``alpha * F = 0.1`` one update
+    moves the credited class's ``mu`` by 0.0075 and 100 updates take it to 0.89; at ``alpha * F = 10`` a
+    single update collapses ``mu`` onto that class (0.93). The paper's ``alpha = 1e-5`` suits DA-IM's
+    cumulative credits (the total over every team of an iteration's N generations, 1e3-1e5); for credits of
+    order 1-10 per update, pick ``alpha`` so that ``alpha * F`` is 0.01 to 0.1 (``mu`` then moves over hundreds
+    to tens of updates); at ``alpha * F = 1`` it is at 0.89 within 10 updates. The numbers, from the code (the
+    doctest below checks them; ``docs/alignment.md`` shows them as a table):
+
+        >>> def mu_after(alpha, f, updates=1):
+        ...     comp = TeamComposition(3, 12, AlignmentConfig(init="uniform", alpha=alpha),
+        ...                            generator=torch.Generator())
+        ...     for _ in range(updates):
+        ...         _ = comp.update(torch.tensor(f))
+        ...     return [round(m, 4) for m in comp.mu.tolist()]
+        >>> mu_after(1e-5, [0.0, 10.0, 0.0], updates=100)   # paper alpha, credits of order 10: unmoved
+        [0.333, 0.3341, 0.333]
+        >>> mu_after(1e-5, [0.0, 1e4, 0.0])   # paper alpha, cumulative credits (alpha * F = 0.1): one step
+        [0.3296, 0.3408, 0.3296]
+        >>> mu_after(1e-2, [0.0, 10.0, 0.0])  # the same alpha * F = 0.1, the same step
+        [0.3296, 0.3408, 0.3296]
+        >>> mu_after(1e-2, [0.0, 10.0, 0.0], updates=100)
+        [0.055, 0.89, 0.055]
+        >>> mu_after(1.0, [0.0, 10.0, 0.0])   # alpha * F = 10: collapsed in one update
+        [0.0333, 0.9334, 0.0333]
+
     Args:
         num_classes: number of agent classes ``I`` (the paper's problems have 3).
         team_size: slots per team ``S``.
@@ -339,10 +351,16 @@ class TeamComposition:
         generator: randomness (consumed, not copied). When None, a private CPU generator seeded from torch's
             global RNG. Its device may differ from ``device``; draws happen there and are moved. The elite
             archives passed to :meth:`sample_teams` must live on the generator's device.
+        weighting: how :meth:`sample_teams` weighs the archived fitness ``Phi`` when it draws policies, passed
+            to every :meth:`EliteArchive.sample`: ``"rank"`` or ``"shifted"`` for any real objective,
+            ``"proportional"``, or a callable ``(m,) Phi -> (m,)`` weights
+            (:data:`~daim_torchrl.archives.WEIGHTINGS`). None (default): each archive's own ``sample(n,
+            generator=...)``, for an :class:`~daim_torchrl.archives.EliteArchive` ``"proportional"``, the
+            paper's ``Phi / sum Phi`` for ``Phi`` in [0, 1] (a negative ``Phi`` weighs as 0 and warns).
 
     Raises:
-        ValueError: a bad size, or a minimum that no team of ``team_size`` slots can meet; the message names
-            the argument.
+        ValueError: a bad size, a minimum that no team of ``team_size`` slots can meet, or an unknown
+            ``weighting``; the message names the argument.
 
     Examples:
         >>> import torch
@@ -382,6 +400,7 @@ class TeamComposition:
         required_classes: torch.Tensor | Sequence[bool] | None = None,
         device: torch.device | str = "cpu",
         generator: torch.Generator | None = None,
+        weighting: str | Weighting | None = None,
     ) -> None:
         def integer(x: object) -> bool:
             return isinstance(x, int) and not isinstance(x, bool)
@@ -424,6 +443,9 @@ class TeamComposition:
         self.required_classes = required
         self.minimum = required.long() * min_per_class  # (I,)
         self.generator = generator
+        #: The selection weighting of :meth:`sample_teams`' archive draws (a function of ``Phi``), or None for
+        #: each archive's own.
+        self.weighting = None if weighting is None else weighting_of(weighting)
         self.num_updates = 0
         if config.init == "random":
             noise = torch.randn(
@@ -487,7 +509,7 @@ class TeamComposition:
                 reduced by the mean over teams. Section 4.4.1: ``f_i`` counts the ores marked, excavated or
                 refined by class ``i``. Any finite values; only differences between classes matter, and their
                 size sets the step: DA-IM passes the ``(I,)`` total over every team of the iteration's N
-                generations by default (``DAIMConfig.class_fitness="cumulative"``, docs/alignment.md).
+                generations (docs/alignment.md).
 
         Returns:
             ``{"grad": (I,), "mu": (I,) after the step, "w": (I,) after the step, "f": (I,) the reduced f,
@@ -569,8 +591,9 @@ class TeamComposition:
 
         The compositions come from :meth:`sample_compositions`; then, for each class ``c`` with ``m_c`` slots
         in total, one :meth:`EliteArchive.sample` of ``m_c`` entries draws the slots' policies with replacement,
-        with probability ``Phi / sum Phi`` (uniform when every ``Phi`` is 0). A Python loop over the classes
-        only.
+        weighted by :attr:`weighting`: by default with probability ``Phi / sum Phi`` (uniform when every ``Phi``
+        is 0; a negative ``Phi`` weighs as 0 and warns, pass ``weighting="rank"`` or ``"shifted"`` to the
+        constructor for an objective that can be negative). A Python loop over the classes only.
 
         Args:
             n: number of teams, ``|T| - e`` in line 14.
@@ -591,6 +614,7 @@ class TeamComposition:
                 f"elite_archives must hold one archive per class ({self.num_classes}), got {len(elite_archives)}"
             )
         classes = self.sample_compositions(n)
+        options = {} if self.weighting is None else {"weighting": self.weighting}
         draws = []
         for c, archive in enumerate(elite_archives):
             mask = classes == c
@@ -606,12 +630,12 @@ class TeamComposition:
                 )
             if per_team:
                 has = mask.any(1)  # (n,)
-                indices, flat = archive.sample(int(has.sum()), generator=self.generator)
+                indices, flat = archive.sample(int(has.sum()), generator=self.generator, **options)
                 team_draw = torch.cumsum(has.long(), 0) - 1  # (n,) row of each team's draw
                 pick = team_draw.unsqueeze(1).expand_as(mask)[mask]  # (m,), row-major slots
                 indices, flat = indices[pick], flat[pick]
             else:
-                indices, flat = archive.sample(m, generator=self.generator)
+                indices, flat = archive.sample(m, generator=self.generator, **options)
             draws.append(ClassDraw(mask, indices, flat, archive.uids[indices]))
         return SampledTeams(classes, tuple(draws))
 

@@ -42,6 +42,7 @@ from torch import nn
 from torchrl.modules import MLP
 
 from daim_torchrl import keys
+from daim_torchrl.validation import Validated, param
 
 #: Keys :class:`BehaviorSpace` reads from an episode TensorDict (batch dims ``(..., T)``).
 EPISODE_KEYS = (keys.OBSERVATION, keys.ACTION, keys.NEXT_OBSERVATION, keys.VALID)
@@ -55,39 +56,39 @@ _ENCODE_CHUNK = 4096
 
 
 @dataclass
-class BehaviorConfig:
+class BehaviorConfig(Validated):
     """Autoencoder architecture and training schedule. The paper gives none of these values (section 3.2)."""
 
-    latent_dim: int = 2
+    latent_dim: int = param(2, ge=1)
     """Size of the behavior descriptor. 2 so that the behavior space can be plotted as in Figure 6; any size
     >= 1 works (the archives' kNN novelty is dimension-agnostic)."""
-    hidden_dim: int = 128
+    hidden_dim: int = param(128, ge=1)
     """Width of every hidden layer. The input is 875 (CM) or 1275 (CIM) features at the default stride, so 128
     compresses ~7-10x in the first layer; an epoch over a full 4096-episode store is ~0.5 s on one CPU thread.
     64 separated the scripted behaviors of ``tests/test_behavior.py`` less reliably (held-out d' down to 3.0
     against 4.0 over 5 seeds)."""
-    depth: int = 2
+    depth: int = param(2, ge=1)
     """Hidden layers in the encoder and (mirrored) in the decoder. 2 is the smallest depth that makes the code a
     non-linear function of the trajectory on both sides (1 hidden layer per side already is; 2 gives the
     decoder room to bend a 2-D code back into a high-dimensional trajectory). ReLU activations, as the paper's
     actor and critic (section 4.4.2)."""
-    stride: int = 2
+    stride: int = param(2, ge=1)
     """Keep every ``stride``-th step. 2 is light subsampling that loses no state: the kept tuples
     ``(s_t, a_t, s_{t+1})`` for even ``t`` contain every observation ``s_0 ... s_{T-1}`` (T even), only the odd
     steps' actions (and ``s_T``) are dropped, and the input is half as wide. 1 keeps the full flattened
     episode."""
-    epochs: int = 20
+    epochs: int = param(20, ge=1)
     """Passes over the dataset per :meth:`BehaviorSpace.fit` (so each fit costs in proportion to the data: 20
     passes over a full 4096-episode store are 640 Adam steps, ~10 s on one CPU thread). Refits continue from the
     current weights, so training accumulates across island iterations. More is not better on small datasets:
     on 256 scripted episodes the held-out separation of two behaviors peaked near 20 epochs (d' 4.3) and decayed
     slowly after (3.0 at 50, 2.6 at 100) while the training loss kept falling: the code starts fitting noise."""
-    batch_size: int = 128
+    batch_size: int = param(128, ge=1)
     """Episodes per gradient step. Small enough for several steps per epoch on the first, small datasets (one
     mainland generation gives ~130 episodes per class), large enough that an epoch is few steps."""
-    lr: float = 1e-3
+    lr: float = param(1e-3, gt=0)
     """Adam step size: Adam's own default (Kingma & Ba, 2015), which suits standardised inputs."""
-    weight_decay: float = 0.0
+    weight_decay: float = param(0.0, ge=0)
     """L2 penalty in Adam. 0: the bottleneck already regularises, and descriptors are only ever compared within
     one fitted space (see the module docstring), so the growth of the latent scale over long training does not
     change novelty rankings. Large values are harmful: 1e-2 collapsed the code of the scripted behaviors
@@ -97,24 +98,6 @@ class BehaviorConfig:
     channels are 1/d or v/d (gold ores weigh 20 against 5 in CIM) and actions lie in [-1, 1]; without it the
     largest-valued channels dominate the reconstruction error and therefore the code. Off: raw values (pad
     steps are still zeroed)."""
-
-    def __post_init__(self) -> None:
-        for name in ("latent_dim", "hidden_dim", "depth", "stride", "epochs", "batch_size"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"BehaviorConfig.{name} must be an integer >= 1, got {value!r}")
-        if not (isinstance(self.lr, (int, float)) and math.isfinite(self.lr) and self.lr > 0):
-            raise ValueError(f"BehaviorConfig.lr must be a finite number > 0, got {self.lr!r}")
-        if not (
-            isinstance(self.weight_decay, (int, float))
-            and math.isfinite(self.weight_decay)
-            and self.weight_decay >= 0
-        ):
-            raise ValueError(
-                f"BehaviorConfig.weight_decay must be a finite number >= 0, got {self.weight_decay!r}"
-            )
-        if not isinstance(self.standardize, bool):
-            raise ValueError(f"BehaviorConfig.standardize must be a bool, got {self.standardize!r}")
 
 
 class BehaviorSpace:
@@ -247,7 +230,7 @@ class BehaviorSpace:
         needed = [*self.step_keys, *([] if self.valid_key is None else [self.valid_key])]
         missing = [k for k in needed if k not in present]
         if missing:
-            raise KeyError(f"BehaviorSpace: episodes lack the key(s) {missing}; needed: {needed}")
+            raise KeyError(self._missing_keys_message(missing, episodes))
         if episodes.batch_dims < 1 or not 1 <= episodes.batch_size[-1] <= self.max_steps:
             raise ValueError(
                 f"BehaviorSpace: episodes must have batch dims (..., T) with 1 <= T <= max_steps = {self.max_steps}, "
@@ -265,6 +248,24 @@ class BehaviorSpace:
             parts.append(value.reshape(n, T, dim))
         valid = None if self.valid_key is None else episodes.get(self.valid_key).reshape(n, T)
         return self._kept(torch.cat(parts, -1), valid)
+
+    def _missing_keys_message(self, missing: list, episodes: TensorDictBase) -> str:
+        """What :meth:`_raw` raises for ``missing`` keys: those missing, those present, the argument to pass."""
+        leaves = sorted(episodes.keys(True, True), key=str)
+        fixes = []
+        if self.valid_key is not None and self.valid_key in missing:
+            masks = [k for k in leaves if (k[-1] if isinstance(k, tuple) else k) in ("mask", "valid")]
+            fixes.append(
+                "valid_key=None (every step valid, e.g. a TorchRL rollout without a mask)"
+                + "".join(f" or valid_key={k!r}" for k in masks)
+                + " or valid_key=<the key of a (..., T) bool valid-step mask>"
+            )
+        if any(k in missing for k in self.step_keys):
+            fixes.append("step_keys=(<key of s_t>, <key of a_t>, <key of s_t+1>) naming the episodes' keys")
+        return (
+            f"BehaviorSpace: episodes lack the key(s) {missing}; present: {leaves}. "
+            f"Pass BehaviorSpace(..., {'; and '.join(fixes)})"
+        )
 
     def _kept(self, x: torch.Tensor, valid: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
         """(n, T, step_dim) steps and (n, T) mask (None: all valid), T <= max_steps, padded to max_steps with
@@ -333,7 +334,9 @@ class BehaviorSpace:
 
         Raises:
             TypeError: ``episodes`` is not a TensorDict.
-            KeyError: a key of :data:`EPISODE_KEYS` is missing.
+            KeyError: a key of ``step_keys`` or ``valid_key`` (default :data:`EPISODE_KEYS`) is missing; the
+                message lists the keys present and the argument to pass (``valid_key=None`` for episodes
+                without a valid-step mask, such as a TorchRL rollout; ``step_keys=...`` for other names).
             ValueError: no episode, no valid step, wrong shapes, or NaN/inf at a valid kept step.
             FloatingPointError: the loss became NaN or inf; names the epoch and step. The space is restored to
                 its state before this call, so a failed refit leaves the previous projection usable.

@@ -26,6 +26,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
 
 from daim_torchrl import keys
+from daim_torchrl.validation import Validated, param
 
 #: The keys of one replay row that DDPG needs.
 LEARNER_KEYS = (
@@ -42,20 +43,15 @@ TRANSITION_KEYS = (*LEARNER_KEYS, keys.NEXT_TRANSITIONS)
 
 
 @dataclass
-class ReplayConfig:
+class ReplayConfig(Validated):
     """Replay buffer sizes. The paper only says "cyclic replay buffers"; both values are our choices."""
 
-    capacity: int = 200_000
+    capacity: int = param(200_000, ge=1)
     """Rows (single-agent transitions) kept per class. 200k = 100 teams x 4 agents x 50 steps x 10 generations."""
-    batch_size: int = 256
+    batch_size: int = param(256, ge=1)
     """DDPG minibatch size (TorchRL's DDPG recipe default)."""
-    episode_capacity: int = 4096
+    episode_capacity: int = param(4096, ge=1)
     """Whole single-agent episodes kept per class for the autoencoder dataset."""
-
-    def __post_init__(self) -> None:
-        for name in ("capacity", "batch_size", "episode_capacity"):
-            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
-                raise ValueError(f"ReplayConfig.{name} must be an integer >= 1, got {getattr(self, name)!r}")
 
 
 def bit_view(t: torch.Tensor) -> torch.Tensor:

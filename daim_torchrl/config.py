@@ -14,7 +14,6 @@ import copy
 import dataclasses
 import inspect
 import itertools
-import math
 import re
 import textwrap
 import types
@@ -120,6 +119,9 @@ def from_dict(cls: type[T], data: Mapping[str, Any] | None, *, path: str = "") -
     try:
         return cls(**kwargs)
     except ConfigError as err:
+        own = f"{cls.__name__}."
+        if err.field.startswith(own):  # the dataclass's own validation names the class: name the path instead
+            raise ConfigError(f"{path}{err.field[len(own):]}", err.message) from None
         raise err.within(path) from None
     except (TypeError, ValueError) as err:
         raise _field_error(str(err), cls, fields, path) from None
@@ -150,27 +152,6 @@ def apply_overrides(cfg: T, overrides: Mapping[str, Any]) -> T:
     :func:`from_dict`, so an unknown or bad key raises :class:`ConfigError`.
     """
     return from_dict(type(cfg), merge(to_dict(cfg), to_dict(overrides)))
-
-
-def check_integer(field: str, value: Any, low: int = 0) -> None:
-    """Raise :class:`ConfigError` unless ``value`` is an int (not a bool) >= ``low``.
-
-    Examples:
-        >>> check_integer("episodes", 3, low=1)
-        >>> try:
-        ...     check_integer("episodes", True)
-        ... except ConfigError as err:
-        ...     print(err)
-        episodes: must be an integer >= 0, got True
-    """
-    if isinstance(value, bool) or not isinstance(value, int) or value < low:
-        raise ConfigError(field, f"must be an integer >= {low}, got {value!r}")
-
-
-def check_finite(field: str, value: Any) -> None:
-    """Raise :class:`ConfigError` unless ``value`` is a finite int or float (not a bool) >= 0."""
-    if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 <= value < math.inf:
-        raise ConfigError(field, f"must be a finite number >= 0, got {value!r}")
 
 
 def check_device(value: Any, field: str = "device") -> str:

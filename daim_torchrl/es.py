@@ -22,11 +22,13 @@ from typing import Literal
 
 import torch
 
+from daim_torchrl.validation import Validated, param
+
 __all__ = ["ESConfig", "OpenAIES", "centered_ranks"]
 
 
 @dataclass
-class ESConfig:
+class ESConfig(Validated):
     """Hyperparameters of the ES step (Algorithm 1). The paper gives none of them; each field says its source.
 
     Warning: the defaults are Algorithm 1 literally (raw fitness, plain SGD) and diverge on raw returns (CartPole,
@@ -34,15 +36,15 @@ class ESConfig:
     setting to start from on a new task.
     """
 
-    num_perturbations: int = 16
+    num_perturbations: int = param(16, ge=1)
     """Z, perturbations per step. Each costs one episode rollout (all Z run in one batched env call), and the
     variance of the gradient estimate falls as 1/Z, so Z trades frames for a cleaner step. Paper: not given;
     16 keeps N ES steps per island iteration at laptop scale (Salimans et al. 2017 and Conti et al. 2018 use
     hundreds to thousands of workers)."""
-    sigma: float = 0.02
+    sigma: float = param(0.02, gt=0)
     """Fixed standard deviation of the perturbations. Paper: "a fixed variance", value not given; 0.02 is the
     noise std of Salimans et al. 2017 (MuJoCo) and Conti et al. 2018 (NS-ES)."""
-    lr: float = 0.01
+    lr: float = param(0.01, gt=0)
     """lambda, the step size. Paper: not given; 0.01 is the step size of Salimans et al. 2017 and Conti et al.
     2018, who use it with Adam. With ``optimizer="sgd"`` the step in parameter space is ``lr * ||g||`` and
     scales with the fitness: see ``docs/es.md``."""
@@ -54,7 +56,7 @@ class ESConfig:
     """Replace F_i by its centred rank in [-0.5, 0.5] before the update (Salimans et al. 2017 fitness shaping;
     ties share their mean rank). Makes the step invariant to the scale and offset of F. Off by default (not in
     Algorithm 1)."""
-    weight_decay: float = 0.0
+    weight_decay: float = param(0.0, ge=0)
     """L2 coefficient c: the ascent direction is ``g - c * theta`` (Salimans et al. 2017 use 0.005). Paper: not
     used, so 0."""
     optimizer: Literal["sgd", "adam"] = "sgd"
@@ -63,42 +65,18 @@ class ESConfig:
     adam_betas: tuple[float, float] = (0.9, 0.999)
     """Adam's moment decay rates (Kingma & Ba 2015 defaults, also those of Salimans et al. 2017). Only read
     with ``optimizer="adam"``."""
-    adam_eps: float = 1e-8
+    adam_eps: float = param(1e-8, gt=0)
     """Adam's denominator offset (Kingma & Ba 2015). Only read with ``optimizer="adam"``."""
 
-    def __post_init__(self) -> None:
-        def check(name: str, ok: bool, allowed: str) -> None:
-            if not ok:
-                raise ValueError(f"ESConfig.{name} must be {allowed}, got {getattr(self, name)!r}")
-
-        def positive_finite(x: object) -> bool:
-            return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) and x > 0
-
+    def check(self) -> None:
         z = self.num_perturbations
-        check("num_perturbations", isinstance(z, int) and not isinstance(z, bool) and z >= 1, "an integer >= 1")
-        check("sigma", positive_finite(self.sigma), "a finite float > 0")
-        check("lr", positive_finite(self.lr), "a finite float > 0")
-        check("antithetic", isinstance(self.antithetic, bool), "a bool")
-        check("rank_normalize", isinstance(self.rank_normalize, bool), "a bool")
-        if self.antithetic:
-            check("num_perturbations", z % 2 == 0, "even when antithetic=True (eps comes in +/- pairs)")
-        if self.rank_normalize:
-            check("num_perturbations", z >= 2, ">= 2 when rank_normalize=True (ranks of one value are undefined)")
-        wd = self.weight_decay
-        check(
-            "weight_decay",
-            isinstance(wd, int | float) and not isinstance(wd, bool) and math.isfinite(wd) and wd >= 0,
-            "a finite float >= 0",
-        )
-        check("optimizer", self.optimizer in ("sgd", "adam"), "'sgd' or 'adam'")
-        b = self.adam_betas
-        check(
-            "adam_betas",
-            isinstance(b, Sequence) and len(b) == 2 and all(isinstance(x, int | float) and 0 <= x < 1 for x in b),
-            "a pair of floats in [0, 1)",
-        )
-        self.adam_betas = (float(b[0]), float(b[1]))
-        check("adam_eps", positive_finite(self.adam_eps), "a finite float > 0")
+        if self.antithetic and z % 2:
+            self.fail("num_perturbations", "even when antithetic=True (eps comes in +/- pairs)")
+        if self.rank_normalize and z < 2:
+            self.fail("num_perturbations", ">= 2 when rank_normalize=True (ranks of one value are undefined)")
+        if not all(0 <= x < 1 for x in self.adam_betas):
+            self.fail("adam_betas", "a pair of numbers in [0, 1)")
+        self.adam_betas = (float(self.adam_betas[0]), float(self.adam_betas[1]))
 
 
 def centered_ranks(fitness: torch.Tensor) -> torch.Tensor:
@@ -295,8 +273,8 @@ class OpenAIES:
             the summary of :meth:`tell`.
 
         Raises:
-            Whatever ``objective`` or :meth:`tell` raise; the pending ask is then dropped, so the optimizer is
-            ready for the next ``ask``/``step`` with theta unchanged.
+            Exception: whatever ``objective`` or :meth:`tell` raise; the pending ask is then dropped, so the
+                optimizer is ready for the next ``ask``/``step`` with theta unchanged.
         """
         candidates = self.ask()
         try:

@@ -22,34 +22,26 @@ from daim_torchrl.buffers import (
     load_buffer_state_dict,
     make_buffer,
 )
-from daim_torchrl.config import ConfigError, check_finite, check_integer
 from daim_torchrl.rollout import evaluate_teams
+from daim_torchrl.validation import Validated, param
 
 
 @dataclass
-class ExploreConfig:
+class ExploreConfig(Validated):
     """theta^pg's own episodes (``rollouts`` 0: none, the paper)."""
 
-    rollouts: int = 0
+    rollouts: int = param(0, ge=0)
     """Elite teams theta^pg plays in before each island step's DDPG minibatches; their frames count."""
-    noise: float = 0.3
+    noise: float = param(0.3, ge=0)
     """Std of the Gaussian action noise on theta^pg's actions (MERL's learners use 0.4)."""
-    buffer_capacity: int = 20_000
+    buffer_capacity: int = param(20_000, ge=1)
     """Rows of theta^pg's own replay (the mainland adds about 30x more rows per iteration to R_i)."""
-    own_share: float = 0.5
+    own_share: float = param(0.5, gt=0, le=1)
     """Share of each DDPG minibatch drawn from the own replay, the rest from R_i (0.5: RLPD's symmetric sampling;
     1.0: the own replay only)."""
-    random_frames: int = 0
+    random_frames: int = param(0, ge=0)
     """Uniform random actions on theta^pg's slots until the episodes have used this many frames (SpinningUp TD3's
     ``start_steps``): action coverage for the critic before the actor acts."""
-
-    def __post_init__(self) -> None:
-        for name, low in (("rollouts", 0), ("random_frames", 0), ("buffer_capacity", 1)):
-            check_integer(f"explore.{name}", getattr(self, name), low=low)
-        check_finite("explore.noise", self.noise)
-        share = self.own_share
-        if isinstance(share, bool) or not isinstance(share, int | float) or not 0.0 < share <= 1.0:
-            raise ConfigError("explore.own_share", f"must be a number in (0, 1], got {share!r}")
 
 
 class Explorer:
@@ -73,7 +65,7 @@ class Explorer:
         ``island.EliteContext``), in the island's env and with its generator; its class's valid transitions go to
         :attr:`replay`. Returns the frames used (also added to ``island.frames``)."""
         n = self.config.rollouts
-        teams, pools, _, first, played = island._candidate_teams(n, context.teams, context.pools)
+        teams, pools, _, first, played = island.candidate_teams(n, context.teams, context.pools)
         ids = torch.arange(first, first + n, device=island.device)
         pools[island.class_index].set_flat(ids, island.learner.actor_flat().expand(n, -1))
         result = evaluate_teams(

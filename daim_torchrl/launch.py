@@ -10,13 +10,14 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-#: The repository's ``recipes/`` directory (scripts and their hydra YAML), next to the package in a checkout.
-RECIPES_DIR = Path(__file__).resolve().parents[1] / "recipes"
+#: The recipes' hydra YAML, shipped with the package (``daim <recipe>`` runs from any install).
+CONFIGS_DIR = Path(__file__).resolve().parent / "configs"
 
 
 def launch(recipe: str, argv: list[str] | None = None) -> None:
-    """Run recipe ``recipe`` (``recipes/configs/<recipe>.yaml``) with hydra overrides ``argv`` (default:
-    ``sys.argv[1:]``); ``--multirun seed=0,1`` runs each seed in its own run directory."""
+    """Run recipe ``recipe`` (``daim_torchrl/configs/<recipe>.yaml``) with hydra overrides ``argv`` (default:
+    ``sys.argv[1:]``); ``--multirun seed=0,1`` runs each seed in its own run directory. ``--help`` (or ``-h``)
+    prints every field with the value this command would run (:func:`help_for`) and runs nothing."""
     import hydra
     from omegaconf import OmegaConf
 
@@ -26,15 +27,21 @@ def launch(recipe: str, argv: list[str] | None = None) -> None:
 
     if recipe not in RECIPES:
         _fail(f"unknown recipe {recipe!r}; recipes: {', '.join(RECIPES)}")
-    configs = RECIPES_DIR / "configs"
+    configs = CONFIGS_DIR
     if not (configs / f"{recipe}.yaml").is_file():
-        _fail(f"{configs / recipe}.yaml not found: recipes run from a source checkout (pip install -e .)")
+        _fail(f"{configs / recipe}.yaml not found: the package's recipe configs are missing (reinstall daim-torchrl)")
     algorithm = RECIPES[recipe][0]
     overrides = sys.argv[1:] if argv is None else argv
     bad = unknown_override(algorithm, overrides)
     if bad is not None:
         _fail(bad)
     register_hydra_configs()
+    if "--help" in overrides or "-h" in overrides:
+        try:
+            print(help_for(recipe, [o for o in overrides if o not in ("--help", "-h")]))
+        except ConfigError as err:
+            _fail(str(err))
+        return
 
     def task(cfg) -> None:
         try:
@@ -53,6 +60,26 @@ def launch(recipe: str, argv: list[str] | None = None) -> None:
         main()
     finally:
         sys.argv = saved_argv
+
+
+def help_for(recipe: str, overrides: list[str]) -> str:
+    """``--help`` of ``recipe`` with ``overrides``: :func:`~daim_torchrl.recipe.help_text` of the config hydra
+    composes for that command (the recipe's YAML, its preset, the overrides), naming the preset that runs."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from daim_torchrl.recipe import RECIPES, help_text, register_hydra_configs
+
+    register_hydra_configs()
+    with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
+        composed = OmegaConf.to_container(compose(config_name=recipe, overrides=overrides), resolve=True)
+    preset = next((o.split("=", 1)[1] for o in reversed(overrides) if o.startswith("preset=")), None)
+    if preset is None:
+        defaults = OmegaConf.to_container(OmegaConf.load(CONFIGS_DIR / f"{recipe}.yaml")).get("defaults", [])
+        preset = next((d["preset"] for d in defaults if isinstance(d, dict) and "preset" in d), None)
+    source = ", ".join(filter(None, [f"preset={preset}" if preset else "", f"{recipe}.yaml",
+                                     "these overrides" if any("=" in o for o in overrides) else ""]))
+    return f"{recipe}: the {RECIPES[recipe][0]} recipe (daim-torchrl)\n\n" + help_text(RECIPES[recipe][0], composed, source)
 
 
 def _fail(message: str) -> None:
@@ -84,4 +111,4 @@ def unknown_override(algorithm: str, overrides: list[str]) -> str | None:
     return None
 
 
-__all__ = ["RECIPES_DIR", "launch", "unknown_override"]
+__all__ = ["CONFIGS_DIR", "help_for", "launch", "unknown_override"]

@@ -21,22 +21,18 @@ import torch
 from tensordict import TensorDictBase
 
 from daim_torchrl import keys
-from daim_torchrl.config import check_finite
 from daim_torchrl.diagnostics import actable_kinds, ore_in_reach
+from daim_torchrl.validation import Validated, param
 
 
 @dataclass(frozen=True)
-class RewardConfig:
+class RewardConfig(Validated):
     """The two terms added to r_d (both 0: the paper's r_d)."""
 
-    fire_bonus: float = 0.0
+    fire_bonus: float = param(0.0, ge=0)
     """Weight of the firing term ``reach(s_t) * clip(a_fire, -1, 1)``; r_d lies in [0, 1]."""
-    transition_bonus: float = 0.0
+    transition_bonus: float = param(0.0, ge=0)
     """Added per ore transition the agent's class took part in at the step."""
-
-    def __post_init__(self) -> None:
-        for name in ("fire_bonus", "transition_bonus"):
-            check_finite(name, getattr(self, name))
 
     @property
     def shaped(self) -> bool:

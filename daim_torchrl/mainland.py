@@ -16,7 +16,6 @@ generation, origin)`` of each policy ever created (the phylogenetic tree of Figu
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Literal
@@ -33,17 +32,18 @@ from daim_torchrl.operators import (
 )
 from daim_torchrl.policies import ActorConfig, ModulePool, PolicyPool
 from daim_torchrl.teams import TeamBatch
+from daim_torchrl.validation import Validated, param
 
 
 @dataclass
-class MainlandConfig:
+class MainlandConfig(Validated):
     """Hyperparameters of the mainland (Algorithm 3). Paper values where the paper gives them."""
 
-    population_size: int = 100
+    population_size: int = param(100, ge=2)
     """|T|, teams in the population. Paper: not given; 100 is the size of the issue's speed target."""
-    num_elites: int = 10
+    num_elites: int = param(10, ge=0)
     """e, top teams kept unchanged (line 5). Paper: not given; 10% of the population."""
-    tournament_size: int = 2
+    tournament_size: int = param(2, ge=1)
     """Non-elite parent t_y of each crossover is the fittest of this many uniform draws from T - E (binary
     tournament, section 3.1); 1 gives Algorithm 3's plain U(T - E)."""
     crossover: Literal["single_point", "class_blocks"] = "single_point"
@@ -53,62 +53,41 @@ class MainlandConfig:
     child keeps t_x's class of every slot, and for each class independently (probability 1/2) takes that class's
     policies from t_y instead (t_y's slots of the class in slot order, cycled when t_y has fewer; t_x's own when
     t_y has none), :func:`class_block_crossover` (docs/mainland.md)."""
-    init_scale: float = 1.0
+    init_scale: float = param(1.0, gt=0)
     """The initial population's weights and biases are PyTorch's default ``nn.Linear`` draw times this (paper:
     not given). 1 is the default init, whose random policies move at about 7% of the top speed."""
-    mutation_prob: float = 0.6
+    mutation_prob: float = param(0.6, ge=0, le=1)
     """m_p: probability that a policy of a new team is mutated (paper 4.4.2)."""
     mutation_unit: Literal["slot", "team_policy"] = "slot"
     """What one m_p draw mutates. "slot": each slot of a new team on its own (the paper's "each policy in the
     team"). "team_policy": the slots of one team holding the same policy are mutated together into one child,
     so a team whose class-i slots share a policy (``shared_init``, class-block crossover) keeps sharing it."""
-    mutation_frac: float = 0.15
+    mutation_frac: float = param(0.15, ge=0, le=1)
     """m_f: each parameter of a mutated policy is perturbed with this probability (paper 4.4.2)."""
-    mutation_std: float = 0.02
+    mutation_std: float = param(0.02, ge=0, finite=False)
     """Standard deviation of the additive Gaussian perturbation. Paper: "Gaussian noise", scale not given; ours,
     chosen by measurement against 0.1 and MERL's proportional 0.1 (docs/mainland.md)."""
     noise: Literal["additive", "proportional"] = "additive"
     """"additive": w + N(0, mutation_std^2) (the paper's "Gaussian noise"). "proportional": MERL's code,
     w + N(0, (mutation_std * |w|)^2)."""
-    super_mutation_prob: float = 0.0
+    super_mutation_prob: float = param(0.0, ge=0, le=1)
     """MERL code option, off by default: a perturbed parameter gets ``super_mutation_std`` noise instead (MERL
     uses 0.05)."""
-    super_mutation_std: float = 10.0
+    super_mutation_std: float = param(10.0, ge=0, finite=False)
     """Noise scale of a super-mutation (MERL 10, scaled by |w| in "proportional" mode)."""
-    reset_prob: float = 0.0
+    reset_prob: float = param(0.0, ge=0, le=1)
     """MERL code option, off by default: a perturbed parameter is reset to N(0, 1) instead (MERL 0.02)."""
-    weight_limit: float = 1e6
+    weight_limit: float = param(1e6, ge=0, finite=False)
     """Mutated parameters are clamped to [-weight_limit, weight_limit] (MERL's ``weight_magnitude_limit``)."""
-    max_redraws: int = 10
+    max_redraws: int = param(10, ge=0)
     """Mutations that produce non-finite parameters are redrawn up to this many times, then dropped (the slot
     keeps its unmutated parent): a non-finite policy never enters a team."""
 
-    def __post_init__(self) -> None:
-        def check(name: str, ok: bool, allowed: str) -> None:
-            if not ok:
-                raise ValueError(f"MainlandConfig.{name} must be {allowed}, got {getattr(self, name)!r}")
-
-        check("population_size", isinstance(self.population_size, int) and self.population_size >= 2, "an integer >= 2")
-        check(
-            "num_elites",
-            isinstance(self.num_elites, int) and 0 <= self.num_elites <= self.population_size,
-            f"an integer in [0, population_size={self.population_size}]",
-        )
-        check("tournament_size", isinstance(self.tournament_size, int) and self.tournament_size >= 1, "an integer >= 1")
-        for name in ("mutation_prob", "mutation_frac", "super_mutation_prob", "reset_prob"):
-            check(name, 0.0 <= getattr(self, name) <= 1.0, "in [0, 1]")
-        check(
-            "reset_prob",
-            self.super_mutation_prob + self.reset_prob <= 1.0,
-            "such that super_mutation_prob + reset_prob <= 1",
-        )
-        check("init_scale", self.init_scale > 0.0 and math.isfinite(self.init_scale), "a finite number > 0")
-        for name in ("mutation_std", "super_mutation_std", "weight_limit"):
-            check(name, getattr(self, name) >= 0.0, ">= 0")
-        check("noise", self.noise in ("additive", "proportional"), "'additive' or 'proportional'")
-        check("crossover", self.crossover in ("single_point", "class_blocks"), "'single_point' or 'class_blocks'")
-        check("mutation_unit", self.mutation_unit in ("slot", "team_policy"), "'slot' or 'team_policy'")
-        check("max_redraws", isinstance(self.max_redraws, int) and self.max_redraws >= 0, "an integer >= 0")
+    def check(self) -> None:
+        if self.num_elites > self.population_size:
+            self.fail("num_elites", f"an integer in [0, population_size={self.population_size}]")
+        if self.super_mutation_prob + self.reset_prob > 1.0:
+            self.fail("reset_prob", "such that super_mutation_prob + reset_prob <= 1")
 
 
 @dataclass

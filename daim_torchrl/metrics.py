@@ -28,6 +28,7 @@ from tensordict import TensorDictBase
 from daim_torchrl import keys
 from daim_torchrl.archives import EliteArchive
 from daim_torchrl.policies import ActorConfig, PolicyPool
+from daim_torchrl.validation import Validated, param
 
 __all__ = [
     "EAVConfig",
@@ -50,7 +51,7 @@ _SUM_TOL = 1e-5
 
 
 @dataclass(frozen=True)
-class EAVConfig:
+class EAVConfig(Validated):
     """How actions are discretised for EAV, and whether policies are made stochastic.
 
     Bin of an action ``(dx, dy, fire)`` (after clipping to ``[-1, 1]``, as the env does):
@@ -83,26 +84,14 @@ class EAVConfig:
         >>> EAVConfig(sectors=0)
         Traceback (most recent call last):
         ...
-        ValueError: EAVConfig.sectors must be an integer >= 1, got 0
+        daim_torchrl.config.ConfigError: EAVConfig.sectors: must be an integer >= 1, got 0
     """
 
-    sectors: int = 8
-    stay_threshold: float = 0.1
-    fire_threshold: float = 0.0
-    noise_std: float = 0.0
-    noise_samples: int = 32
-
-    def __post_init__(self) -> None:
-        for name in ("sectors", "noise_samples"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"EAVConfig.{name} must be an integer >= 1, got {value!r}")
-        for name, low in (("stay_threshold", 0.0), ("noise_std", 0.0), ("fire_threshold", -math.inf)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ValueError(f"EAVConfig.{name} must be a finite number, got {value!r}")
-            if value < low:
-                raise ValueError(f"EAVConfig.{name} must be >= {low}, got {value!r}")
+    sectors: int = param(8, ge=1)
+    stay_threshold: float = param(0.1, ge=0)
+    fire_threshold: float = param(0.0)
+    noise_std: float = param(0.0, ge=0)
+    noise_samples: int = param(32, ge=1)
 
     @property
     def num_bins(self) -> int:

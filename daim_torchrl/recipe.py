@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import sys
+import textwrap
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,7 +24,7 @@ from daim_torchrl.config import ConfigError, field_docs, from_dict, leaves, pars
 from daim_torchrl.cores import thread_warning
 from daim_torchrl.envs import MiningEnv
 from daim_torchrl.evaluation import ChampionEval
-from daim_torchrl.logging import LOGGERS, METRICS_CSV, RunLogger, read_metrics
+from daim_torchrl.logging import METRICS_CSV, LoggerKind, RunLogger, read_metrics
 from daim_torchrl.plots import plot_behavior_spaces, plot_series, save_gif
 from daim_torchrl.rollout import render_team
 from daim_torchrl.rundir import (
@@ -36,6 +37,7 @@ from daim_torchrl.rundir import (
     write_config,
 )
 from daim_torchrl.stopping import StopOnSignal
+from daim_torchrl.validation import Validated, param
 
 
 @dataclass
@@ -61,35 +63,35 @@ class WandbConfig:
 
 
 @dataclass
-class RunConfig:
+class RunConfig(Validated):
     """How long to run and where to write (not part of the algorithm)."""
 
-    max_frames: int | None = 1_000_000
+    max_frames: int | None = param(1_000_000, ge=0)
     """Frame budget (team-environment steps). Written as 3000000, 3M or 500k. Checked at every generation
     boundary: a DA-IM iteration is cut after the generation that reaches it (the log says so; ``resume=`` with a
     larger budget finishes it)."""
-    max_iterations: int | None = None
+    max_iterations: int | None = param(None, ge=0)
     """Iteration budget (generations for CCEA); the first of the two budgets to run out stops the run."""
-    stop_phi: float | None = None
+    stop_phi: float | None = param(None, gt=0, le=1)
     """Also stop at the first generation boundary where the best team's phi (running max) reaches this; 1.0: once
     a team refines every ore, when the fitness curve cannot rise any more. null: run the whole budget."""
-    eval_every: int = 100_000
+    eval_every: int = param(100_000, ge=0)
     """Frames between evaluations of the run's elite teams on fresh episodes (``evaluation.ChampionEval``: an
     env of its own, frames not counted), at the first iteration end past each multiple and at the end of the run;
     ``eval`` rows of ``metrics.csv`` (``eval/phi``: the champion's mean phi). 0: never."""
-    eval_episodes: int = 64
+    eval_episodes: int = param(64, ge=1)
     """Fresh episodes per elite team in each evaluation."""
-    stop_eval_phi: float | None = None
+    stop_eval_phi: float | None = param(None, gt=0, le=1)
     """Also stop at the first evaluation whose champion phi (``eval/phi``) reaches this (0.99: the champion
     refines almost every ore on fresh episodes). Needs ``eval_every > 0``; not with ``stop_phi``."""
-    logger: str = "csv"
+    logger: LoggerKind = "csv"
     """"csv" (default, no account), "wandb" (offline without an API key), "tensorboard", "none". Every logger
     also writes ``metrics.csv``."""
     out_dir: str = "runs"
     """Runs go to ``<out_dir>/<name>/seed<seed>/``."""
-    checkpoint_every: int = 10
+    checkpoint_every: int = param(10, ge=0)
     """Iterations between checkpoints (0: only by time, on a signal and at the end)."""
-    checkpoint_seconds: float | None = 300.0
+    checkpoint_seconds: float | None = param(300.0, gt=0, finite=False)
     """Also checkpoint at the first generation boundary this many seconds after the last one (null: never by
     time). A SIGKILL loses at most this much, plus the iteration's island phase in progress."""
     checkpoint_buffers: bool = True
@@ -98,7 +100,7 @@ class RunConfig:
     resume: str | None = None
     """A run directory (or its checkpoint file) to continue; "auto": this run's own directory if it holds a
     checkpoint, else a new run. The recipe, problem and config must match the saved ones."""
-    threads: int = 1
+    threads: int = param(1, ge=1)
     """torch intra-op threads (of this process, and of each island actor under ``backend=ray``). 1 by default: the
     run keeps its speed beside another busy process, where 2 threads spin (docs/performance.md, "Threads"). A run
     whose threads outnumber the free cores says so at start."""
@@ -112,39 +114,19 @@ class RunConfig:
     """Show a tqdm progress bar (updated every generation)."""
     plots: bool = True
     """Write PNG plots and the best team's GIF every ``media_every`` iterations and at the end."""
-    media_every: int = 10
+    media_every: int = param(10, ge=0)
     """Iterations between plots and videos (also sent to W&B / TensorBoard); 0: only at the end."""
     wandb: WandbConfig = field(default_factory=lambda: WandbConfig())
     """W&B settings (``logger=wandb``): ``wandb.project=...``, ``wandb.tags=[a,b]``, ..."""
 
-    def __post_init__(self) -> None:
-        if self.logger not in LOGGERS:
-            raise ConfigError("logger", f"expected one of {', '.join(map(repr, LOGGERS))}, got {self.logger!r}")
+    def check(self) -> None:
         if self.max_frames is None and self.max_iterations is None:
-            raise ConfigError("max_frames", "at least one of max_frames and max_iterations must be set; both are null")
-        for name in ("max_frames", "max_iterations"):
-            v = getattr(self, name)
-            if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 0):
-                raise ConfigError(name, f"must be a non-negative integer or null, got {v!r}")
-        for name in ("stop_phi", "stop_eval_phi"):
-            v = getattr(self, name)
-            if v is not None and (isinstance(v, bool) or not isinstance(v, int | float) or not 0 < v <= 1):
-                raise ConfigError(name, f"must be a phi in (0, 1] or null, got {v!r}")
+            self.fail("max_frames", "set when max_iterations is null (at least one of the two budgets)")
         if self.stop_phi is not None and self.stop_eval_phi is not None:
-            raise ConfigError("stop_eval_phi", "set one of stop_phi (best single episode) and stop_eval_phi (the "
-                              "champion on fresh episodes), not both")
+            self.fail("stop_eval_phi", "null when stop_phi is set (set one of stop_phi, the best single episode, and "
+                      "stop_eval_phi, the champion on fresh episodes)")
         if self.stop_eval_phi is not None and self.eval_every == 0:
-            raise ConfigError("stop_eval_phi", "needs evaluations: set eval_every > 0")
-        if self.backend not in ("local", "ray"):
-            raise ConfigError("backend", f"expected 'local' or 'ray', got {self.backend!r}")
-        for name, low in (("threads", 1), ("checkpoint_every", 0), ("media_every", 0), ("eval_every", 0),
-                          ("eval_episodes", 1)):
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < low:
-                raise ConfigError(name, f"must be an integer >= {low}, got {v!r}")
-        v = self.checkpoint_seconds
-        if v is not None and (isinstance(v, bool) or not isinstance(v, int | float) or not v > 0):
-            raise ConfigError("checkpoint_seconds", f"must be a number of seconds > 0 or null, got {v!r}")
+            self.fail("stop_eval_phi", "null when eval_every=0 (it needs evaluations: set eval_every > 0)")
 
 
 def recipe_schema(algorithm: str) -> dict[str, Any]:
@@ -178,11 +160,13 @@ def register_hydra_configs() -> None:
 
     The schema is ``recipe_schema(algorithm)``; it selects ``hydra/help: <algorithm>_help``, whose template is
     :func:`help_text` (every field with its default and docstring). A preset (group ``preset``, package
-    ``_global_``) is only the override dict of ``PRESETS[name]``, so it changes exactly the fields it names.
+    ``_global_``) is only the override dict of ``PRESETS[name]``, so it changes exactly the fields it names; the
+    presets' earlier names (``PRESET_ALIASES``) are registered as the same dicts.
     """
     from hydra.core.config_store import ConfigStore
 
     from daim_torchrl.algorithms import PRESETS
+    from daim_torchrl.algorithms.daim import PRESET_ALIASES
 
     store = ConfigStore.instance()
     for algorithm in ALGORITHMS:
@@ -198,47 +182,71 @@ def register_hydra_configs() -> None:
         store.store(name=f"{algorithm}_schema", node=node)
     for preset, overrides in PRESETS.items():
         store.store(group="preset", name=preset, node=to_dict(overrides), package="_global_")
+    for alias, preset in PRESET_ALIASES.items():  # the presets' earlier names
+        store.store(group="preset", name=alias, node=to_dict(PRESETS[preset]), package="_global_")
 
 
-def help_text(algorithm: str) -> str:
-    """The fields of a recipe for ``algorithm``, grouped by sub-config: ``name=default  docstring`` per line.
+def help_text(algorithm: str, composed: dict[str, Any] | None = None, source: str = "") -> str:
+    """The fields of a recipe for ``algorithm``, grouped by sub-config: ``name=value  docstring`` per line, then the
+    presets and the fields each one changes.
 
-    The docstrings are the dataclasses' field docstrings (:func:`daim_torchrl.config.field_docs`); the defaults
-    are the dataclasses' (a recipe's YAML and its preset change some: ``--cfg job`` prints the composed config).
+    The docstrings are the dataclasses' field docstrings (:func:`daim_torchrl.config.field_docs`). The values are
+    the dataclasses' defaults, or, given ``composed`` (the flat recipe config a command would run: hydra's
+    composition of the recipe's YAML, its preset and the overrides), that config's, each followed by the default
+    where it differs; ``source`` says where they come from (``"preset daim, daim_cim.yaml"``).
     """
     from daim_torchrl.algorithms import PRESETS
+    from daim_torchrl.algorithms.daim import PRESET_ALIASES
 
     _, config_cls = ALGORITHMS[algorithm]
+    if composed is None:
+        name, algo, run = algorithm, config_cls(), RunConfig()
+        where = ("Values shown are the dataclass defaults; the recipe's YAML (daim_torchrl/configs/) and the preset "
+                 "change some of them.")
+    else:
+        name, algo, run = parse(algorithm, composed)
+        where = (f"Values shown are what this command runs ({source}); where one differs from the dataclass default, "
+                 "the default follows in brackets.")
     lines = [
-        "Set any field below as name=value (nested: env.coupling=6); an unknown key or a bad value stops the run",
-        "before any work. Values shown are the dataclass defaults; the recipe's YAML (recipes/configs/) and the",
-        "preset change some of them.",
+        textwrap.fill("Set any field below as name=value (nested: env.coupling=6); an unknown key or a bad value stops "
+                      "the run before any work. " + where, width=116),
         "",
-        *_help_group(config_cls(), "", field_docs(config_cls), f"{algorithm} ({config_cls.__name__})"),
-        *_help_group(RunConfig(), "", field_docs(RunConfig), "run (RunConfig): how long to run and where to write"),
+        *_help_group(algo, "", field_docs(config_cls), f"{algorithm} ({config_cls.__name__})",
+                     None if composed is None else config_cls()),
+        *_help_group(run, "", field_docs(RunConfig), "run (RunConfig): how long to run and where to write",
+                     None if composed is None else RunConfig()),
     ]
     lines.insert(lines.index("== run (RunConfig): how long to run and where to write ==") + 1,
-                 _wrap(f"name={algorithm}", "The run's name (each recipe's YAML sets its own): it writes to `<out_dir>/<name>/`."))
+                 _wrap(f"name={name}", "The run's name (each recipe's YAML sets its own): it writes to `<out_dir>/<name>/`."))
     if hasattr(config_cls, "preset"):
         lines.append("== presets (preset=<name>): the fields each one changes ==")
         for preset, overrides in PRESETS.items():
             changes = " ".join(f"{k}={_help_value(v)}" for k, v in leaves(overrides))
-            lines.append(_wrap(f"{preset}:", changes or "(the defaults)"))
+            aliases = [a for a, p in PRESET_ALIASES.items() if p == preset]
+            also = f" (also preset={', '.join(aliases)})" if aliases else ""
+            lines.append(_wrap(f"{preset}:", (changes or "(the defaults)") + also))
     return "\n".join(lines).rstrip()
 
 
-def _help_group(obj: Any, prefix: str, docs: dict[str, str], title: str) -> list[str]:
+def _help_group(obj: Any, prefix: str, docs: dict[str, str], title: str, default: Any = None) -> list[str]:
+    """``== title ==`` and a line per field of ``obj`` (``key=value  docstring``), then its nested configs; a value
+    that differs from ``default``'s (the same dataclass at its defaults; None: no comparison) shows the default."""
     scalars, nested = [], []
     for f in dataclasses.fields(obj):
         value, key = getattr(obj, f.name), prefix + f.name
+        base = None if default is None else getattr(default, f.name)
         if dataclasses.is_dataclass(value):
-            nested.append((key, value))
+            nested.append((key, value, base))
         else:
-            scalars.append(_wrap(f"{key}={_help_value(value)}", docs.get(key, "")))
+            shown = f"{key}={_help_value(value)}"
+            if default is not None and _help_value(value) != _help_value(base):
+                shown += f" [{_help_value(base)}]"
+            scalars.append(_wrap(shown, docs.get(key, "")))
     out = [f"== {title} ==", *scalars, ""] if scalars else []
-    for key, value in nested:
+    for key, value, base in nested:
         summary = " ".join((type(value).__doc__ or "").strip().split("\n\n")[0].split()).split(". ")[0].rstrip(".")
-        sub = _help_group(value, key + ".", docs, f"{key} ({type(value).__name__}): {summary}")
+        sub = _help_group(value, key + ".", docs, f"{key} ({type(value).__name__}): {summary}",
+                          base if isinstance(base, type(value)) else (None if default is None else type(value)()))
         if key in docs and sub:
             sub.insert(1, _wrap("", docs[key]))
         out += sub
@@ -353,13 +361,6 @@ def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
             + (" (inside an iteration cut at a generation boundary)" if algo.mid_iteration else ""))
     else:
         say(f"new run in {run_dir}")
-    needed = getattr(algo, "iteration_frames", None)
-    if needed is not None and run_cfg.max_frames is not None and not algo.mid_iteration:
-        first = needed()
-        if run_cfg.max_frames - algo.frames < first:
-            say(f"warning: max_frames={run_cfg.max_frames:,} ends inside this iteration, which needs at least "
-                f"{first:,} frames ({algo.config.generations} generations before its islands step): no island "
-                f"will run; give max_frames >= {algo.frames + first:,} or fewer generations")
     crowded = thread_warning(run_cfg.threads)
     if crowded is not None:
         say(f"warning: {crowded}")

@@ -76,13 +76,16 @@ def evaluate_teams(
           ``"valid"``, ``("agents", "class")``, ``("agents", "policy_id")``.
 
     Raises:
-        ValueError: team size differs from the env's, ``episodes_per_team < 1``, or a slot refers to a missing
-            class or policy (see :meth:`TeamBatch.validate`).
+        ValueError: team size differs from the env's, a pool's policies take another observation size than the
+            env's (:func:`check_observation_size`, before any step), ``episodes_per_team < 1``, or a slot refers
+            to a missing class or policy (see :meth:`TeamBatch.validate`). An action of the wrong size is
+            refused by the env's step, naming the action spec's shape.
     """
     if teams.team_size != env.team_size:
         raise ValueError(f"teams have team_size {teams.team_size} but env has team_size {env.team_size}")
     if not isinstance(episodes_per_team, int) or episodes_per_team < 1:
         raise ValueError(f"episodes_per_team must be an integer >= 1, got {episodes_per_team!r}")
+    check_observation_size(env, pools)
     teams.validate([len(p) for p in pools])
     if not (action_noise >= 0.0 and math.isfinite(action_noise)):
         raise ValueError(f"action_noise must be a finite number >= 0, got {action_noise!r}")
@@ -133,6 +136,51 @@ def evaluate_teams(
     if record_trajectories:
         result.set(keys.TRAJECTORIES, out.get(keys.TRAJECTORIES))
     return result
+
+
+def _policy_input_size(pool: PolicyPool) -> int | None:
+    """The observation size a pool's policies take, read from shapes: ``cfg.obs_dim`` of a :class:`PolicyPool`
+    of the paper's MLP; for a :class:`~daim_torchrl.policies.module_pool.ModulePool`, ``in_features`` of its
+    module when the module is an ``nn.Linear`` or an ``nn.Sequential`` that begins with one. ``None`` when the
+    shapes do not say (any other architecture: its first matmul then reports a mismatch)."""
+    if pool.cfg is not None:
+        return pool.cfg.obs_dim
+    module = getattr(pool, "module", None)
+    while isinstance(module, torch.nn.Sequential) and len(module) > 0:
+        module = module[0]
+    if isinstance(module, torch.nn.Linear) and module.in_features > 0:
+        return module.in_features
+    return None
+
+
+def check_observation_size(env: MiningEnv, pools: Sequence[PolicyPool | None]) -> None:
+    """Raise ValueError naming both sizes when a pool's policies take another observation size than ``env``
+    gives (``keys.OBSERVATION`` ``(num_envs, team_size, obs_dim)``), before anything runs: the observation-side
+    twin of the env's action check. Integers only, once per call of :func:`evaluate_teams` or
+    :func:`render_team`, never per step.
+
+    Args:
+        env: the env the policies will act in; its size is ``env.config.obs_dim``.
+        pools: one pool per class (``None`` for a class without one), as for :func:`evaluate_teams`.
+
+    Raises:
+        ValueError: ``pools[c]``'s input size differs from the env's observation size. The input size is
+            ``cfg.obs_dim`` of a :class:`PolicyPool` of the paper's MLP, ``in_features`` of a ``ModulePool``'s
+            module that is or begins with an ``nn.Linear``; a module whose input size its shapes do not say is
+            not checked here (its first matmul reports the mismatch).
+    """
+    obs_dim = env.config.obs_dim
+    for c, pool in enumerate(pools):
+        size = None if pool is None else _policy_input_size(pool)
+        if size is not None and size != obs_dim:
+            fix = f"PolicyPool(ActorConfig(obs_dim={obs_dim}), ...)" if pool.cfg is not None else (
+                f"a ModulePool whose module's first layer takes {obs_dim} inputs"
+            )
+            raise ValueError(
+                f"pools[{c}] takes observations of size {size} (its policies' input size), but the env's "
+                f"observation {keys.OBSERVATION} has size {obs_dim} (problem {env.config.problem!r}, shape "
+                f"(num_envs, team_size, {obs_dim})): build the pools for obs_dim={obs_dim}, e.g. {fix}"
+            )
 
 
 def evaluate_learners(
@@ -281,6 +329,7 @@ def render_team(env: MiningEnv, pools: Sequence[PolicyPool], team: TeamBatch, *,
 
     if env.num_envs != 1 or team.num_teams != 1:
         raise ValueError("render_team needs an env with num_envs=1 and exactly one team")
+    check_observation_size(env, pools)
     teams = team.to(env.device)
     td = env.reset(_class_override(env, teams.classes))
     policies = gather_slots(pools, teams.classes, teams.policy_ids)

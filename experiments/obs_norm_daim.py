@@ -1,4 +1,4 @@
-"""Probe: DA-IM (``laptop_fixes``) with a fixed observation normalisation in front of every policy (issue 11).
+"""Probe: DA-IM (``daim_fixes``) with a fixed observation normalisation in front of every policy (issue 11).
 
     python experiments/obs_norm_daim.py --problem cim --seed 0 --frames 1M --mutation-std 0.05 --out runs/obsnorm
 
@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     normalise_observations(*random_population_stats(args.problem, args.seed))
-    data = merge(PRESETS["laptop_fixes"], {
+    data = merge(PRESETS["daim_fixes"], {
         "env": {"name": PROBLEMS[args.problem]}, "mainland": {"mutation_std": args.mutation_std},
         "seed": args.seed, "max_frames": args.frames, "threads": 1, "progress": False, "plots": False,
         "out_dir": args.out, "name": f"{args.problem}_std{args.mutation_std:g}", "resume": "auto",

@@ -98,7 +98,7 @@ ROWS = rows()
 def test_the_map_covers_every_algorithm_line():
     sections = {s for s, *_ in ROWS}
     assert {"Algorithm 1: ES gradient step (`es.py`)", "Algorithm 2: DA-IM (`algorithms/daim.py`)",
-            "Algorithm 3: Mainland (`mainland.py`)", "Algorithm 4: Island (`island.py`)"} <= sections
+            "Algorithm 3: Mainland (`mainland.py`)", "Algorithm 4: Island (`island/island.py`)"} <= sections
     algorithm3 = [line for s, _, line, _ in ROWS if s.startswith("Algorithm 3")]
     assert algorithm3 == ["2", "3", "4", "5", "6-7", "8", "9", "10-11"]
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import warnings
 from statistics import NormalDist
 
 import pytest
@@ -26,6 +27,7 @@ from daim_torchrl.alignment import (
     required_classes,
 )
 from daim_torchrl.archives import EliteArchive
+from daim_torchrl.config import ConfigError
 from daim_torchrl.envs.config import MiningConfig
 
 FALSE_FAILURE = 1e-6
@@ -93,7 +95,7 @@ def composition(team_size=12, *, seed=0, **config) -> TeamComposition:
     ],
 )
 def test_config_rejects_bad_values_naming_the_field(field, value):
-    with pytest.raises(ValueError, match=rf"AlignmentConfig\.{field} must be"):
+    with pytest.raises(ConfigError, match=rf"^AlignmentConfig\.{field}: must be .*, got "):
         AlignmentConfig(**{field: value})
 
 
@@ -512,3 +514,112 @@ def test_sample_teams_takes_any_elite_source():
         draw = new.draws[c]
         assert torch.equal(draw.uids, torch.full_like(draw.uids, 10 * c + 2))
         assert bool((draw.flat == float(c)).all()) and draw.flat.shape[0] == int((new.classes == c).sum())
+
+
+# ---------------------------------------------------------------------- selection weighting (issue 28)
+NEGATIVE_COSTS = [[-3.0, -1.0, -1.0, 0.5], [-10.0, -2.0], [2.0, 0.0, -4.0]]
+
+
+def todays_sample_teams(comp: TeamComposition, n: int, archives: list, per_team: bool) -> tuple:
+    """``sample_teams`` as it was before the weightings, with its draw copied verbatim: (classes, indices per
+    class)."""
+    classes = comp.sample_compositions(n)
+    indices = []
+    for c, archive in enumerate(archives):
+        mask = classes == c
+        m = int(mask.sum())
+        if m == 0:
+            indices.append(torch.empty(0, dtype=torch.long))
+            continue
+        weights = archive.phi.clamp(min=0.0)
+        if not bool((weights > 0).any()):
+            weights = torch.ones_like(weights)
+        if per_team:
+            has = mask.any(1)
+            drawn = torch.multinomial(weights, int(has.sum()), replacement=True, generator=comp.generator)
+            team_draw = torch.cumsum(has.long(), 0) - 1
+            drawn = drawn[team_draw.unsqueeze(1).expand_as(mask)[mask]]
+        else:
+            drawn = torch.multinomial(weights, m, replacement=True, generator=comp.generator)
+        indices.append(drawn)
+    return classes, indices
+
+
+def hand_probabilities(name: str, phi: list[float]) -> list[float]:
+    """Exact probabilities of a weighting, one entry at a time (rank: 1 for the lowest, ties share the mean)."""
+    if name == "rank":
+        weights = [sum(y < x for y in phi) + (sum(y == x for y in phi) + 1) / 2 for x in phi]
+    else:  # "shifted"
+        weights = [x - min(phi) + 1e-6 for x in phi]
+    return [w / sum(weights) for w in weights]
+
+
+@pytest.mark.parametrize("per_team", [False, True])
+def test_default_sample_teams_is_todays_draw_bit_for_bit(per_team):
+    archives = [make_archive(p, uid_offset=10 * c) for c, p in enumerate([[0.1, 0.6, 0.0], [0.3], [0.0, 0.0]])]
+    ours, theirs = (TeamComposition(3, 12, coupling=3, generator=torch.Generator().manual_seed(4)) for _ in "ab")
+    for _ in range(3):  # successive calls keep consuming the generator identically
+        new = ours.sample_teams(50, archives, per_team=per_team)
+        classes, indices = todays_sample_teams(theirs, 50, archives, per_team)
+        assert torch.equal(new.classes, classes)
+        for draw, drawn in zip(new.draws, indices, strict=True):
+            assert torch.equal(draw.archive_indices, drawn)
+        assert torch.equal(ours.generator.get_state(), theirs.generator.get_state())
+
+
+@pytest.mark.parametrize("name", ["rank", "shifted"])
+def test_sample_teams_weighting_draws_the_reference_probabilities(name):
+    archives = [make_archive(p, uid_offset=10 * c) for c, p in enumerate(NEGATIVE_COSTS)]
+    comp = TeamComposition(3, 12, AlignmentConfig(init="uniform", min_per_class=0), weighting=name,
+                           generator=torch.Generator().manual_seed(9))
+    sampled = comp.sample_teams(4000, archives)  # about 16000 slots per class
+    z = z_for(sum(len(p) for p in NEGATIVE_COSTS))
+    for c, draw in enumerate(sampled.draws):
+        m = len(draw)
+        p = torch.tensor(hand_probabilities(name, NEGATIVE_COSTS[c]), dtype=torch.float64)
+        observed = torch.bincount(draw.archive_indices, minlength=len(p)).double()
+        assert bool(((observed - m * p).abs() <= z * torch.sqrt(m * p * (1 - p))).all()), (c, observed / m, p)
+    # The same tolerance tells it from the default, which draws no entry below 0 while another is above 0.
+    default = TeamComposition(3, 12, AlignmentConfig(init="uniform", min_per_class=0),
+                              generator=torch.Generator().manual_seed(9))
+    with pytest.warns(UserWarning, match="weighting='rank'"):
+        plain = default.sample_teams(4000, archives)
+    assert bool((plain.draws[2].archive_indices == 0).all())  # Phi 2.0 is the only positive one
+    assert int((sampled.draws[2].archive_indices != 0).sum()) > 1000
+
+
+def test_sample_teams_warns_on_negative_phi_only_with_the_default():
+    negative = [make_archive(p, uid_offset=10 * c) for c, p in enumerate(NEGATIVE_COSTS)]
+    fine = [make_archive([0.0, 0.4, 1.0], uid_offset=10 * c) for c in range(3)]
+    comp = TeamComposition(3, 6, coupling=1, generator=torch.Generator().manual_seed(0))
+    with pytest.warns(UserWarning, match=r"negative.*TeamComposition\(\.\.\., weighting=\.\.\.\)"):
+        comp.sample_teams(10, negative)
+    ranked = TeamComposition(3, 6, coupling=1, weighting="rank", generator=torch.Generator().manual_seed(0))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # any warning fails
+        comp.sample_teams(10, fine)
+        ranked.sample_teams(10, negative)
+        ranked.sample_teams(10, negative, per_team=True)
+
+
+def test_bad_weighting_is_refused_at_construction():
+    with pytest.raises(ValueError, match=r"weighting must be one of \['proportional', 'rank', 'shifted'\]"):
+        TeamComposition(3, 6, weighting="best")
+    with pytest.raises(TypeError, match="weighting must be"):
+        TeamComposition(3, 6, weighting=0.5)
+
+
+def test_the_step_is_set_by_alpha_times_the_credit_spread():
+    """TeamComposition's docstring: only alpha * F matters (from uniform mu, where the entropy term is 0);
+    1e-4 leaves mu at 1/3 over 100 updates, 10 collapses it in one."""
+
+    def mu_after(alpha: float, credit: float, updates: int = 1) -> torch.Tensor:
+        comp = composition(alpha=alpha)
+        for _ in range(updates):
+            comp.update(torch.tensor([0.0, credit, 0.0]))
+        return comp.mu
+
+    torch.testing.assert_close(mu_after(1e-5, 1e4), mu_after(1e-2, 10.0))
+    torch.testing.assert_close(mu_after(1e-3, 1.0), mu_after(1e-5, 100.0))
+    assert float((mu_after(1e-5, 10.0, updates=100) - 1 / 3).abs().max()) < 1e-3
+    assert float(mu_after(1.0, 10.0)[1]) > 0.9

@@ -1,7 +1,9 @@
 """Tests of :mod:`daim_torchrl.archives`.
 
 * Equation 1: :meth:`NoveltyArchive.novelty` against a brute-force pure-Python reference (hypothesis).
-* Fitness-proportional sampling (Algorithm 4 line 3): frequencies within binomial tolerance of ``Phi``.
+* Fitness-proportional sampling (Algorithm 4 line 3): frequencies within binomial tolerance of ``Phi``; the
+  selection weightings (``"proportional"``, ``"rank"``, ``"shifted"``) against their exact probabilities computed
+  by hand, and the default bit for bit against the draw as it was before them.
 * Contract tests over every registered archive (pyribs ``archive_base_test`` style): add / len / capacity,
   eviction against a pure-Python reference model, uid updates, re-projection, ``state_dict``, bad input.
 """
@@ -11,6 +13,7 @@ from __future__ import annotations
 import io
 import math
 import statistics
+import warnings
 from collections.abc import Callable
 
 import pytest
@@ -133,7 +136,7 @@ def test_novelty_chunked_equals_unchunked(monkeypatch):
     gen = torch.Generator().manual_seed(1)
     points, queries = torch.randn(37, 3, generator=gen), torch.randn(11, 3, generator=gen)
     whole = knn_mean_distance(queries, points, 5)
-    monkeypatch.setattr(archives, "_KNN_CHUNK_ELEMENTS", 40)  # one query row per chunk
+    monkeypatch.setattr(archives.novelty, "_KNN_CHUNK_ELEMENTS", 40)  # one query row per chunk
     torch.testing.assert_close(knn_mean_distance(queries, points, 5), whole)
     torch.testing.assert_close(
         knn_mean_distance(points, points, 5, exclude_self=True),
@@ -216,6 +219,130 @@ def test_sample_bad_calls():
     for bad in (0, -2, 2.0):
         with pytest.raises(ValueError, match="n must be"):
             archive.sample(bad)
+
+
+# ---------------------------------------------------------------------------------------------------- weightings
+# Objectives of a user's negative cost, with a tie: every weighting treats them differently.
+COSTS = [-4.0, -1.0, 0.0, 0.5, 0.5, 2.0, 3.0]
+
+
+def todays_draw(phi: torch.Tensor, n: int, generator: torch.Generator) -> torch.Tensor:
+    """``draw_by_phi`` as it was before the weightings (the draw DA-IM's runs depend on), copied verbatim."""
+    weights = phi.clamp(min=0.0)
+    if not bool((weights > 0).any()):
+        weights = torch.ones_like(weights)
+    return torch.multinomial(weights, n, replacement=True, generator=generator)
+
+
+def reference_probabilities(name: str, phi: list[float]) -> list[float]:
+    """The exact categorical probabilities of each weighting, by hand, one entry at a time."""
+    if name == "proportional":
+        weights = [max(x, 0.0) for x in phi]
+        if not any(w > 0 for w in weights):
+            weights = [1.0] * len(phi)
+    elif name == "rank":  # rank 1 for the lowest; tied entries share the mean of the ranks they span
+        weights = []
+        for x in phi:
+            lower = sum(1 for y in phi if y < x)
+            equal = sum(1 for y in phi if y == x)
+            weights.append(lower + (equal + 1) / 2)
+    elif name == "shifted":
+        weights = [x - min(phi) + 1e-6 for x in phi]
+    total = sum(weights)
+    return [w / total for w in weights]
+
+
+@pytest.mark.parametrize("phi", [[0.05, 0.0, 0.7, 0.25], [0.0, 0.0, 0.0], COSTS, [-1.0, -2.0]])
+def test_default_draw_is_todays_draw_bit_for_bit(phi, recwarn):
+    """The default weighting makes the same torch calls as before: same indices, same generator consumption."""
+    phi = torch.tensor(phi, dtype=torch.float64)
+    archive = EliteArchive(P, D, capacity=8)
+    archive.add(**make_rows(len(phi), phi=phi))
+    for draw in (
+        lambda g: archives.draw_by_phi(phi, 1000, g),
+        lambda g: archive.sample(1000, generator=g)[0],
+        lambda g: archive.sample(1000, g, weighting="proportional")[0],
+    ):
+        ours, theirs = torch.Generator().manual_seed(11), torch.Generator().manual_seed(11)
+        assert torch.equal(draw(ours), todays_draw(phi, 1000, theirs))
+        assert torch.equal(ours.get_state(), theirs.get_state())
+
+
+@pytest.mark.parametrize("name", ["proportional", "rank", "shifted"])
+def test_each_weighting_draws_its_reference_probabilities(name, recwarn):
+    """Frequencies over n draws against the exact probabilities computed by hand, within the binomial bound."""
+    phi = torch.tensor(COSTS, dtype=torch.float64)
+    expected = torch.tensor(reference_probabilities(name, COSTS), dtype=torch.float64)
+    weights = archives.WEIGHTINGS[name](phi)
+    torch.testing.assert_close(weights / weights.sum(), expected, rtol=1e-12, atol=0.0)
+    archive = EliteArchive(P, D, capacity=8)
+    archive.add(**make_rows(len(COSTS), phi=phi))
+    n = 200_000
+    indices, _ = archive.sample(n, generator=torch.Generator().manual_seed(5), weighting=name)
+    counts = torch.bincount(indices, minlength=len(COSTS)).double()
+    deviation, bound = binomial_bounds(counts, expected, n)
+    assert bool((deviation <= bound).all()), (name, counts / n, expected)
+    # The bound has power: it tells every weighting from each other one.
+    for other in {"proportional", "rank", "shifted"} - {name}:
+        deviation, bound = binomial_bounds(counts, torch.tensor(reference_probabilities(other, COSTS)), n)
+        assert bool((deviation > bound).any()), other
+
+
+def test_rank_and_shifted_restore_selection_pressure_on_a_negative_cost():
+    """Issue 28: with the default, a negative cost gives no pressure (every entry weighs 0, drawn uniformly);
+    "rank" draws the best m times as often as the worst, "shifted" in proportion to the distance above it."""
+    cost = -torch.arange(20, 0, -1, dtype=torch.float64)  # -20 (worst) .. -1 (best)
+    archive = EliteArchive(P, D, capacity=20)
+    archive.add(**make_rows(20, phi=cost))
+    n = 100_000
+    with pytest.warns(UserWarning, match="weighting='rank'"):
+        flat = archive.sample(n, generator=torch.Generator().manual_seed(0))[0]
+    share = torch.bincount(flat, minlength=20).double() / n
+    assert abs(share[-1] - share[0]) < 0.01  # uniform: about 5% each
+    ranked = torch.bincount(archive.sample(n, torch.Generator().manual_seed(0), weighting="rank")[0], minlength=20)
+    assert 15 < ranked[-1] / ranked[0] < 25  # exactly 20 in expectation
+    shifted = torch.bincount(archive.sample(n, torch.Generator().manual_seed(0), weighting="shifted")[0], minlength=20)
+    assert shifted[0] == 0 and shifted[-1] > shifted[1]  # the worst weighs 1e-6
+
+
+def test_proportional_warns_on_negative_phi_only():
+    archive = EliteArchive(P, D, capacity=8)
+    archive.add(**make_rows(3, phi=torch.tensor([0.0, 0.3, 1.0], dtype=torch.float64)))
+    negative = EliteArchive(P, D, capacity=8)
+    negative.add(**make_rows(3, phi=torch.tensor([-0.5, 0.3, 1.0], dtype=torch.float64)))
+    with pytest.warns(UserWarning, match=r"negative.*weighting='rank' or weighting='shifted'"):
+        negative.sample(10, generator=torch.Generator().manual_seed(0))
+    with pytest.warns(UserWarning, match="weighting="):
+        archives.draw_by_phi(negative.phi, 10)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # any warning fails
+        archive.sample(10, generator=torch.Generator().manual_seed(0))
+        archives.draw_by_phi(torch.zeros(4, dtype=torch.float64), 10)
+        for name in ("rank", "shifted"):
+            negative.sample(10, generator=torch.Generator().manual_seed(0), weighting=name)
+
+
+def test_a_callable_weighting_is_used_and_checked():
+    phi = torch.tensor([0.0, 1.0, 2.0], dtype=torch.float64)
+    archive = EliteArchive(P, D, capacity=4)
+    archive.add(**make_rows(3, phi=phi))
+    n = 100_000
+    indices, _ = archive.sample(n, torch.Generator().manual_seed(2), weighting=torch.exp)  # Boltzmann
+    expected = phi.exp() / phi.exp().sum()
+    deviation, bound = binomial_bounds(torch.bincount(indices, minlength=3).double(), expected, n)
+    assert bool((deviation <= bound).all())
+    for bad, match in [
+        (lambda p: -p, "finite weights >= 0"),
+        (lambda p: torch.zeros_like(p), "not all 0"),
+        (lambda p: p[:2], "shape of phi"),
+        (lambda p: p.tolist(), "float tensor"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            archive.sample(3, weighting=bad)
+    with pytest.raises(ValueError, match=r"weighting must be one of \['proportional', 'rank', 'shifted'\]"):
+        archive.sample(3, weighting="fitness")
+    with pytest.raises(TypeError, match="weighting must be"):
+        archive.sample(3, weighting=3)
 
 
 # ---------------------------------------------------------------------------------------------------- contract
@@ -328,13 +455,16 @@ def test_any_real_objective_is_stored_as_given(archive_cls):
 
 
 def test_elite_sampling_weighs_negative_objectives_as_zero():
+    """The default ("proportional") weighting, with its warning; "rank" and "shifted" are the way out."""
     archive = EliteArchive(P, D, capacity=4)
     archive.add(**make_rows(3, phi=torch.tensor([-5.0, 0.0, 2.0], dtype=torch.float64)))
-    idx, _ = archive.sample(200, generator=torch.Generator().manual_seed(0))
+    with pytest.warns(UserWarning, match="weighting="):
+        idx, _ = archive.sample(200, generator=torch.Generator().manual_seed(0))
     assert set(idx.tolist()) == {2}
     only_negative = EliteArchive(P, D, capacity=4)
     only_negative.add(**make_rows(2, phi=torch.tensor([-1.0, -2.0], dtype=torch.float64)))
-    idx, _ = only_negative.sample(400, generator=torch.Generator().manual_seed(0))
+    with pytest.warns(UserWarning, match="weighting="):
+        idx, _ = only_negative.sample(400, generator=torch.Generator().manual_seed(0))
     assert set(idx.tolist()) == {0, 1}  # none above 0: uniform
 
 

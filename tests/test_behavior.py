@@ -325,7 +325,7 @@ def test_fit_reports_epochs_and_gradient_steps():
     ],
 )
 def test_config_rejects_out_of_range_fields(field, value):
-    with pytest.raises(ValueError, match=field):
+    with pytest.raises(ValueError, match=rf"^BehaviorConfig\.{field}: must be .+, got "):
         BehaviorConfig(**{field: value})
 
 
@@ -431,3 +431,36 @@ def test_shorter_episodes_are_padded_with_invalid_steps_and_no_mask_means_all_va
     assert torch.equal(a.encode_steps(x), b.encode_steps(padded, mask))
     with pytest.raises(ValueError, match="T <= 20"):
         a.fit_steps(torch.zeros(2, 21, x.shape[2]))
+
+
+# ---------------------------------------------------------------------- key errors name the argument (issue 28)
+def test_a_torchrl_rollout_without_a_mask_names_valid_key_none():
+    """A TorchRL rollout has no "valid" mask: the KeyError names the missing key, the keys present and
+    ``valid_key=None``, which then works."""
+    env = make_env("cooperative_mining", num_envs=2, seed=0, coupling=1, team_size=3)
+    td = env.rollout(10, break_when_any_done=False)  # (2, 10), per-agent leaves (2, 10, 3, ...)
+    step_keys = (keys.OBSERVATION, keys.ACTION, keys.NEXT_OBSERVATION)
+    episodes = TensorDict({k: td.get(k).transpose(1, 2) for k in step_keys}, batch_size=[2, 3, 10])  # (.., T)
+    space = BehaviorSpace(OBS_DIM, ACTION_DIM, 10, SMALL)
+    with pytest.raises(KeyError) as err:
+        space.fit(episodes)
+    message = str(err.value)
+    assert "lack the key(s) ['valid']" in message and "valid_key=None" in message
+    assert "('agents', 'observation')" in message.split("present:")[1]  # the keys present are listed
+    with pytest.raises(KeyError, match=r"present: .*'done'.*valid_key=None"):
+        space.fit(td)  # the rollout as it comes: its own keys listed
+    info = BehaviorSpace(OBS_DIM, ACTION_DIM, 10, SMALL, valid_key=None).fit(episodes)
+    assert info["num_episodes"] == 6
+
+
+def test_key_errors_suggest_a_mask_present_and_step_keys():
+    episodes = synthetic_episodes(4).exclude(keys.VALID)
+    episodes.set(("collector", "mask"), torch.ones(4, T, dtype=torch.bool))  # as TorchRL's split_trajectories
+    with pytest.raises(KeyError, match=r"valid_key=None .* or valid_key=\('collector', 'mask'\)"):
+        small_space().fit(episodes)
+    masked = BehaviorSpace(OBS_DIM, ACTION_DIM, T, SMALL, valid_key=("collector", "mask"))
+    assert masked.fit(episodes)["num_episodes"] == 4
+    renamed = synthetic_episodes(4).rename_key_(keys.ACTION, "act")
+    with pytest.raises(KeyError, match=r"lack the key\(s\) \[\('agents', 'action'\)\].*step_keys=") as err:
+        small_space().fit(renamed)
+    assert "valid_key=None" not in str(err.value)  # the mask is there: only the argument that helps

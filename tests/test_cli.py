@@ -16,7 +16,7 @@ def test_lists_every_recipe_and_preset(capsys):
     out = capsys.readouterr().out
     for name in RECIPES:
         assert name in out
-    assert "laptop" in out and "paper" in out
+    assert all(name in out for name in ("daim", "daim_fixes", "daim_paper", "paper"))
     assert "common_interest_mining" in out and "cooperative_mining" in out
 
 
@@ -53,3 +53,36 @@ def test_every_preset_has_its_own_description(capsys):
     out = capsys.readouterr().out
     for name, doc in PRESET_DOCS.items():
         assert f"{name}" in out and doc in out
+
+
+def test_the_recipes_configs_ship_inside_the_package():
+    """``daim <recipe>`` must run from a plain ``pip install .``: every recipe's YAML is package data."""
+    from pathlib import Path
+
+    import tomllib
+
+    import daim_torchrl
+    from daim_torchrl.launch import CONFIGS_DIR
+
+    package = Path(daim_torchrl.__file__).resolve().parent
+    assert CONFIGS_DIR.resolve().parent == package
+    globs = tomllib.loads((package.parent / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]
+    shipped = {p.relative_to(package).as_posix() for g in globs["daim_torchrl"] for p in package.glob(g)}
+    for name in RECIPES:
+        assert f"configs/{name}.yaml" in shipped, name
+
+
+def test_recipe_help_shows_the_values_that_will_run(capsys):
+    """``--help`` composes the recipe's YAML, its preset and the overrides, names the preset, and shows each value
+    that differs from the dataclass default with that default."""
+    from daim_torchrl.launch import help_for
+
+    text = help_for("daim_cim", [])
+    assert "preset=daim, daim_cim.yaml" in text
+    assert "  generations=10 [1000]  N mainland generations" in text
+    assert "  max_frames=3000000 [1000000]  Frame budget" in text and "  name=daim_cim  " in text
+    paper = help_for("daim_cim", ["preset=paper", "env.coupling=6"])
+    assert "preset=paper, daim_cim.yaml, these overrides" in paper
+    assert "  generations=1000  N mainland" in paper and "  env.coupling=6 [3]  " in paper
+    ccea = help_for("ccea_cim", [])  # no preset group: the YAML alone
+    assert "(ccea_cim.yaml)" in ccea and "  max_frames=1000000  " in ccea and "  name=ccea_cim  " in ccea

@@ -13,7 +13,7 @@ import pytest
 import torch
 import yaml
 
-from daim_torchrl.algorithms import ALGORITHMS, PRESETS, CCEAConfig, DAIMConfig, EnvConfig
+from daim_torchrl.algorithms import ALGORITHMS, PRESET_ALIASES, PRESETS, CCEAConfig, DAIMConfig, EnvConfig
 from daim_torchrl.config import ConfigError, apply_overrides, check_device, field_docs, from_dict, to_dict
 from daim_torchrl.envs import ENVS
 from daim_torchrl.es import ESConfig
@@ -41,7 +41,7 @@ BAD = [
     ("daim", {"env": 3}, "env", "expected a mapping of EnvConfig fields"),
     ("daim", {"bogus": 1}, "bogus", "unknown key"),
     ("ccea", {"mainland": {"num_elites": 500}}, "mainland.num_elites", "got 500"),
-    ("daim", {"mainland": {"num_elites": 0}}, "mainland.num_elites", "DA-IM needs >= 1"),
+    ("daim", {"mainland": {"num_elites": 0}}, "mainland.num_elites", "must be >= 1 for DA-IM"),
     ("daim", {"compile": 1}, "compile", "expected true or false, got 1"),
     ("daim", {"device": "gpu"}, "device", "unknown device 'gpu'; available here: cpu"),
     ("ccea", {"device": "quantum:0"}, "device", "available here: cpu"),
@@ -50,9 +50,9 @@ BAD = [
     ("ccea", {"max_frames": "1Mi"}, "max_frames", "expected an integer or null, got '1Mi'"),
     ("ccea", {"max_frames": "0.5k5"}, "max_frames", "expected an integer or null, got '0.5k5'"),
     ("ccea", {"max_frames": "2.0005k"}, "max_frames", "expected a whole number of frames, got '2.0005k'"),
-    ("ccea", {"max_frames": None, "max_iterations": None}, "max_frames", "max_iterations must be set"),
-    ("ccea", {"stop_phi": 0}, "stop_phi", "must be a phi in (0, 1] or null, got 0"),
-    ("daim", {"stop_phi": 1.5}, "stop_phi", "must be a phi in (0, 1] or null, got 1.5"),
+    ("ccea", {"max_frames": None, "max_iterations": None}, "max_frames", "must be set when max_iterations is null"),
+    ("ccea", {"stop_phi": 0}, "stop_phi", "must be a finite number in (0, 1], got 0"),
+    ("daim", {"stop_phi": 1.5}, "stop_phi", "must be a finite number in (0, 1], got 1.5"),
 ]
 
 
@@ -132,9 +132,9 @@ def test_env_name_literal_matches_the_env_registry():
 
 
 def test_direct_construction_checks_the_device():
-    with pytest.raises(ConfigError, match=r"^device: unknown device"):
+    with pytest.raises(ConfigError, match=r"^CCEAConfig\.device: unknown device"):
         CCEAConfig(device="gpu")
-    with pytest.raises(ConfigError, match=r"^device: unknown device"):
+    with pytest.raises(ConfigError, match=r"^DAIMConfig\.device: unknown device"):
         DAIMConfig(device="gpu")
 
 
@@ -162,9 +162,9 @@ def test_preset_changes_exactly_the_leaves_it_names(preset):
     assert getattr(DAIMConfig, preset)() == DAIMConfig.preset(preset)
 
 
-def test_laptop_keeps_the_islands_es_settings():
-    """The laptop preset used to build ESConfig(num_perturbations=8), resetting rank_normalize/antithetic."""
-    es = DAIMConfig.laptop().island.es
+def test_daim_paper_keeps_the_islands_es_settings():
+    """The daim_paper preset changes Z only: the island ES's centred ranks and antithetic pairs stay."""
+    es = DAIMConfig.daim_paper().island.es
     assert es.num_perturbations == 8
     assert (es.rank_normalize, es.antithetic) == (IslandConfig().es.rank_normalize, IslandConfig().es.antithetic)
 
@@ -172,8 +172,7 @@ def test_laptop_keeps_the_islands_es_settings():
 @pytest.mark.parametrize("preset", sorted(PRESETS))
 def test_a_preset_as_a_flat_dict_builds_the_presets_config(preset):
     """``compare.py`` passes a method's preset to ``parse`` as a dict: it must build what ``DAIMConfig.preset``
-    and the recipes build. It used to build ``ESConfig(num_perturbations=8)`` afresh, resetting the island ES's
-    centred ranks and antithetic pairs in every compared laptop-preset run."""
+    and the recipes build, the island ES's centred ranks and antithetic pairs kept."""
     _, algo, _ = parse("daim", PRESETS[preset])
     assert algo == DAIMConfig.preset(preset)
     assert algo.island.es.rank_normalize is True and algo.island.es.antithetic is True
@@ -187,15 +186,21 @@ def test_a_nested_dict_fills_its_gaps_from_the_fields_default():
 
 
 def test_apply_overrides_changes_only_the_named_fields():
-    cfg = DAIMConfig.laptop(generations=3, island={"num_updates": 7})
+    cfg = DAIMConfig.daim_paper(generations=3, island={"num_updates": 7})
     assert (cfg.generations, cfg.island.num_updates) == (3, 7)
     assert cfg.island.es_steps == 5 and cfg.mainland.population_size == 50
     base = DAIMConfig()
     assert apply_overrides(base, {}) == base and apply_overrides(base, {}) is not base
     with pytest.raises(ConfigError, match=r"^island\.es\.bogus: unknown key"):
         apply_overrides(base, {"island": {"es": {"bogus": 1}}})
-    with pytest.raises(ConfigError, match=r"^preset: expected one of 'laptop', 'paper'"):
+    with pytest.raises(ConfigError, match=r"^preset: expected one of 'daim_paper', 'paper', 'daim_fixes', 'daim', got 'desktop'"):
         DAIMConfig.preset("desktop")
+
+
+@pytest.mark.parametrize(("alias", "preset"), sorted(PRESET_ALIASES.items()))
+def test_the_presets_earlier_names_build_the_same_config(alias, preset):
+    assert DAIMConfig.preset(alias) == DAIMConfig.preset(preset)
+    assert preset in PRESETS and alias not in PRESETS
 
 
 def _recipe(*args: str, cwd: Path) -> subprocess.CompletedProcess:
@@ -207,7 +212,7 @@ def _recipe(*args: str, cwd: Path) -> subprocess.CompletedProcess:
 
 
 def test_hydra_preset_is_an_override_and_keeps_the_islands_es(tmp_path):
-    cfg = yaml.safe_load(_recipe("preset=laptop", "--cfg", "job", cwd=tmp_path).stdout)
+    cfg = yaml.safe_load(_recipe("preset=daim_paper", "--cfg", "job", cwd=tmp_path).stdout)
     assert cfg["island"]["es"] == {**to_dict(IslandConfig().es), "num_perturbations": 8}
     assert cfg["island"]["es"]["rank_normalize"] is True and cfg["island"]["es"]["antithetic"] is True
     assert cfg["mainland"]["population_size"] == 50 and cfg["generations"] == 10
@@ -230,12 +235,16 @@ def test_help_text_lists_every_field_with_default_and_doc():
     assert "island.es.rank_normalize=true" in text
     for key in _leaves(to_dict(DAIMConfig())):
         assert f"  {key}=" in text, key
-    assert "laptop:" in text and "island.es.num_perturbations=8" in text
+    assert "daim_paper:" in text and "island.es.num_perturbations=8" in text
+    assert "(also preset=laptop_learners)" in text
 
 
 def test_recipe_help_prints_the_field_docs(tmp_path):
     out = _recipe("--help", cwd=tmp_path).stdout
     assert "env.coupling=3  c, agents of a class needed at an ore (paper: 3 and 6)." in out
-    assert "max_frames=1000000  Frame budget (team-environment steps)." in out
-    assert "preset: " + ", ".join(sorted(PRESETS)) in out  # every preset, as hydra lists the group
+    assert "max_frames=3000000 [1000000]  Frame budget (team-environment steps)." in out  # the YAML's, then the default
+    for preset in PRESETS:
+        assert f"\n  {preset}:  " in out  # every preset with the fields it changes
+    for alias in PRESET_ALIASES:
+        assert f"preset={alias}" in out
     assert not (tmp_path / "runs").exists()

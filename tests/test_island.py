@@ -199,9 +199,9 @@ def reach_rows(island: Island) -> torch.Tensor:
 
 
 def test_config_rejects_unknown_fire_options():
-    with pytest.raises(ValueError, match=r"IslandConfig\.fire must"):
+    with pytest.raises(ValueError, match=r"IslandConfig\.fire: must be one of"):
         IslandConfig(fire="always")
-    with pytest.raises(ValueError, match=r"IslandConfig\.fire must"):
+    with pytest.raises(ValueError, match=r"IslandConfig\.fire: must be one of"):
         IslandConfig(fire="shaped")  # the firing term is the reward's: IslandConfig(reward=RewardConfig(fire_bonus=...))
     with pytest.raises(ValueError, match="fire_bonus"):
         RewardConfig(fire_bonus=-1.0)
@@ -279,7 +279,7 @@ def test_candidate_plays_in_the_slots_that_hold_the_chosen_slot_s_policy(candida
     assert len(m.pools[0]) >= 2 and len(m.pools[1]) >= 1
     classes = torch.tensor([[0, 0, 0, 1, 0]] * 3)
     ids = torch.tensor([[0, 0, 1, 0, 0]] * 3)
-    teams, _, slot, first, played = island._candidate_teams(64, TeamBatch(classes, ids), m.pools)
+    teams, _, slot, first, played = island.candidate_teams(64, TeamBatch(classes, ids), m.pools)
     is_candidate = teams.policy_ids >= first  # class 0 candidates sit after the team-mates in the local pool
     is_candidate &= teams.classes == 0
     assert torch.equal(played, is_candidate)
@@ -319,11 +319,11 @@ def test_explore_adds_theta_pg_s_own_transitions_to_r_i_and_counts_their_frames(
 
 
 def test_config_rejects_bad_explore_settings():
-    with pytest.raises(ValueError, match=r"explore\.rollouts"):
+    with pytest.raises(ValueError, match=r"^ExploreConfig\.rollouts: must be an integer >= 0, got -1$"):
         ExploreConfig(rollouts=-1)
-    with pytest.raises(ValueError, match=r"explore\.noise"):
+    with pytest.raises(ValueError, match=r"^ExploreConfig\.noise: must be a finite number >= 0, got nan$"):
         ExploreConfig(noise=float("nan"))
-    with pytest.raises(ValueError, match=r"explore\.own_share"):
+    with pytest.raises(ValueError, match=r"^ExploreConfig\.own_share: must be a finite number in \(0, 1\], got 0\.0$"):
         ExploreConfig(own_share=0.0)
 
 

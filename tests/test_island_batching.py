@@ -1,4 +1,4 @@
-"""Ask/tell islands (issue 14): the ES of several islands in one env call per step (``island.run_searches``) is
+"""Ask/tell islands: the ES of several islands in one env call per step (``island.run_searches``) is
 the island's own search on the same episodes, every candidate plays with its own island's team-mates, and DA-IM's
 ``island_batching`` counts its frames and resumes exactly."""
 
@@ -7,11 +7,11 @@ from __future__ import annotations
 import pytest
 import torch
 
-from daim_torchrl import island as island_module
 from daim_torchrl.algorithms import DAIM, DAIMConfig, load_checkpoint, save_checkpoint
 from daim_torchrl.config import apply_overrides
 from daim_torchrl.envs import MiningEnv
 from daim_torchrl.island import EliteContext, Island, run_searches
+from daim_torchrl.island import search as search_module
 from tests.test_island import setup
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -50,13 +50,13 @@ def test_every_candidate_plays_with_its_own_islands_team_mates(monkeypatch):
     context = EliteContext(m.elites, m.pools)
     searches = [i.start_search(i.learner.actor_flat(), context) for i in islands]
     calls = []
-    original = island_module.evaluate_teams
+    original = search_module.evaluate_teams
 
     def spy(env, pools, teams, **kwargs):
         calls.append((pools, teams))
         return original(env, pools, teams, **kwargs)
 
-    monkeypatch.setattr(island_module, "evaluate_teams", spy)
+    monkeypatch.setattr(search_module, "evaluate_teams", spy)
     env = MiningEnv(first.es_env.config, num_envs=12, seed=0)
     run_searches(searches, env)
     assert len(calls) == first.config.num_es_steps

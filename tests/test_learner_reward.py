@@ -87,3 +87,17 @@ def test_a_budget_that_cannot_finish_the_first_iteration_is_said_at_start(tmp_pa
                                                      "max_frames": 900, "progress": False, "plots": False,
                                                      "logger": "none", "eval_every": 0}))
     assert "ends inside this iteration" not in (quiet / "log.txt").read_text()
+
+
+def test_run_from_python_says_it_too(tmp_path):
+    """``algorithms.run`` outside the recipe says the same line through the algorithm's ``notify`` (a UserWarning
+    by default)."""
+    import pytest
+
+    from daim_torchrl.algorithms import DAIM, run
+    from daim_torchrl.recipe import parse
+
+    _, cfg, _ = parse("daim", merge(SMALL["daim"], {"generations": 20}))
+    algo = DAIM(cfg)
+    with pytest.warns(UserWarning, match=r"max_frames=900 ends inside this iteration, which needs at least 8,000"):
+        run(algo, max_frames=900, progress=False)

@@ -82,7 +82,7 @@ def test_elites_larger_than_population_raise():
     "field,value", [("mutation_prob", 1.5), ("mutation_frac", -0.1), ("tournament_size", 0), ("noise", "bogus")]
 )
 def test_config_validation_names_field(field, value):
-    with pytest.raises(ValueError, match=field):
+    with pytest.raises(ValueError, match=rf"^MainlandConfig\.{field}: must be .+, got "):
         MainlandConfig(**{field: value})
 
 

@@ -134,7 +134,7 @@ def test_config_defaults_and_bins():
     ],
 )
 def test_config_rejects(field, value):
-    with pytest.raises(ValueError, match=f"EAVConfig.{field}"):
+    with pytest.raises(ValueError, match=rf"^EAVConfig\.{field}: must be .+, got "):
         EAVConfig(**{field: value})
 
 

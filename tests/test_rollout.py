@@ -5,11 +5,12 @@ from __future__ import annotations
 import pytest
 import torch
 
-from daim_torchrl import keys
+from daim_torchrl import keys, rollout
 from daim_torchrl.buffers import ClassReplayBuffers, EpisodeStore, ReplayConfig
 from daim_torchrl.envs import make_env
 from daim_torchrl.policies import ActorConfig, PolicyPool, TeamActor, gather_slots
-from daim_torchrl.rollout import evaluate_teams
+from daim_torchrl.policies.module_pool import ModulePool
+from daim_torchrl.rollout import evaluate_learners, evaluate_teams, render_team
 from daim_torchrl.teams import TeamBatch
 
 
@@ -243,3 +244,65 @@ def test_unclipped_noise_is_recorded_and_the_env_clips_it():
     assert torch.equal(raw.clamp(-1.0, 1.0), clipped[keys.TRAJECTORIES][keys.ACTION])
     assert torch.equal(loose[keys.TRAJECTORIES][keys.OBSERVATION], clipped[keys.TRAJECTORIES][keys.OBSERVATION])
     assert torch.equal(loose[keys.PHI], clipped[keys.PHI])
+
+
+# ---------------------------------------------------------------------------------------------------- observation size
+def module_pools(in_features: int, n: int = 2) -> list[ModulePool]:
+    net = torch.nn.Sequential(torch.nn.Linear(in_features, 8), torch.nn.Tanh(), torch.nn.Linear(8, 3), torch.nn.Tanh())
+    pools = [ModulePool(net, n, generator=torch.Generator().manual_seed(c)) for c in range(3)]
+    for pool in pools:
+        pool.init_random(n)
+    return pools
+
+
+@pytest.mark.parametrize("kind", ["PolicyPool", "ModulePool"])
+def test_a_policy_of_the_wrong_input_size_is_refused_before_any_step_naming_both_sizes(kind, monkeypatch):
+    """Issue 28: not a bmm shape error from inside the rollout, but the pool's input size and the env's
+    observation size, from every entry point that runs policies on an env."""
+    env = make_env("common_interest_mining", num_envs=2, seed=0)  # observations of size 24
+    cm = make_env("cooperative_mining")  # 16
+    pools = pools_for(cm) if kind == "PolicyPool" else module_pools(cm.config.obs_dim)
+
+    def no_step(*args, **kwargs):
+        raise AssertionError("the observation size must be checked before the rollout runs a policy")
+
+    monkeypatch.setattr(rollout, "_run_episode", no_step)
+    monkeypatch.setattr(rollout, "gather_slots", no_step)
+    composition = torch.tensor(env.config.default_classes)
+    one = make_env("common_interest_mining", num_envs=1, seed=0)
+    entry_points = {
+        "evaluate_teams": lambda: evaluate_teams(env, pools, default_teams(env, 2)),
+        "evaluate_learners": lambda: evaluate_learners(env, pools, [p.get_flat(0)[0] for p in pools], composition, 2),
+        "render_team": lambda: render_team(one, pools, default_teams(one, 1)[:1]),
+    }
+    for name, call in entry_points.items():
+        with pytest.raises(ValueError) as err:
+            call()
+        message = str(err.value)
+        assert "pools[0] takes observations of size 16" in message, (name, message)
+        assert "observation ('agents', 'observation') has size 24" in message and "obs_dim=24" in message, name
+
+
+def test_a_module_whose_shapes_do_not_say_its_input_size_is_not_refused():
+    """The check reads shapes only; a module that does not start with a Linear is left to run (no false alarm
+    from a head registered before the body)."""
+
+    class HeadFirst(torch.nn.Module):
+        def __init__(self, obs_dim: int) -> None:
+            super().__init__()
+            self.head = torch.nn.Linear(8, 3)  # registered first, not the input layer
+            self.body = torch.nn.Linear(obs_dim, 8)
+
+        def forward(self, x: torch.Tensor) -> torch.Tensor:
+            return self.head(self.body(x).tanh()).tanh()
+
+    env = make_env("common_interest_mining", num_envs=2, seed=0)
+    pools = [ModulePool(HeadFirst(env.config.obs_dim), 2, generator=torch.Generator().manual_seed(c)) for c in range(3)]
+    for pool in pools:
+        pool.init_random(2)
+    teams = TeamBatch(default_teams(env, 2).classes, torch.zeros(2, 12, dtype=torch.long))
+    out = evaluate_teams(env, pools, teams, record_trajectories=False)
+    assert out[keys.PHI].shape == (2,)
+    rollout.check_observation_size(env, pools)  # returns: nothing to compare
+    with pytest.raises(ValueError, match="size 16"):
+        rollout.check_observation_size(env, [*pools[:2], module_pools(16)[2]])  # a Sequential of a Linear: read

@@ -41,13 +41,16 @@ def main(argv: list[str] | None = None) -> int:
                         default=[500_000, 1_000_000, 2_000_000, 3_000_000], help="table columns (default 500k,1M,2M,3M)")
     parser.add_argument("--methods", type=lambda t: t.split(","), default=None, help="only these, in this order")
     parser.add_argument("--out", type=Path, default=Path("runs/merged"), help="where the plots and table.md go")
+    parser.add_argument("--seeds", type=lambda t: [int(x) for part in t.split(",") for x in (
+        range(int(part.split("-")[0]), int(part.split("-")[-1]) + 1))], default=None,
+        help="only these seeds (10-12 or 10,11,12), for methods run on more seeds than others")
     parser.add_argument("--force", action="store_true",
                         help="merge a method run on different commits or configs (table.md says so)")
     args = parser.parse_args(argv)
     command = "python tools/merge_comparisons.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     try:
         written = merge_comparisons(args.dirs, args.out, budget=args.budget, milestones=args.milestones,
-                                    command=command, methods=args.methods, force=args.force)
+                                    command=command, methods=args.methods, force=args.force, seeds=args.seeds)
     except (FileNotFoundError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -3,7 +3,7 @@ the learners' team alone (the control)."""
 
 from daim_torchrl.algorithms.base import Algorithm, load_checkpoint, run, save_checkpoint
 from daim_torchrl.algorithms.ccea import CCEA, CCEAConfig
-from daim_torchrl.algorithms.daim import DAIM, PRESETS, DAIMConfig
+from daim_torchrl.algorithms.daim import DAIM, PRESET_ALIASES, PRESETS, DAIMConfig
 from daim_torchrl.algorithms.im import IM, IMConfig
 from daim_torchrl.algorithms.learners_team import LearnersTeam, LearnersTeamConfig
 from daim_torchrl.algorithms.merl import MERL, MERLConfig
@@ -32,6 +32,6 @@ def load_run(run_dir):
     return algo
 
 
-__all__ = ["ALGORITHMS", "CCEA", "DAIM", "IM", "MERL", "MRL", "PRESETS", "Algorithm", "CCEAConfig", "DAIMConfig", "EnvConfig", "IMConfig",
+__all__ = ["ALGORITHMS", "CCEA", "DAIM", "IM", "MERL", "MRL", "PRESETS", "PRESET_ALIASES", "Algorithm", "CCEAConfig", "DAIMConfig", "EnvConfig", "IMConfig",
            "LearnersTeam", "LearnersTeamConfig", "MERLConfig", "MRLConfig", "load_checkpoint", "load_run", "run",
            "save_checkpoint", "split_seeds"]

@@ -200,6 +200,21 @@ class RunResult:
     that budget ran out."""
 
 
+def budget_warning(algorithm: Algorithm, max_frames: int | None) -> str | None:
+    """One line when ``max_frames`` ends inside the iteration ``algorithm`` would start now (its lower bound
+    ``iteration_frames()``, for algorithms that have one: DA-IM's islands step only at an iteration's end), else
+    None."""
+    needed = getattr(algorithm, "iteration_frames", None)
+    if needed is None or max_frames is None or getattr(algorithm, "mid_iteration", False):
+        return None
+    first = needed()
+    if max_frames - algorithm.frames >= first:
+        return None
+    return (f"max_frames={max_frames:,} ends inside this iteration, which needs at least {first:,} frames "
+            f"({algorithm.config.generations} generations before its islands step): no island will run; give "
+            f"max_frames >= {algorithm.frames + first:,} or fewer generations")
+
+
 def run(
     algorithm: Algorithm,
     *,
@@ -236,6 +251,9 @@ def run(
     """
     if max_frames is None and max_iterations is None:
         raise ValueError("run needs max_frames or max_iterations")
+    short = budget_warning(algorithm, max_frames)
+    if short is not None:
+        algorithm.notify(f"warning: {short}")
     history: list[dict[str, float]] = []
     bar = tqdm(total=max_frames, unit="frame", disable=not progress, dynamic_ncols=True)
     last_checkpoint = time.monotonic()

@@ -12,24 +12,25 @@ import torch
 
 from daim_torchrl import keys
 from daim_torchrl.algorithms.mainland_based import MainlandAlgorithm
-from daim_torchrl.config import ConfigError, check_device
+from daim_torchrl.config import check_device
 from daim_torchrl.envs import EnvConfig
 from daim_torchrl.mainland import Mainland, MainlandConfig
 from daim_torchrl.operators import tie_break_keys
 from daim_torchrl.policies import ActorConfig
 from daim_torchrl.rollout import evaluate_teams
 from daim_torchrl.seeding import split_seeds
+from daim_torchrl.validation import Validated, param
 
 
 @dataclass
-class CCEAConfig:
+class CCEAConfig(Validated):
     """The mainland-only algorithm."""
 
     env: EnvConfig = field(default_factory=EnvConfig)
     mainland: MainlandConfig = field(default_factory=MainlandConfig)
-    hidden_dim: int = 64
+    hidden_dim: int = param(64, ge=1)
     """Width of the actor's 3 hidden layers (paper: not given)."""
-    episodes_per_team: int = 1
+    episodes_per_team: int = param(1, ge=1)
     """Episodes averaged into each team's phi."""
     tie_break: Literal["none", "transitions", "transitions_dense"] = "none"
     """How teams with equal phi are ranked. "none": phi alone (Algorithm 3 line 4). "transitions": then by the
@@ -46,13 +47,8 @@ class CCEAConfig:
     device: str = "cpu"
     """torch device: "cpu", "cuda", "cuda:<index>" or "mps"; checked against what this machine has."""
 
-    def __post_init__(self) -> None:
-        if self.tie_break not in ("none", "transitions", "transitions_dense"):
-            raise ConfigError("tie_break", f"must be 'none', 'transitions' or 'transitions_dense', got {self.tie_break!r}")
-        if not isinstance(self.episodes_per_team, int) or self.episodes_per_team < 1:
-            raise ConfigError("episodes_per_team", f"must be an integer >= 1, got {self.episodes_per_team!r}")
-        ActorConfig(obs_dim=1, hidden_dim=self.hidden_dim)
-        check_device(self.device)
+    def check(self) -> None:
+        check_device(self.device, f"{type(self).__name__}.device")
 
 
 class CCEA(MainlandAlgorithm):

@@ -24,13 +24,13 @@ from tensordict import TensorDict
 
 from daim_torchrl import keys
 from daim_torchrl.algorithms.base import StopRequested
-from daim_torchrl.algorithms.daim_islands import BatchedIslands, LocalIslands
+from daim_torchrl.algorithms.daim_islands import BatchedIslands, IslandsBegun, LocalIslands
 from daim_torchrl.algorithms.daim_metrics import iteration_metrics
 from daim_torchrl.algorithms.daim_team import GenerationTeam, GenerationTeamConfig
 from daim_torchrl.algorithms.mainland_based import MainlandAlgorithm
 from daim_torchrl.alignment import AlignmentConfig, TeamComposition
 from daim_torchrl.buffers import ClassReplayBuffers, EpisodeStore, ReplayConfig
-from daim_torchrl.config import ConfigError, apply_overrides, check_device, check_integer, merge
+from daim_torchrl.config import ConfigError, apply_overrides, check_device, merge
 from daim_torchrl.envs import EnvConfig, MiningEnv
 from daim_torchrl.island import PRODUCT_FIELDS, EliteContext, Island, IslandConfig
 from daim_torchrl.learners import LearnerGroup
@@ -41,24 +41,25 @@ from daim_torchrl.policies import ActorConfig
 from daim_torchrl.rollout import evaluate_teams
 from daim_torchrl.seeding import split_seeds
 from daim_torchrl.teams import TeamBatch
+from daim_torchrl.validation import Validated, param
 
 
 @dataclass
-class DAIMConfig:
+class DAIMConfig(Validated):
     """All of DA-IM. Defaults are the paper's where it gives them (N = 1000, alpha, nu, m_p, m_f); use
-    :meth:`laptop` for a run of about 10 minutes on 2 CPU cores."""
+    :meth:`daim_paper` for the paper's algorithm in about 10 minutes on 2 CPU cores, :meth:`daim` for the recipes' default."""
 
     env: EnvConfig = field(default_factory=EnvConfig)
     mainland: MainlandConfig = field(default_factory=MainlandConfig)
-    generations: int = 1000
+    generations: int = param(1000, ge=1)
     """N mainland generations per DA-IM iteration (paper 4.4.2: 1000)."""
-    episodes_per_team: int = 1
+    episodes_per_team: int = param(1, ge=1)
     """Episodes each mainland team plays per generation; its phi is their mean (the paper: 1; MERL: 10). Every
     episode's experience goes to R_i and the episode store; the archives take each team's first."""
     island: IslandConfig = field(default_factory=IslandConfig)
     alignment: AlignmentConfig = field(default_factory=AlignmentConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
-    hidden_dim: int = 64
+    hidden_dim: int = param(64, ge=1)
     """Actor width (paper: not given)."""
     tie_break: Literal["none", "transitions", "transitions_dense"] = "none"
     """Mainland ranking of equal-phi teams, as in ``CCEAConfig.tie_break`` ("none": the paper's)."""
@@ -67,7 +68,7 @@ class DAIMConfig:
     DA-IM (:mod:`daim_torchrl.algorithms.daim_team`; not in the paper). ``episodes`` 0: off."""
     shared_init: bool = True
     """Initial teams start with one random policy per class and team (``Mainland.random``)."""
-    eav_states: int = 256
+    eav_states: int = param(256, ge=0)
     """States sampled from the elite teams' trajectories for the per-iteration EAV (0 disables it)."""
     compile: bool = False
     """``torch.compile`` the mainland's env rules and policy forward, as ``CCEAConfig.compile`` (the islands'
@@ -88,31 +89,24 @@ class DAIMConfig:
     device: str = "cpu"
     """torch device: "cpu", "cuda", "cuda:<index>" or "mps"; checked against what this machine has."""
 
-    def __post_init__(self) -> None:
-        for name, low in (("episodes_per_team", 1), ("generations", 1), ("eav_states", 0)):
-            check_integer(name, getattr(self, name), low=low)
-        if self.tie_break not in ("none", "transitions", "transitions_dense"):
-            raise ConfigError("tie_break", f"must be 'none', 'transitions' or 'transitions_dense', got {self.tie_break!r}")
-        if self.schedule not in ("sequential", "parallel"):
-            raise ConfigError("schedule", f"must be 'sequential' or 'parallel', got {self.schedule!r}")
+    def check(self) -> None:
         if self.schedule == "parallel" and self.learners_team.episodes:
-            raise ConfigError("schedule", "'parallel' runs the islands while the mainland trains their learners under "
-                              f"learners_team.episodes={self.learners_team.episodes}: set learners_team.episodes=0")
+            self.fail("schedule", f"'sequential' under learners_team.episodes={self.learners_team.episodes} ('parallel' "
+                      "runs the islands while the mainland trains their learners: set learners_team.episodes=0)")
         if self.mainland.num_elites < 1:
-            raise ConfigError(
-                "mainland.num_elites",
-                f"DA-IM needs >= 1 (elite teams feed the archives and the islands), got {self.mainland.num_elites}",
-            )
-        ActorConfig(obs_dim=1, hidden_dim=self.hidden_dim)
-        check_device(self.device)
+            raise ConfigError(f"{type(self).__name__}.mainland.num_elites", "must be >= 1 for DA-IM (elite teams feed "
+                              f"the archives and the islands), got {self.mainland.num_elites}")
+        check_device(self.device, f"{type(self).__name__}.device")
 
     @classmethod
     def preset(cls, name: str, **overrides) -> DAIMConfig:
-        """The default config with preset ``name``'s overrides (``PRESETS[name]``), then ``overrides``, applied.
+        """The default config with preset ``name``'s overrides (``PRESETS[name]``; ``name`` may be an alias of
+        :data:`PRESET_ALIASES`), then ``overrides``, applied.
 
         ``overrides`` are fields (``generations=3``); a dict value changes only the sub-fields it names
         (``island={"num_updates": 10}``), a dataclass value replaces the whole sub-config.
         """
+        name = PRESET_ALIASES.get(name, name)
         if name not in PRESETS:
             raise ConfigError("preset", f"expected one of {', '.join(map(repr, PRESETS))}, got {name!r}")
         return apply_overrides(apply_overrides(cls(), PRESETS[name]), overrides)
@@ -123,28 +117,28 @@ class DAIMConfig:
         return cls.preset("paper", **overrides)
 
     @classmethod
-    def laptop(cls, **overrides) -> DAIMConfig:
-        """A run of about 10 minutes on 2 CPU cores: ``PRESETS["laptop"]`` (smaller population, N = 10, short ES
-        and fits). It keeps the island's ES settings (centred ranks, antithetic pairs) and changes only Z.
-        """
-        return cls.preset("laptop", **overrides)
+    def daim(cls, **overrides) -> DAIMConfig:
+        """The recipes' default (``PRESETS["daim"]``): ``daim_fixes`` with the learners' team trained and migrated
+        every generation and the transition bonus (:data:`LEARNERS`; docs/deviations.md)."""
+        return cls.preset("daim", **overrides)
 
     @classmethod
-    def laptop_fixes(cls, **overrides) -> DAIMConfig:
-        """The laptop preset with the mainland's and islands' fixes (``PRESETS["laptop_fixes"]``, :data:`FIXES`)."""
-        return cls.preset("laptop_fixes", **overrides)
+    def daim_paper(cls, **overrides) -> DAIMConfig:
+        """The paper's algorithm at laptop scale, a run of about 10 minutes on 2 CPU cores (``PRESETS["daim_paper"]``:
+        smaller population, N = 10, short ES and fits). It keeps the island's ES settings (centred ranks, antithetic
+        pairs) and changes only Z."""
+        return cls.preset("daim_paper", **overrides)
 
     @classmethod
-    def laptop_learners(cls, **overrides) -> DAIMConfig:
-        """``laptop_fixes`` with the learners' team trained and migrated every generation (``PRESETS["laptop_learners"]``,
-        :data:`LEARNERS`; docs/deviations.md)."""
-        return cls.preset("laptop_learners", **overrides)
+    def daim_fixes(cls, **overrides) -> DAIMConfig:
+        """``daim_paper`` with the mainland's and islands' fixes (``PRESETS["daim_fixes"]``, :data:`FIXES`)."""
+        return cls.preset("daim_fixes", **overrides)
 
 
 #: Presets of the daim recipes (``preset=<name>``): nested dicts of the fields each one changes from the
 #: defaults, applied by ``config.apply_overrides`` (and registered with hydra as these dicts only).
 PRESETS: dict[str, dict[str, Any]] = {
-    "laptop": {
+    "daim_paper": {
         "mainland": {"population_size": 50, "num_elites": 5},
         "generations": 10,
         "island": {
@@ -169,23 +163,26 @@ FIXES: dict[str, Any] = {
                "explore": {"rollouts": 16, "random_frames": 4000}},
     "tie_break": "transitions",
 }
-PRESETS["laptop_fixes"] = merge(PRESETS["laptop"], FIXES)
+PRESETS["daim_fixes"] = merge(PRESETS["daim_paper"], FIXES)
 #: MERL's structure on top of the fixes (docs/deviations.md): the islands' learners trained and migrated as one
 #: team every generation, rewarded per ore transition of their class.
 LEARNERS: dict[str, Any] = {
     "learners_team": {"episodes": 16}, "island": {"reward": {"transition_bonus": 10.0}},  # updates: 100
 }
-PRESETS["laptop_learners"] = merge(PRESETS["laptop_fixes"], LEARNERS)
+PRESETS["daim"] = merge(PRESETS["daim_fixes"], LEARNERS)
 
 #: One line per preset: what it runs (``python -m daim_torchrl`` lists them).
 PRESET_DOCS: dict[str, str] = {
-    "laptop": "the paper's algorithm at laptop scale (compare method daim_paper)",
+    "daim_paper": "the paper's algorithm at laptop scale (compare method daim_paper)",
     "paper": "the paper's settings: N = 1000 generations and island updates per iteration",
-    "laptop_fixes": "laptop, with one policy per class and team, class-block crossover, the transitions tie-break, "
-                    "the firing term and theta^pg's own episodes",
-    "laptop_learners": "laptop_fixes, with the learners' team trained and migrated every generation and the "
-                       "transition bonus: the recipes' default (compare method daim)",
+    "daim_fixes": "daim_paper, with one policy per class and team, class-block crossover, the transitions tie-break, "
+                  "the firing term and theta^pg's own episodes (compare method daim_fixes)",
+    "daim": "daim_fixes, with the learners' team trained and migrated every generation and the transition bonus: "
+            "the recipes' default (compare method daim)",
 }
+
+#: Earlier names of the presets, still accepted by ``preset=`` and :meth:`DAIMConfig.preset`.
+PRESET_ALIASES: dict[str, str] = {"laptop": "daim_paper", "laptop_fixes": "daim_fixes", "laptop_learners": "daim"}
 
 
 class DAIM(MainlandAlgorithm):
@@ -284,7 +281,7 @@ class DAIM(MainlandAlgorithm):
         7's initial mainland run, which has no elite teams yet, nor in a cut iteration, begun before the cut)."""
         return self.config.schedule == "parallel" and self._generations_done == 0 and self.mainland.elites is not None
 
-    def _run_mainland(self, started, timings: dict) -> None:
+    def _run_mainland(self, started: IslandsBegun | None, timings: dict) -> None:
         """Line 10's generations left in the iteration; on a stop the islands begun beside it are kept with it."""
         clock = time.perf_counter()
         try:
@@ -306,7 +303,7 @@ class DAIM(MainlandAlgorithm):
         learner_log = {"phi": [], "rank": []} if self.learners_team is None else self.learners_team.take_log()
         return last, told, class_fitness, learner_log
 
-    def _step_islands(self, started, timings: dict) -> list[tuple[int, tuple[dict, float, int]]]:
+    def _step_islands(self, started: IslandsBegun | None, timings: dict) -> list[tuple[int, tuple[dict, float, int]]]:
         """Line 11: per stepped island its class and (metrics, seconds, frames), its frames counted. Sequential:
         the islands step now, on this iteration's experience; parallel: those begun beside line 10, or a cut
         iteration's saved results (none after line 7's initial run)."""
@@ -320,9 +317,8 @@ class DAIM(MainlandAlgorithm):
         self.frames += sum(frames for _, (_, _, frames) in stepped)
         return stepped
 
-    def _start_islands(self) -> tuple[list, object, float]:
-        """Line 11 begun on the current elite teams by the islands runner: the stepped islands, its handle and the
-        clock at the start."""
+    def _start_islands(self) -> IslandsBegun:
+        """Line 11 begun on the current elite teams by the islands runner."""
         elites = self.mainland.elites
         context = EliteContext(elites, self.mainland.pools, self.mainland.generation)
         active = [island for island in self.islands if bool((elites.classes == island.class_index).any())]
@@ -330,14 +326,13 @@ class DAIM(MainlandAlgorithm):
         # island finishes first.
         uids = self.lineage.new_uids(2 * len(active)).view(-1, 2)
         clock = time.perf_counter()
-        return active, self.islands_runner.submit(active, context, uids), clock
+        return IslandsBegun(active, self.islands_runner.submit(active, context, uids), clock)
 
-    def _finish_islands(self, started, timings: dict) -> list[tuple[int, tuple[dict, float, int]]]:
+    def _finish_islands(self, started: IslandsBegun, timings: dict) -> list[tuple[int, tuple[dict, float, int]]]:
         """Per stepped island, its class and (metrics, seconds, frames), once line 11 is done."""
-        active, handle, clock = started
-        out = self.islands_runner.gather(handle)
-        timings["time/islands"] = time.perf_counter() - clock
-        return [(island.class_index, o) for island, o in zip(active, out, strict=True)]
+        out = self.islands_runner.gather(started.handle)
+        timings["time/islands"] = time.perf_counter() - started.clock
+        return [(island.class_index, o) for island, o in zip(started.islands, out, strict=True)]
 
     def behavior_spaces(self) -> dict[int, tuple[torch.Tensor, torch.Tensor]]:
         return {i.class_index: (i.elite.descriptors, i.elite.phi) for i in self.islands if len(i.elite) > 0}

@@ -15,10 +15,21 @@ the local runners do the work in :meth:`submit`, the Ray runner in the actors be
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import torch
 
 from daim_torchrl.island import EliteContext, Island, run_searches
+
+
+@dataclass
+class IslandsBegun:
+    """Line 11 as submitted to a runner, until its :meth:`gather`: the islands stepped, the runner's handle and the
+    ``time.perf_counter()`` at the submission."""
+
+    islands: list
+    handle: object
+    clock: float
 
 
 class LocalIslands:

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import torch
 
-from daim_torchrl.archives import draw_by_phi
+from daim_torchrl.archives import Weighting, draw_by_phi
 from daim_torchrl.buffers import (
     EpisodeStore,
     ReplayConfig,
@@ -174,11 +174,13 @@ class EliteView:
     def descriptors(self) -> torch.Tensor:
         return self._get(full=True)["descriptors"]
 
-    def sample(self, n: int, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def sample(
+        self, n: int, generator: torch.Generator | None = None, *, weighting: str | Weighting = "proportional"
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """:meth:`EliteArchive.sample` (the same draw, here), the drawn vectors fetched."""
         if len(self) == 0:
             raise ValueError("EliteArchive.sample: the archive is empty; add policies first (Algorithm 2 line 12)")
-        indices = draw_by_phi(self.phi, n, generator)
+        indices = draw_by_phi(self.phi, n, generator, weighting)
         data = self._get()
         if "flat" in data:
             return indices, data["flat"][indices]

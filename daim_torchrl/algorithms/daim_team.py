@@ -17,26 +17,21 @@ from dataclasses import dataclass
 import torch
 
 from daim_torchrl import keys
-from daim_torchrl.config import check_finite, check_integer
 from daim_torchrl.policies import PolicyPool
 from daim_torchrl.rollout import evaluate_learners
+from daim_torchrl.validation import Validated, param
 
 
 @dataclass
-class GenerationTeamConfig:
+class GenerationTeamConfig(Validated):
     """The learners' team of every generation (``episodes`` 0: off, the paper)."""
 
-    episodes: int = 0
+    episodes: int = param(0, ge=0)
     """Noisy episodes the team plays per generation; their transitions go to R_i."""
-    updates: int = 100
+    updates: int = param(100, ge=0)
     """DDPG minibatches of each island's learner per generation."""
-    noise: float = 0.3
+    noise: float = param(0.3, ge=0)
     """Std of the Gaussian action noise of those episodes."""
-
-    def __post_init__(self) -> None:
-        for name in ("episodes", "updates"):
-            check_integer(f"learners_team.{name}", getattr(self, name))
-        check_finite("learners_team.noise", self.noise)
 
 
 class GenerationTeam:

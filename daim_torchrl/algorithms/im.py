@@ -25,7 +25,7 @@ from daim_torchrl import keys
 from daim_torchrl.algorithms.base import StopRequested
 from daim_torchrl.algorithms.ccea import CCEA, CCEAConfig
 from daim_torchrl.algorithms.mainland_based import MainlandAlgorithm
-from daim_torchrl.config import ConfigError, check_device, check_integer
+from daim_torchrl.config import check_device
 from daim_torchrl.diagnostics import actable_kinds, migration_counts
 from daim_torchrl.envs import EnvConfig
 from daim_torchrl.learner_reward import LearnerReward, RewardConfig
@@ -35,6 +35,7 @@ from daim_torchrl.operators import perturb
 from daim_torchrl.policies import ActorConfig, PolicyPool
 from daim_torchrl.rollout import evaluate_learners
 from daim_torchrl.seeding import split_seeds
+from daim_torchrl.validation import Validated, param
 
 
 def _im_mainland() -> MainlandConfig:
@@ -44,21 +45,21 @@ def _im_mainland() -> MainlandConfig:
 
 
 @dataclass
-class IMConfig:
+class IMConfig(Validated):
     """The Island Model. The mainland is CCEA's; the islands are PPO learners (docs/baselines.md)."""
 
     env: EnvConfig = field(default_factory=EnvConfig)
     mainland: MainlandConfig = field(default_factory=_im_mainland)
-    generations: int = 10
+    generations: int = param(10, ge=1)
     """Mainland generations per iteration, between two migrations (DA-IM's laptop N)."""
-    hidden_dim: int = 64
+    hidden_dim: int = param(64, ge=1)
     """Width of the actor's 3 hidden layers (the paper's actor)."""
     tie_break: Literal["none", "transitions", "transitions_dense"] = "transitions"
     """Mainland ranking of equal-phi teams (``CCEAConfig.tie_break``; the ``ccea_fixes`` comparison's)."""
     ppo: PPOConfig = field(default_factory=PPOConfig)
-    island_rollouts: int = 32
+    island_rollouts: int = param(32, ge=1)
     """Episodes of the islands' team per iteration (each island learns from its class's slots in them)."""
-    migrants: int = 5
+    migrants: int = param(5, ge=1)
     """Teams migrated per iteration: the islands' actors, then ``migrants - 1`` teams of their mutations."""
     reward: RewardConfig = field(default_factory=RewardConfig)
     """Terms added to r_d (:mod:`daim_torchrl.learner_reward`, DA-IM's learner reward; both 0: the paper's r_d)."""
@@ -67,17 +68,12 @@ class IMConfig:
     device: str = "cpu"
     """torch device, checked against what this machine has."""
 
-    def __post_init__(self) -> None:
-        for name in ("generations", "island_rollouts", "migrants"):
-            check_integer(name, getattr(self, name), low=1)
-        if self.tie_break not in ("none", "transitions", "transitions_dense"):
-            raise ConfigError("tie_break", f"must be 'none', 'transitions' or 'transitions_dense', got {self.tie_break!r}")
+    def check(self) -> None:
         room = self.mainland.population_size - self.mainland.num_elites
         if self.migrants > room:
-            raise ConfigError("migrants", f"the migrants replace non-elite teams: needs migrants <= population_size - "
-                              f"num_elites = {room}, got {self.migrants}")
-        ActorConfig(obs_dim=1, hidden_dim=self.hidden_dim)
-        check_device(self.device)
+            self.fail("migrants", f"<= mainland.population_size - mainland.num_elites = {room} (the migrants "
+                      "replace non-elite teams)")
+        check_device(self.device, f"{type(self).__name__}.device")
 
 
 class IM(MainlandAlgorithm):

@@ -20,7 +20,7 @@ import torch
 from daim_torchrl import keys
 from daim_torchrl.algorithms.base import Algorithm
 from daim_torchrl.buffers import ClassReplayBuffers, ReplayConfig
-from daim_torchrl.config import check_device, check_finite, check_integer
+from daim_torchrl.config import check_device
 from daim_torchrl.envs import EnvConfig
 from daim_torchrl.learner_reward import LearnerReward, RewardConfig
 from daim_torchrl.learners import DDPGConfig, DDPGLearner, LearnerGroup
@@ -28,23 +28,24 @@ from daim_torchrl.policies import ActorConfig, PolicyPool
 from daim_torchrl.rollout import evaluate_learners
 from daim_torchrl.seeding import split_seeds
 from daim_torchrl.teams import TeamBatch
+from daim_torchrl.validation import Validated, param
 
 
 @dataclass
-class LearnersTeamConfig:
-    """The learners' team alone. Defaults are DA-IM's (``PRESETS["laptop_learners"]``): its generation learners'
+class LearnersTeamConfig(Validated):
+    """The learners' team alone. Defaults are DA-IM's (``PRESETS["daim"]``): its generation learners'
     episodes, noise and updates, its islands' DDPG, replay and learner reward."""
 
     env: EnvConfig = field(default_factory=EnvConfig)
-    hidden_dim: int = 64
+    hidden_dim: int = param(64, ge=1)
     """Actor width (DA-IM's actor)."""
-    episodes: int = 16
+    episodes: int = param(16, ge=1)
     """Noisy episodes of the learners' team per step (``DAIMConfig.learners_team.episodes``)."""
-    updates: int = 100
+    updates: int = param(100, ge=0)
     """DDPG minibatches of each learner per step (``DAIMConfig.learners_team.updates``)."""
-    noise: float = 0.3
+    noise: float = param(0.3, ge=0)
     """Std of the Gaussian action noise of those episodes (``DAIMConfig.learners_team.noise``)."""
-    random_frames: int = 4000
+    random_frames: int = param(4000, ge=0)
     """Uniform random actions in the first frames (``ExploreConfig.random_frames``): the learners' own
     exploration, where DA-IM's buffers start from the mainland's random population."""
     learner: DDPGConfig = field(default_factory=DDPGConfig)
@@ -57,12 +58,8 @@ class LearnersTeamConfig:
     device: str = "cpu"
     """torch device, checked against what this machine has."""
 
-    def __post_init__(self) -> None:
-        for name, low in (("episodes", 1), ("updates", 0), ("random_frames", 0)):
-            check_integer(name, getattr(self, name), low=low)
-        check_finite("noise", self.noise)
-        ActorConfig(obs_dim=1, hidden_dim=self.hidden_dim)
-        check_device(self.device)
+    def check(self) -> None:
+        check_device(self.device, f"{type(self).__name__}.device")
 
 
 class LearnersTeam(Algorithm):

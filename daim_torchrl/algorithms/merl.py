@@ -23,7 +23,7 @@ import torch
 from daim_torchrl import keys
 from daim_torchrl.algorithms.mainland_based import MainlandAlgorithm
 from daim_torchrl.buffers import ClassReplayBuffers, ReplayConfig
-from daim_torchrl.config import ConfigError, check_device, check_finite, check_integer
+from daim_torchrl.config import ConfigError, check_device
 from daim_torchrl.diagnostics import actable_kinds, migration_counts
 from daim_torchrl.envs import EnvConfig
 from daim_torchrl.learner_reward import LearnerReward, RewardConfig
@@ -34,6 +34,7 @@ from daim_torchrl.operators import tie_break_keys
 from daim_torchrl.policies import ActorConfig, PolicyPool
 from daim_torchrl.rollout import evaluate_learners, evaluate_teams
 from daim_torchrl.seeding import split_seeds
+from daim_torchrl.validation import Validated, param
 
 
 def _ssne_mainland() -> MainlandConfig:
@@ -46,30 +47,30 @@ def _ssne_mainland() -> MainlandConfig:
 
 
 @dataclass
-class MERLConfig:
+class MERLConfig(Validated):
     """MERL. Defaults are its public code's (docs/baselines.md) but ``grad_steps_per_frame``, which its
     value 1.0 makes 10 CPU hours per million frames here; the ``merl`` compare method sets 0.005."""
 
     env: EnvConfig = field(default_factory=EnvConfig)
     mainland: MainlandConfig = field(default_factory=_ssne_mainland)
-    hidden_dim: int = 100
+    hidden_dim: int = param(100, ge=1)
     """Actor width (MERL: 100)."""
-    num_hidden_layers: int = 2
+    num_hidden_layers: int = param(2, ge=1)
     """Actor hidden layers (MERL's ``MultiHeadActor``: 2)."""
-    episodes_per_team: int = 10
+    episodes_per_team: int = param(10, ge=1)
     """Episodes per mainland team per generation; phi is their mean (MERL: 10 per evo rollout)."""
     learner: TD3Config = field(default_factory=TD3Config)
     replay: ReplayConfig = field(default_factory=lambda: ReplayConfig(capacity=100_000, batch_size=512))
     """Per-class replay buffers (MERL: 1e5 transitions, batch 512); ``episode_capacity`` is unused."""
-    learner_rollouts: int = 50
+    learner_rollouts: int = param(50, ge=1)
     """Noisy episodes of the learners' team per generation (MERL's ``rollsize``: 50); their frames count."""
-    learner_noise: float = 0.4
+    learner_noise: float = param(0.4, ge=0)
     """Std of the Gaussian noise on the learners' actions in those episodes (MERL: 0.4)."""
-    grad_steps_per_frame: float = 1.0
+    grad_steps_per_frame: float = param(1.0, ge=0)
     """TD3 steps of each learner per new frame (MERL's ``gradperstep``: 1.0); fractions carry over."""
-    burn_in: int = 5120
+    burn_in: int = param(5120, ge=1)
     """A learner steps once its class's buffer holds this many rows (MERL: 10 x the batch size)."""
-    reward_scale: float = 10.0
+    reward_scale: float = param(10.0, ge=0)
     """The learners' reward is r_d times this (MERL: 10)."""
     reward: RewardConfig = field(default_factory=RewardConfig)
     """Terms added to r_d before scaling (:mod:`daim_torchrl.learner_reward`, DA-IM's learner reward; both 0:
@@ -83,19 +84,13 @@ class MERLConfig:
     device: str = "cpu"
     """torch device, checked against what this machine has."""
 
-    def __post_init__(self) -> None:
-        for name in ("episodes_per_team", "learner_rollouts", "burn_in"):
-            check_integer(name, getattr(self, name), low=1)
-        for name in ("learner_noise", "grad_steps_per_frame", "reward_scale"):
-            check_finite(name, getattr(self, name))
-        if self.tie_break not in ("none", "transitions", "transitions_dense"):
-            raise ConfigError("tie_break", f"must be 'none', 'transitions' or 'transitions_dense', got {self.tie_break!r}")
-        if self.mainland.population_size - self.mainland.num_elites < 1:
-            raise ConfigError("mainland.num_elites", "MERL migrates its learners' team into a non-elite row: "
-                              f"needs num_elites < population_size, got {self.mainland.num_elites} and "
-                              f"{self.mainland.population_size}")
-        ActorConfig(obs_dim=1, hidden_dim=self.hidden_dim, num_hidden_layers=self.num_hidden_layers)
-        check_device(self.device)
+    def check(self) -> None:
+        mainland = self.mainland
+        if mainland.num_elites >= mainland.population_size:
+            raise ConfigError(f"{type(self).__name__}.mainland.num_elites",
+                              f"must be < mainland.population_size = {mainland.population_size} (MERL migrates its "
+                              f"learners' team into a non-elite row), got {mainland.num_elites}")
+        check_device(self.device, f"{type(self).__name__}.device")
 
 
 class MERL(MainlandAlgorithm):

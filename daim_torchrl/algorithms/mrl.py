@@ -25,7 +25,7 @@ import torch
 from daim_torchrl import keys
 from daim_torchrl.algorithms.base import Algorithm
 from daim_torchrl.alignment import composition_gradient
-from daim_torchrl.config import ConfigError, check_device, check_finite, check_integer
+from daim_torchrl.config import check_device
 from daim_torchrl.envs import EnvConfig, MiningEnv
 from daim_torchrl.learner_reward import LearnerReward, RewardConfig
 from daim_torchrl.learners import LearnerGroup, PPOConfig, PPOLearner
@@ -33,32 +33,33 @@ from daim_torchrl.policies import ActorConfig, PolicyPool
 from daim_torchrl.rollout import evaluate_teams
 from daim_torchrl.seeding import split_seeds
 from daim_torchrl.teams import TeamBatch
+from daim_torchrl.validation import Validated, param
 
 
 @dataclass
-class MRLConfig:
+class MRLConfig(Validated):
     """Malthusian RL on the mining problems (docs/baselines.md)."""
 
     env: EnvConfig = field(default_factory=EnvConfig)
-    islands: int = 5
+    islands: int = param(5, ge=1)
     """K, environment instances with their own species shares (DA-IM's paper: 5)."""
-    episodes_per_island: int = 8
+    episodes_per_island: int = param(8, ge=1)
     """Teams (episodes) per island per iteration."""
-    species_per_class: int = 4
+    species_per_class: int = param(4, ge=1)
     """Species (policies) of each class."""
-    alpha: float = 1e-5
+    alpha: float = param(1e-5, ge=0)
     """Adaptation rate of the species shares (DA-IM's paper, for DA-IM and MRL: 1e-5)."""
-    nu: float = 0.01
+    nu: float = param(0.01, ge=0)
     """Regularization rate of the species shares (DA-IM's paper: 0.01)."""
-    team_weight: float = 0.5
+    team_weight: float = param(0.5, ge=0, le=1)
     """w of the mixed reward ``(1 - w) r_d + w * team reward`` the species train on (the env's
     ``agent_reward="mixed"``; the paper gives no value)."""
     reward: RewardConfig = field(default_factory=RewardConfig)
     """Terms added to the species' reward (:mod:`daim_torchrl.learner_reward`, DA-IM's learner reward; not MRL's:
     the ``mrl_shaped`` comparison method). Both 0: none."""
-    reported_elites: int = 5
+    reported_elites: int = param(5, ge=1)
     """The iteration's best teams that :meth:`MRL.elite_teams` returns (Table 1's EAV; the mainlands' 5 elites)."""
-    hidden_dim: int = 64
+    hidden_dim: int = param(64, ge=1)
     """Width of the actor's 3 hidden layers (the paper's actor)."""
     ppo: PPOConfig = field(default_factory=PPOConfig)
     seed: int = 0
@@ -66,16 +67,8 @@ class MRLConfig:
     device: str = "cpu"
     """torch device, checked against what this machine has."""
 
-    def __post_init__(self) -> None:
-        for name in ("islands", "episodes_per_island", "species_per_class", "reported_elites"):
-            check_integer(name, getattr(self, name), low=1)
-        for name in ("alpha", "nu"):
-            check_finite(name, getattr(self, name))
-        w = self.team_weight
-        if isinstance(w, bool) or not isinstance(w, int | float) or not 0.0 <= w <= 1.0:
-            raise ConfigError("team_weight", f"must be a number in [0, 1], got {w!r}")
-        ActorConfig(obs_dim=1, hidden_dim=self.hidden_dim)
-        check_device(self.device)
+    def check(self) -> None:
+        check_device(self.device, f"{type(self).__name__}.device")
 
 
 class MRL(Algorithm):

@@ -25,7 +25,7 @@ from tensordict import TensorDict
 from daim_torchrl import keys
 from daim_torchrl.buffers import EpisodeStore
 from daim_torchrl.compare.phylogeny import plot_phylogeny
-from daim_torchrl.compare.results import t_interval
+from daim_torchrl.compare.stats import iqm_and_mean
 from daim_torchrl.envs import MiningEnv
 from daim_torchrl.metrics import expected_action_variance, states_from_trajectories
 from daim_torchrl.policies import PolicyPool
@@ -93,14 +93,15 @@ def method_eav(rollout: EliteRollout, states: Sequence[torch.Tensor], generator:
 
 def write_eav_table(path: Path, values: Mapping[tuple[str, str], Mapping[int, torch.Tensor]],
                     class_names: Mapping[str, Sequence[str]], *, num_states: int, episodes: int) -> Path:
-    """``eav.md``: per problem (label), a row per method: mean ± 95% t-interval over seeds of each class's EAV.
+    """``eav.md``: per problem (label), a row per method: the mean over seeds of each class's EAV with its 95%
+    bootstrap interval (rliable's, :func:`~daim_torchrl.compare.stats.iqm_and_mean`: inside [0, 1] as EAV is).
 
     ``values``: (problem label, method) -> seed -> (num_classes,) EAV; ``class_names``: problem label -> names."""
     lines = ["# Expected action variance of the final elite teams (Table 1)", "",
              f"EAV per class of each method's distinct elite policies (each run's final elite teams, {episodes} episodes "
              f"each), on {num_states} states per class drawn from the trajectories of every method's elite teams on "
-             "the same problem and seed (one pool, one discretisation). Mean ± the 95% t-interval half-width over "
-             "seeds; `(n=k)` where only k seeds had two distinct policies of the class. 0: every elite policy picks "
+             "the same problem and seed (one pool, one discretisation). Mean over seeds [95% bootstrap interval]; "
+             "`(n=k)` where only k seeds had two distinct policies of the class. 0: every elite policy picks "
              "the same action bins; 1: no two agree on any state.", ""]
     for label in dict.fromkeys(p for p, _ in values):
         names = class_names[label]
@@ -115,12 +116,28 @@ def write_eav_table(path: Path, values: Mapping[tuple[str, str], Mapping[int, to
                 if not got:
                     cells.append("")
                     continue
-                mean, half = t_interval(got)
-                cell = f"{mean:.3f}" + ("" if math.isnan(half) else f" ± {half:.3f}")
+                mean = iqm_and_mean({"eav": np.array(got)}, reps=2000)["eav"]["mean"]
+                cell = f"{mean.value:.3f}" + (f" [{mean.low:.3f}, {mean.high:.3f}]" if len(got) > 1 else "")
                 cells.append(cell + (f" (n={len(got)})" if len(got) < len(by_seed) else ""))
             lines.append(f"| {method} | {len(by_seed)} | " + " | ".join(cells) + " |")
         lines.append("")
     path.write_text("\n".join(lines))
+    return path
+
+
+def write_eav_csv(path: Path, values: Mapping[tuple[str, str], Mapping[int, torch.Tensor]],
+                  class_names: Mapping[str, Sequence[str]]) -> Path:
+    """``eav.csv``: one row per problem (label), method, seed and class with its EAV (empty where the class had
+    fewer than two distinct elite policies): the data ``eav.md`` is made of, to keep beside a comparison's
+    ``summary.csv``."""
+    rows = ["problem,method,seed,class,eav"]
+    for (label, method), by_seed in values.items():
+        for seed, eav in sorted(by_seed.items()):
+            for c, name in enumerate(class_names[label]):
+                value = float(eav[c])
+                rows.append(f"{label},{method},{seed},{name},{value!r}" if math.isfinite(value)
+                            else f"{label},{method},{seed},{name},")
+    path.write_text("\n".join(rows) + "\n")
     return path
 
 
@@ -190,7 +207,8 @@ def plot_behavior_projection(daim: EliteRollout, others: Sequence[EliteRollout],
 
 
 def write_diversity(plan, finished: Sequence, *, episodes: int = 4, num_states: int = 256) -> list[Path]:
-    """Table 1 (``eav.md``), Figure 6 (``behavior_<problem>.png``) and Figure 5 (``phylogeny_<problem>.png``,
+    """Table 1 (``eav.md``, its values in ``eav.csv``), Figure 6 (``behavior_<problem>.png``) and Figure 5
+    (``phylogeny_<problem>.png``,
     :mod:`~daim_torchrl.compare.phylogeny`) of a comparison's finished runs
     (:class:`~daim_torchrl.compare.plan.RunSpec`), the figures on the first seed with a finished DA-IM run; returns
     the files written. Each problem and seed draws its states with ``torch.Generator`` seed = the seed."""
@@ -233,8 +251,10 @@ def write_diversity(plan, finished: Sequence, *, episodes: int = 4, num_states: 
                     figures.append(tree)
     if not values:
         return figures
-    return [write_eav_table(root / "eav.md", values, names, num_states=num_states, episodes=episodes), *figures]
+    return [write_eav_table(root / "eav.md", values, names, num_states=num_states, episodes=episodes),
+            write_eav_csv(root / "eav.csv", values, names), *figures]
 
 
 __all__ = ["FIGURE6_CLASS", "EliteRollout", "class_policies", "elite_rollout", "method_eav",
-           "plot_behavior_projection", "projected_policies", "shared_states", "write_diversity", "write_eav_table"]
+           "plot_behavior_projection", "projected_policies", "shared_states", "write_diversity", "write_eav_csv",
+           "write_eav_table"]

@@ -160,10 +160,12 @@ def merged_table(curves: Curves, milestones: Sequence[int], sources: Sequence[Pa
 
 
 def merge_comparisons(directories: Sequence[Path], out: Path, *, budget: int, milestones: Sequence[int],
-                      command: str = "", methods: Sequence[str] | None = None, force: bool = False) -> list[Path]:
+                      command: str = "", methods: Sequence[str] | None = None, force: bool = False,
+                      seeds: Sequence[int] | None = None) -> list[Path]:
     """Write ``fitness_<problem>_c<c>.png`` (one line per method, 95% bands) and ``table.md`` to ``out`` from the
     runs of ``directories``, and, where they hold ``evals.csv``, ``stats.md`` and ``profile_*.png`` (the champion
-    on fresh episodes, rliable); ``methods``: only these, in this order (None: all, in the order first read).
+    on fresh episodes, rliable); ``methods``: only these, in this order (None: all, in the order first read);
+    ``seeds``: only the runs of these seeds (None: all), so that methods run on more seeds compare on the same ones.
 
     Raises:
         ValueError: as :func:`read_comparisons`, or a method run on different commits or configs
@@ -178,6 +180,12 @@ def merge_comparisons(directories: Sequence[Path], out: Path, *, budget: int, mi
             raise ValueError(f"methods {unknown} are in none of the comparisons; they hold {sorted(known)}")
         curves = {k: {m: v[m] for m in methods if m in v} for k, v in curves.items()}
         curves = {k: v for k, v in curves.items() if v}
+    if seeds is not None:
+        keep = set(seeds)
+        curves = {k: {m: {s: c for s, c in v.items() if s in keep} for m, v in by_method.items()}
+                  for k, by_method in curves.items()}
+        curves = {k: {m: v for m, v in by_method.items() if v} for k, by_method in curves.items()}
+        curves = {k: v for k, v in curves.items() if v}
     out.mkdir(parents=True, exist_ok=True)
     written = []
     for (problem, coupling), by_method in sorted(curves.items()):
@@ -191,6 +199,8 @@ def merge_comparisons(directories: Sequence[Path], out: Path, *, budget: int, mi
     evals, ends = read_evals_of(directories)
     if methods is not None:
         evals = {k: v for k, v in evals.items() if k[0] in methods}
+    if seeds is not None:
+        evals = {k: v for k, v in evals.items() if k[3] in set(seeds)}
     if evals:
         written += write_stats(out, evals, milestones, command=command + (" (--force)" if notes else ""), ends=ends,
                                problems=PROBLEMS)

@@ -54,38 +54,38 @@ def register_method(name: str, algorithm: str, overrides: Mapping[str, Any] | No
     return method
 
 
-# DA-IM as the recipes run it (PRESETS["laptop_learners"]) and the paper's algorithm at laptop scale.
-register_method("daim", "daim", PRESETS["laptop_learners"],
-                doc="DA-IM, the recipes' default (laptop_learners): laptop_fixes with the islands' learners trained on "
+# DA-IM as the recipes run it (PRESETS["daim"]) and the paper's algorithm at laptop scale.
+register_method("daim", "daim", PRESETS["daim"],
+                doc="DA-IM, the recipes' default (preset daim): daim_fixes with the islands' learners trained on "
                     "the learner reward and migrated as one team every generation")
-register_method("daim_paper", "daim", PRESETS["laptop"],
+register_method("daim_paper", "daim", PRESETS["daim_paper"],
                 doc="DA-IM as the paper writes it, at laptop scale (laptop): population 50, 5 elites, N = 10")
 # The mainland alone at DA-IM's own mainland settings and ranking (not CCEA's defaults, population 100 and 10
 # elites), so that the pair is the "DA-IM without islands" ablation: same population, elites, mutation, ranking.
-register_method("ccea", "ccea", {"mainland": copy.deepcopy(PRESETS["laptop_fixes"]["mainland"]),
-                                 "tie_break": PRESETS["laptop_fixes"]["tie_break"]},
+register_method("ccea", "ccea", {"mainland": copy.deepcopy(PRESETS["daim_fixes"]["mainland"]),
+                                 "tie_break": PRESETS["daim_fixes"]["tie_break"]},
                 doc="the mainland alone (CCEA) at daim's mainland settings and ranking")
-register_method("ccea_paper", "ccea", {"mainland": copy.deepcopy(PRESETS["laptop"]["mainland"])},
+register_method("ccea_paper", "ccea", {"mainland": copy.deepcopy(PRESETS["daim_paper"]["mainland"])},
                 doc="the mainland alone at daim_paper's mainland settings")
 register_method("learners_team", "learners_team", {},
                 doc="the learners' team alone on daim's learner reward: no mainland, no islands' search")
-register_method("daim_fixes", "daim", PRESETS["laptop_fixes"],
-                doc="DA-IM, laptop preset with the mainland and island fixes (laptop_fixes), no learners' team")
+register_method("daim_fixes", "daim", PRESETS["daim_fixes"],
+                doc="DA-IM, daim_paper with the mainland and island fixes (preset daim_fixes), no learners' team")
 #: Old method names and the names they now stand for: the saved data of docs/data/ keeps its names.
 ALIASES = {"daim_learners": "daim", "ccea_fixes": "ccea"}
 for _old, _new in ALIASES.items():
     register_method(_old, METHODS[_new].algorithm, METHODS[_new].overrides, doc=f"alias of {_new}")
 # The ablation of daim: one part removed at a time (docs/results.md).
-register_method("daim_no_diversity", "daim", merge(PRESETS["laptop_learners"], {"island": {"es_steps": 0}}),
+register_method("daim_no_diversity", "daim", merge(PRESETS["daim"], {"island": {"es_steps": 0}}),
                 doc="daim without the islands' diversity search: the ES takes no step (theta^n is its start, an elite)")
 register_method("daim_no_alignment", "daim",
-                merge(PRESETS["laptop_learners"], {"alignment": {"alpha": 0.0, "init": "uniform"}}),
+                merge(PRESETS["daim"], {"alignment": {"alpha": 0.0, "init": "uniform"}}),
                 doc="daim with mu held uniform (alpha = 0): no team-composition alignment")
-register_method("daim_no_bonus", "daim", merge(PRESETS["laptop_learners"], {"island": {"reward": {"transition_bonus": 0.0}}}),
+register_method("daim_no_bonus", "daim", merge(PRESETS["daim"], {"island": {"reward": {"transition_bonus": 0.0}}}),
                 doc="daim without the transition bonus in the learner reward")
-register_method("daim_no_fire", "daim", merge(PRESETS["laptop_learners"], {"island": {"reward": {"fire_bonus": 0.0}}}),
+register_method("daim_no_fire", "daim", merge(PRESETS["daim"], {"island": {"reward": {"fire_bonus": 0.0}}}),
                 doc="daim without the firing term in the learner reward (the fire output learned from r_d)")
-register_method("daim_no_team", "daim", merge(PRESETS["laptop_learners"], {"learners_team": {"episodes": 0}}),
+register_method("daim_no_team", "daim", merge(PRESETS["daim"], {"learners_team": {"episodes": 0}}),
                 doc="daim without the learners' team trained and migrated every generation")
 # MERL at its public code's values (MERLConfig's defaults) but its gradient steps: 1 TD3 step per frame per learner
 # would be about 10 CPU hours per million frames here; 0.005 gives 37 steps per learner per 7,500-frame generation
@@ -94,9 +94,9 @@ register_method("merl", "merl", {"grad_steps_per_frame": 0.005},
                 doc="MERL (its code's values), 0.005 TD3 steps per frame per learner")
 #: DA-IM's learner reward (learner_reward.RewardConfig: the firing term and the transition bonus on r_d), the one
 #: daim's islands train on, for the baselines that have learners.
-REWARD = dict(PRESETS["laptop_learners"]["island"]["reward"])
+REWARD = dict(PRESETS["daim"]["island"]["reward"])
 #: That reward and daim's tie-break.
-SHAPED = {"reward": REWARD, "tie_break": PRESETS["laptop_fixes"]["tie_break"]}
+SHAPED = {"reward": REWARD, "tie_break": PRESETS["daim_fixes"]["tie_break"]}
 # MERL on daim's learner reward, unscaled, with gradient steps that let its learners learn (DDPG's learning rates,
 # tau and discount, batch 256, 0.03 TD3 steps per frame, noise 0.3; docs/baselines.md).
 register_method("merl_shaped", "merl", {**SHAPED, "reward_scale": 1.0, "grad_steps_per_frame": 0.03,

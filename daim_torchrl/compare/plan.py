@@ -10,9 +10,9 @@ import os
 import re
 import sys
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import yaml
 
@@ -20,6 +20,7 @@ from daim_torchrl.compare.methods import _NAME, METHODS, Method
 from daim_torchrl.config import ConfigError, from_dict, leaves, merge, parse_frames, to_dict
 from daim_torchrl.recipe import parse
 from daim_torchrl.rundir import CONFIG_NAME, RunError, check_same_run
+from daim_torchrl.validation import Validated, param
 
 #: ``stop_solved=true``: a run stops once its champion's phi on fresh episodes reaches this.
 SOLVED_EVAL_PHI = 0.99
@@ -45,7 +46,7 @@ RESERVED = {
 
 
 @dataclass
-class CompareConfig:
+class CompareConfig(Validated):
     """The settings of ``recipes/compare.py``, given as ``key=value`` (lists as ``a,b`` or ``[a,b]``)."""
 
     name: str = "compare"
@@ -58,9 +59,9 @@ class CompareConfig:
     """``<problem>_c<coupling>``, problem one of cim (common interest mining), cm (cooperative mining)."""
     seeds: tuple[int, ...] = tuple(range(10))
     """Seeds of every method and problem (``0-9`` is a range; the paper runs 10)."""
-    frames: int = 3_000_000
+    frames: int = param(3_000_000, ge=1)
     """Frame budget of every run (``3M``, ``500k`` also read); the paper's Figures 3 and 4 run 3 M."""
-    jobs: int = field(default_factory=lambda: os.cpu_count() or 1)
+    jobs: int = param(default_factory=lambda: os.cpu_count() or 1, ge=1)
     """Run processes at a time (default: this machine's cores; each run uses ``threads=1``)."""
     stop_solved: bool = False
     """Stop a run once its champion scores ``eval_phi >= 0.99`` on fresh episodes (the recipe's
@@ -78,7 +79,7 @@ class CompareConfig:
     """Python modules imported here and in every run's process first: where other algorithms and methods register."""
     dry_run: bool = False
     """Print the runs that would start or resume and stop."""
-    backend: str = "local"
+    backend: Literal["local", "ray"] = "local"
     """Where runs execute: "local" (``jobs`` processes on this machine) or "ray" (one Ray task per run,
     ``daim_torchrl.compare.ray_backend``; ``pip install 'daim-torchrl[distributed]'``)."""
     ray_address: str = ""
@@ -89,32 +90,25 @@ class CompareConfig:
     (``phylogeny_<problem>.png``) from the finished runs' final elite teams and DA-IM's lineage
     (``daim_torchrl.compare.diversity``)."""
 
-    def __post_init__(self) -> None:
+    def check(self) -> None:
         if not _NAME.fullmatch(self.name):
-            raise ConfigError("name", f"expected letters, digits and _.+- (a directory name), got {self.name!r}")
+            self.fail("name", "letters, digits and _.+- (a directory name)")
         for key in ("methods", "problems", "seeds"):
             values = getattr(self, key)
             if not values:
-                raise ConfigError(key, "needs at least one value")
-            seen = set()
-            for v in values:
-                if v in seen:
-                    raise ConfigError(key, f"{v!r} given twice")
-                seen.add(v)
+                self.fail(key, "at least one value")
+            twice = next((v for i, v in enumerate(values) if v in values[:i]), None)
+            if twice is not None:
+                raise ConfigError(f"{type(self).__name__}.{key}", f"must be distinct values, got {twice!r} twice")
         if any(s < 0 for s in self.seeds):
-            raise ConfigError("seeds", f"must be integers >= 0, got {list(self.seeds)}")
-        for key in ("frames", "jobs"):
-            if getattr(self, key) < 1:
-                raise ConfigError(key, f"must be an integer >= 1, got {getattr(self, key)}")
-        if self.backend not in ("local", "ray"):
-            raise ConfigError("backend", f"must be 'local' or 'ray', got {self.backend!r}")
+            self.fail("seeds", "integers >= 0")
         if self.ray_address and self.backend != "ray":
-            raise ConfigError("ray_address", f"is for backend=ray, got backend={self.backend!r}")
+            self.fail("ray_address", f"empty under backend={self.backend!r} (it is for backend=ray)")
         if self.stop_solved and self.diversity:
-            raise ConfigError("stop_solved", "ends runs at different frame counts, so Table 1 and Figures 5-6 would "
-                              "compare populations of different ages: add diversity=false")
+            self.fail("stop_solved", "false with diversity=true (stopped runs end at different frame counts, so Table 1 "
+                      "and Figures 5-6 would compare populations of different ages; add diversity=false)")
         if any(m < 1 for m in self.milestones):
-            raise ConfigError("milestones", f"must be frame counts >= 1, got {list(self.milestones)}")
+            self.fail("milestones", "frame counts >= 1")
 
 
 _LISTS = {"methods", "problems", "seeds", "milestones", "common", "imports"}

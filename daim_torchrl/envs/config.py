@@ -23,6 +23,8 @@ from typing import Literal, NamedTuple
 
 import torch
 
+from daim_torchrl.validation import Validated, param
+
 Problem = Literal["cooperative_mining", "common_interest_mining"]
 PROBLEMS: tuple[str, ...] = ("cooperative_mining", "common_interest_mining")
 AgentReward = Literal["dense", "team", "mixed"]
@@ -88,7 +90,7 @@ def mining_rules(problem: str, device: torch.device | str = "cpu") -> MiningRule
 
 
 @dataclass(frozen=True)
-class MiningConfig:
+class MiningConfig(Validated):
     """One mining problem, fully specified. Build it with a preset; see ``docs/environments.md``.
 
     Examples:
@@ -101,17 +103,17 @@ class MiningConfig:
 
     problem: Problem = "cooperative_mining"
     """Which problem: "cooperative_mining" (CM, section 4.1) or "common_interest_mining" (CIM, 4.2)."""
-    coupling: int = 3
+    coupling: int = param(3, ge=1)
     """c: agents of a required class that must fire within ``interaction_radius`` of an ore (paper: 3 or 6)."""
     team_size: int | None = None
     """Agent slots per team. ``None`` means ``4 * coupling`` (our choice, as the issue asks; the paper gives none)."""
-    world_size: float = 100.0
+    world_size: float = param(100.0, gt=0, finite=False)
     """Side of the square world, paper 100x100."""
-    max_steps: int = 50
+    max_steps: int = param(50, ge=1)
     """Episode length, paper 50."""
-    max_speed: float = 2.0
+    max_speed: float = param(2.0, gt=0, finite=False)
     """Our choice: an action (dx, dy) moves an agent by ``max_speed * (dx, dy)``, so 100 units per episode."""
-    interaction_radius: float = 3.0
+    interaction_radius: float = param(3.0, gt=0, finite=False)
     """Our choice: raw distance within which a firing agent counts for an ore (> max_speed, so a straight
     approach cannot step over it)."""
     observation_radius_range: tuple[float, float] = (8.0, 12.0)
@@ -120,7 +122,7 @@ class MiningConfig:
     """Our choice: ores of each kind (CM: 4 ores; CIM: 2 iron, 2 calcite, 2 gold)."""
     ore_values: tuple[float, ...] = (1.0,)
     """Value v_k of each kind. CIM 5/5/20 as in the paper; CM 1 per ore (our choice: only ratios matter)."""
-    spawn_radius: float = 3.0
+    spawn_radius: float = param(3.0, ge=0, finite=False)
     """Our choice: agents start uniformly in a disc of this radius around the world centre."""
     ore_distance_range: tuple[float, float] = (5.0, 10.0)
     """Our choice: ores lie at a distance from the world centre drawn uniformly in this range, at evenly
@@ -141,57 +143,32 @@ class MiningConfig:
     islands train on it), "team" the team reward (increase of phi) for every agent, "mixed"
     ``(1 - team_reward_weight) * r_d + team_reward_weight * team reward``. Our addition, for running standard
     multi-agent RL on the env; the team reward itself is always ``("team", "reward")``."""
-    team_reward_weight: float = 0.5
+    team_reward_weight: float = param(0.5, ge=0, le=1)
     """Weight w of the team reward in ``agent_reward="mixed"``, in [0, 1] (our choice; unused otherwise)."""
 
-    def __post_init__(self) -> None:
-        if self.problem not in PROBLEMS:
-            raise ValueError(f"problem must be one of {PROBLEMS}, got {self.problem!r}")
-        if not isinstance(self.coupling, int) or self.coupling < 1:
-            raise ValueError(f"coupling must be an integer >= 1, got {self.coupling!r}")
+    def check(self) -> None:
         if self.team_size is None:
             object.__setattr__(self, "team_size", 4 * self.coupling)
-        if not isinstance(self.team_size, int) or self.team_size < self.coupling:
-            raise ValueError(
-                f"team_size must be an integer >= coupling ({self.coupling}), got {self.team_size!r}"
-            )
-        if self.world_size <= 0:
-            raise ValueError(f"world_size must be > 0, got {self.world_size}")
-        if not isinstance(self.max_steps, int) or self.max_steps < 1:
-            raise ValueError(f"max_steps must be an integer >= 1, got {self.max_steps!r}")
-        if self.max_speed <= 0:
-            raise ValueError(f"max_speed must be > 0, got {self.max_speed}")
-        if self.interaction_radius <= 0:
-            raise ValueError(f"interaction_radius must be > 0, got {self.interaction_radius}")
+        if self.team_size < self.coupling:
+            self.fail("team_size", f"an integer >= coupling ({self.coupling})")
         lo, hi = self.observation_radius_range
         if not 0 < lo <= hi:
-            raise ValueError(
-                f"observation_radius_range must satisfy 0 < low <= high, got {self.observation_radius_range}"
-            )
+            self.fail("observation_radius_range", "a pair (low, high) with 0 < low <= high")
         nk = len(ORE_KIND_NAMES[self.problem])
-        if len(self.ore_counts) != nk or any((not isinstance(n, int)) or n < 0 for n in self.ore_counts):
-            raise ValueError(f"ore_counts must be {nk} non-negative integers, got {self.ore_counts}")
+        if len(self.ore_counts) != nk or any(n < 0 for n in self.ore_counts):
+            self.fail("ore_counts", f"an integer >= 0 for each of the {nk} ore kinds")
         if sum(self.ore_counts) < 1:
-            raise ValueError(f"ore_counts must place at least one ore, got {self.ore_counts}")
+            self.fail("ore_counts", "counts that place at least one ore")
         if len(self.ore_values) != nk or any(v <= 0 for v in self.ore_values):
-            raise ValueError(f"ore_values must be {nk} positive values, got {self.ore_values}")
-        if self.spawn_radius < 0:
-            raise ValueError(f"spawn_radius must be >= 0, got {self.spawn_radius}")
+            self.fail("ore_values", f"a number > 0 for each of the {nk} ore kinds")
         dlo, dhi = self.ore_distance_range
         if not 0 <= dlo <= dhi or dhi > self.world_size / 2:
-            raise ValueError(
-                f"ore_distance_range must satisfy 0 <= low <= high <= world_size / 2, got {self.ore_distance_range}"
-            )
-        if self.agent_reward not in AGENT_REWARDS:
-            raise ValueError(f"agent_reward must be one of {AGENT_REWARDS}, got {self.agent_reward!r}")
-        w = self.team_reward_weight
-        if isinstance(w, bool) or not isinstance(w, int | float) or not 0.0 <= w <= 1.0:
-            raise ValueError(f"team_reward_weight must be a number in [0, 1], got {self.team_reward_weight!r}")
+            self.fail("ore_distance_range", "a pair (low, high) with 0 <= low <= high <= world_size / 2")
         if self.classes is not None:
             if len(self.classes) != self.team_size:
-                raise ValueError(f"classes must have team_size={self.team_size} entries, got {len(self.classes)}")
+                self.fail("classes", f"team_size={self.team_size} class ids")
             if any(c not in range(NUM_CLASSES) for c in self.classes):
-                raise ValueError(f"classes must be class ids in [0, {NUM_CLASSES}), got {self.classes}")
+                self.fail("classes", f"class ids in [0, {NUM_CLASSES})")
 
     # ------------------------------------------------------------------ presets
     @classmethod

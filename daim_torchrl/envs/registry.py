@@ -7,9 +7,9 @@ from typing import Literal
 
 import torch
 
-from daim_torchrl.config import ConfigError
 from daim_torchrl.envs.config import PROBLEMS, MiningConfig
 from daim_torchrl.envs.mining import MiningEnv
+from daim_torchrl.validation import Validated, param
 
 #: Registered problem names -> preset constructors (the one table, ``envs.config.PROBLEMS``).
 ENVS = PROBLEMS
@@ -47,20 +47,15 @@ def make_env(
 
 
 @dataclass
-class EnvConfig:
+class EnvConfig(Validated):
     """Which mining problem a recipe runs on."""
 
-    name: Literal["common_interest_mining", "cooperative_mining"] = "common_interest_mining"
+    name: Literal["common_interest_mining", "cooperative_mining"] = param("common_interest_mining", choices=ENVS)
     """Which mining problem (``daim_torchrl.envs.ENVS``)."""
-    coupling: int = 3
+    coupling: int = param(3, ge=1)
     """c, agents of a class needed at an ore (paper: 3 and 6)."""
     randomize_layout: bool = False
     """New ore map at every reset instead of one shared map."""
-
-    def __post_init__(self) -> None:
-        if self.name not in ENVS:
-            raise ConfigError("name", f"expected one of {', '.join(map(repr, ENVS))}, got {self.name!r}")
-        self.mining_config()  # validates coupling with the env's own message
 
     def mining_config(self) -> MiningConfig:
         return MiningConfig.from_name(self.name, coupling=self.coupling, randomize_layout=self.randomize_layout)

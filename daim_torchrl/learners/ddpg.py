@@ -24,7 +24,6 @@ import contextlib
 import copy
 import dataclasses
 import itertools
-import math
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -39,6 +38,7 @@ from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 from daim_torchrl import keys
 from daim_torchrl.buffers import LEARNER_KEYS
 from daim_torchrl.policies import ActorConfig, flat_to_module, make_actor, module_to_flat
+from daim_torchrl.validation import Validated, param
 
 #: Key the critic writes: Q(s, a) per row, (N, 1).
 STATE_ACTION_VALUE = keys.STATE_ACTION_VALUE
@@ -50,7 +50,7 @@ LossFunction = Literal["l2", "l1", "smooth_l1"]
 
 
 @dataclass(frozen=True)
-class DDPGConfig:
+class DDPGConfig(Validated):
     """DDPG hyperparameters. The paper gives only the architecture (3 hidden ReLU layers for actor and critic);
     every other value is taken from a named source.
 
@@ -70,66 +70,38 @@ class DDPGConfig:
         >>> DDPGConfig(tau=0.0)
         Traceback (most recent call last):
         ...
-        ValueError: DDPGConfig.tau must lie in (0, 1], got 0.0
+        daim_torchrl.config.ConfigError: DDPGConfig.tau: must be a finite number in (0, 1], got 0.0
     """
 
-    gamma: float = 0.99
+    gamma: float = param(0.99, ge=0, lt=1)
     """Discount of the TD(0) target. TorchRL recipe and Lillicrap et al. (MERL: 0.997). With 50-step episodes
     the effective horizon 1 / (1 - gamma) = 100 covers a whole episode."""
-    tau: float = 0.005
+    tau: float = param(0.005, gt=0, le=1)
     """Polyak rate of the target networks, ``target <- (1 - tau) target + tau online`` after every minibatch.
     TorchRL recipe (``target_update_polyak: 0.995``) and MERL (5e-3); Lillicrap et al. use 1e-3."""
-    actor_lr: float = 1e-4
+    actor_lr: float = param(1e-4, gt=0)
     """Adam learning rate of the actor, Lillicrap et al. (TorchRL recipe 3e-4, MERL 1e-3). Measured on
     cooperative mining (``docs/notebook.md``, "DDPG learns a class-specific skill"): with the recipe's 3e-4 for both nets the actor's tanh outputs
     saturate at +-1 within 250 minibatches, the rovers walk off the map, and the actor only recovers after about
     2000 minibatches; with 1e-4 / 1e-3 it reaches the same plateau about 1000 minibatches sooner. The mining
     observations are small (ore features have a standard deviation of about 0.1), so a fresh actor's output
     barely depends on its input and a fast actor first learns a constant direction."""
-    critic_lr: float = 1e-3
+    critic_lr: float = param(1e-3, gt=0)
     """Adam learning rate of the critic, Lillicrap et al. and MERL (TorchRL recipe 3e-4). A critic that learns
     faster than the actor moves is what makes the actor lr above work."""
-    weight_decay: float = 1e-4
+    weight_decay: float = param(1e-4, ge=0)
     """Adam weight decay of both nets. TorchRL recipe (Lillicrap et al.: 1e-2 on the critic only; MERL: 0)."""
-    critic_hidden_dim: int = 64
+    critic_hidden_dim: int = param(64, ge=1)
     """Width of every hidden layer of the critic. The paper gives none; 64 is the actor's width
     (:class:`~daim_torchrl.policies.ActorConfig`), MERL uses 100 and TorchRL's recipe 256."""
-    critic_num_hidden_layers: int = 3
+    critic_num_hidden_layers: int = param(3, ge=1)
     """Hidden ReLU layers of the critic; 3 in the paper (section 4.4.1)."""
     loss_function: LossFunction = "l2"
     """Critic regression loss, TorchRL's ``DDPGLoss`` default and recipe ("l2")."""
-    grad_clip_norm: float | None = None
+    grad_clip_norm: float | None = param(None, gt=0)
     """Max global gradient norm of each net per minibatch, or ``None`` for no clipping. Neither TorchRL's recipe
     nor MERL clips (MERL's line is commented out); dense rewards lie in [0, 1], so Q is bounded by
     1 / (1 - gamma)."""
-
-    def __post_init__(self) -> None:
-        def fail(name: str, allowed: str) -> None:
-            raise ValueError(f"DDPGConfig.{name} must {allowed}, got {getattr(self, name)!r}")
-
-        def real(name: str) -> float:
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-                fail(name, "be a finite number")
-            return float(value)
-
-        if not 0.0 <= real("gamma") < 1.0:
-            fail("gamma", "lie in [0, 1)")
-        if not 0.0 < real("tau") <= 1.0:
-            fail("tau", "lie in (0, 1]")
-        for name in ("actor_lr", "critic_lr"):
-            if real(name) <= 0.0:
-                fail(name, "be > 0")
-        if real("weight_decay") < 0.0:
-            fail("weight_decay", "be >= 0")
-        for name in ("critic_hidden_dim", "critic_num_hidden_layers"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                fail(name, "be an integer >= 1")
-        if self.loss_function not in ("l2", "l1", "smooth_l1"):
-            fail("loss_function", "be one of 'l2', 'l1', 'smooth_l1'")
-        if self.grad_clip_norm is not None and real("grad_clip_norm") <= 0.0:
-            fail("grad_clip_norm", "be None or > 0")
 
 
 class StateActionCritic(torch.nn.Module):

@@ -20,7 +20,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import itertools
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -35,6 +34,7 @@ from torchrl.objectives.value import GAE
 from daim_torchrl import keys
 from daim_torchrl.learners.ddpg import checked_learner_args, checked_reward
 from daim_torchrl.policies import ActorConfig, flat_to_module, make_actor, module_to_flat
+from daim_torchrl.validation import Validated, param
 
 #: Keys PPO adds to an episode batch: the behaviour policy's log-density, the critic's value, GAE's outputs.
 SAMPLE_LOG_PROB = (keys.AGENTS, "sample_log_prob")
@@ -49,7 +49,7 @@ EPISODE_KEYS = (keys.OBSERVATION, keys.ACTION, keys.NEXT_OBSERVATION, keys.NEXT_
 
 
 @dataclass(frozen=True)
-class PPOConfig:
+class PPOConfig(Validated):
     """PPO hyperparameters. Sources: TorchRL's PPO recipe (``pytorch/rl`` ``sota-implementations/ppo/
     config_mujoco.yaml``: lr 3e-4, gamma 0.99, GAE lambda 0.95, clip 0.2, critic coefficient 0.25, no entropy
     bonus, l2 critic loss, 10 epochs of minibatches of 64, separate Adam optimizers, no gradient clipping); ours
@@ -61,51 +61,32 @@ class PPOConfig:
         >>> PPOConfig(epochs=0)
         Traceback (most recent call last):
         ...
-        ValueError: PPOConfig.epochs must be an integer >= 1, got 0
+        daim_torchrl.config.ConfigError: PPOConfig.epochs: must be an integer >= 1, got 0
     """
 
-    gamma: float = 0.99
+    gamma: float = param(0.99, ge=0, le=1)
     """Discount (TorchRL recipe)."""
-    gae_lambda: float = 0.95
+    gae_lambda: float = param(0.95, ge=0, le=1)
     """GAE lambda (TorchRL recipe)."""
-    clip_epsilon: float = 0.2
+    clip_epsilon: float = param(0.2, gt=0, le=1)
     """Ratio clip of the surrogate objective (TorchRL recipe)."""
-    lr: float = 3e-4
+    lr: float = param(3e-4, gt=0)
     """Adam learning rate of actor and critic (TorchRL recipe; its linear annealing is not used: an island runs
     for an open number of iterations)."""
-    critic_coef: float = 0.25
+    critic_coef: float = param(0.25, ge=0)
     """Weight of the critic loss (TorchRL recipe)."""
-    epochs: int = 4
+    epochs: int = param(4, ge=1)
     """Passes over each update's episodes (TorchRL recipe: 10; ours 4, for CPU time)."""
-    minibatch_size: int = 512
+    minibatch_size: int = param(512, ge=1)
     """Transitions per minibatch (TorchRL recipe: 64; ours 512, for CPU time: a ``ClipPPOLoss`` step's fixed cost
     dominates, docs/performance.md)."""
-    action_std: float = 0.3
+    action_std: float = param(0.3, gt=0)
     """Std of the Gaussian policy around the actor's output, fixed (ours: the islands' ``explore.noise``; the recipe
     learns a state-independent scale, which a fixed noise in ``evaluate_teams`` cannot follow)."""
-    critic_hidden_dim: int = 64
+    critic_hidden_dim: int = param(64, ge=1)
     """Width of the critic's hidden layers (the actor's)."""
-    critic_num_hidden_layers: int = 3
+    critic_num_hidden_layers: int = param(3, ge=1)
     """Hidden ReLU layers of the critic (the paper's 3)."""
-
-    def __post_init__(self) -> None:
-        def real(name: str, low: float, high: float, closed_low: bool) -> None:
-            value = getattr(self, name)
-            ok = not isinstance(value, bool) and isinstance(value, int | float) and math.isfinite(value)
-            if not ok or not ((value >= low) if closed_low else (value > low)) or value > high:
-                side = "[" if closed_low else "("
-                raise ValueError(f"PPOConfig.{name} must lie in {side}{low}, {high}], got {value!r}")
-
-        real("gamma", 0.0, 1.0, True)
-        real("gae_lambda", 0.0, 1.0, True)
-        real("clip_epsilon", 0.0, 1.0, False)
-        real("lr", 0.0, math.inf, False)
-        real("critic_coef", 0.0, math.inf, True)
-        real("action_std", 0.0, math.inf, False)
-        for name in ("epochs", "minibatch_size", "critic_hidden_dim", "critic_num_hidden_layers"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"PPOConfig.{name} must be an integer >= 1, got {value!r}")
 
 
 class _FixedScale(torch.nn.Module):

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -28,64 +27,41 @@ from torchrl.objectives import SoftUpdate, TD3Loss, ValueEstimators
 
 from daim_torchrl import keys
 from daim_torchrl.learners.ddpg import (
+    LossFunction,
     StateActionCritic,
     check_replay_batch,
     checked_learner_args,
     checked_reward,
 )
 from daim_torchrl.policies import ActorConfig, flat_to_module, make_actor, module_to_flat
+from daim_torchrl.validation import Validated, param
 
 
 @dataclass(frozen=True)
-class TD3Config:
+class TD3Config(Validated):
     """TD3 hyperparameters; defaults are MERL's public code (``Anonymous991/MERL``, ``train.py`` ``Parameters``
     and ``core/agent.py`` ``update_parameters``; docs/baselines.md cites each)."""
 
-    gamma: float = 0.5
+    gamma: float = param(0.5, ge=0, lt=1)
     """Discount; MERL's 0.5 with an evolutionary population (0.97 without one)."""
-    tau: float = 1e-5
+    tau: float = param(1e-5, gt=0, le=1)
     """Polyak rate of both targets (MERL: 1e-5)."""
-    actor_lr: float = 5e-5
+    actor_lr: float = param(5e-5, gt=0)
     """Adam learning rate of the actor (MERL: 5e-5)."""
-    critic_lr: float = 1e-5
+    critic_lr: float = param(1e-5, gt=0)
     """Adam learning rate of the twin critics (MERL: 1e-5)."""
-    policy_noise: float = 0.2
+    policy_noise: float = param(0.2, ge=0)
     """Std of the target-policy smoothing noise (MERL: 0.2)."""
-    noise_clip: float = 0.5
+    noise_clip: float = param(0.5, ge=0)
     """Clip of that noise (MERL: 0.5)."""
-    policy_delay: int = 2
+    policy_delay: int = param(2, ge=1)
     """Critic steps per actor and target step (MERL's ``policy_ups_freq``: 2)."""
-    critic_hidden_dim: int = 100
+    critic_hidden_dim: int = param(100, ge=1)
     """Width of each critic's hidden layers (MERL: 100)."""
-    critic_num_hidden_layers: int = 2
+    critic_num_hidden_layers: int = param(2, ge=1)
     """Hidden ReLU layers of each critic (MERL's ``QNetwork``: 2)."""
-    loss_function: str = "l2"
+    loss_function: LossFunction = "l2"
     """Critic regression loss (MERL: ``nn.MSELoss``; TorchRL's default is smooth_l1)."""
-
-    def __post_init__(self) -> None:
-        def fail(name: str, allowed: str) -> None:
-            raise ValueError(f"TD3Config.{name} must {allowed}, got {getattr(self, name)!r}")
-
-        for name in ("gamma", "tau", "actor_lr", "critic_lr", "policy_noise", "noise_clip"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-                fail(name, "be a finite number")
-        if not 0.0 <= self.gamma < 1.0:
-            fail("gamma", "lie in [0, 1)")
-        if not 0.0 < self.tau <= 1.0:
-            fail("tau", "lie in (0, 1]")
-        for name in ("actor_lr", "critic_lr"):
-            if getattr(self, name) <= 0:
-                fail(name, "be > 0")
-        for name in ("policy_noise", "noise_clip"):
-            if getattr(self, name) < 0:
-                fail(name, "be >= 0")
-        for name in ("policy_delay", "critic_hidden_dim", "critic_num_hidden_layers"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                fail(name, "be an integer >= 1")
-        if self.loss_function not in ("l2", "l1", "smooth_l1"):
-            fail("loss_function", "be one of 'l2', 'l1', 'smooth_l1'")
 
 
 class TD3Learner:

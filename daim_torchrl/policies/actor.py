@@ -18,12 +18,13 @@ import torch
 from tensordict.nn import TensorDictModule
 
 from daim_torchrl import keys
+from daim_torchrl.validation import Validated, param
 
 NestedKey = tuple[str, ...]
 
 
 @dataclass(frozen=True)
-class ActorConfig:
+class ActorConfig(Validated):
     """Architecture of one actor.
 
     Attributes:
@@ -36,16 +37,10 @@ class ActorConfig:
         num_hidden_layers: number of hidden ReLU layers; 3 in the paper.
     """
 
-    obs_dim: int
-    action_dim: int = 3
-    hidden_dim: int = 64
-    num_hidden_layers: int = 3
-
-    def __post_init__(self) -> None:
-        for name in ("obs_dim", "action_dim", "hidden_dim", "num_hidden_layers"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    obs_dim: int = param(ge=1)
+    action_dim: int = param(3, ge=1)
+    hidden_dim: int = param(64, ge=1)
+    num_hidden_layers: int = param(3, ge=1)
 
 
 def layer_dims(cfg: ActorConfig) -> list[tuple[int, int]]:

@@ -60,5 +60,6 @@ def test_a_checkpoint_inside_a_cut_iteration_resumes_exactly(tmp_path):
 
 
 def test_parallel_with_the_learners_team_is_refused():
-    with pytest.raises(ConfigError, match="schedule: 'parallel' runs the islands while the mainland trains"):
+    with pytest.raises(ConfigError, match=r"^schedule: must be 'sequential' under learners_team\.episodes=2 "
+                                          r"\('parallel' runs the islands while the mainland trains"):
         make(learners_team={"episodes": 2})

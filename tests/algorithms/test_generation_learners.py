@@ -103,13 +103,15 @@ def test_resume_inside_an_iteration_is_exact():
 def test_off_by_default_and_checked():
     from daim_torchrl.algorithms import DAIMConfig
     from daim_torchrl.algorithms.daim_team import GenerationTeamConfig
-    from daim_torchrl.config import ConfigError
+    from daim_torchrl.config import ConfigError, apply_overrides
 
-    assert DAIMConfig().learners_team.episodes == 0 and DAIM(DAIMConfig.laptop()).learners_team is None
-    with pytest.raises(ConfigError, match=r"learners_team\.noise"):
+    assert DAIMConfig().learners_team.episodes == 0 and DAIM(DAIMConfig.daim_paper()).learners_team is None
+    with pytest.raises(ConfigError, match=r"^GenerationTeamConfig\.noise: must be a finite number >= 0, got -1\.0$"):
         GenerationTeamConfig(noise=-1.0)
-    with pytest.raises(ConfigError, match=r"learners_team\.episodes"):
+    with pytest.raises(ConfigError, match=r"^GenerationTeamConfig\.episodes: must be an integer >= 0, got -2$"):
         GenerationTeamConfig(episodes=-2)
+    with pytest.raises(ConfigError, match=r"^learners_team\.noise: must be a finite number >= 0"):
+        apply_overrides(DAIMConfig(), {"learners_team": {"noise": -1.0}})
 
 
 def test_several_episodes_per_mainland_team_count_their_frames_and_feed_every_episode():

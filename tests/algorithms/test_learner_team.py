@@ -75,7 +75,7 @@ def test_transition_bonus_adds_its_weight_per_transition_to_the_learner_s_reward
 
 @pytest.mark.parametrize(("field", "value"), [("transition_bonus", -1.0), ("fire_bonus", float("nan"))])
 def test_reward_options_are_validated_by_name(field, value):
-    with pytest.raises(ValueError, match=field):
+    with pytest.raises(ValueError, match=rf"^RewardConfig\.{field}: must be a finite number >= 0, got "):
         RewardConfig(**{field: value})
 
 

@@ -228,7 +228,7 @@ def test_config_defaults_are_documented_values():
     ],
 )
 def test_config_rejects_out_of_range_values(field, value):
-    with pytest.raises(ValueError, match=f"DDPGConfig.{field}"):
+    with pytest.raises(ValueError, match=rf"^DDPGConfig\.{field}: must be .+, got "):
         DDPGConfig(**{field: value})
 
 

@@ -127,5 +127,5 @@ def test_reward_fn_replaces_the_reward_and_bad_batches_are_named():
         learner.update(data.exclude(keys.NEXT_DONE))
     with pytest.raises(ValueError, match="batch \\(B, T\\)"):
         learner.update(data.reshape(-1))
-    with pytest.raises(ValueError, match="minibatch_size"):
+    with pytest.raises(ValueError, match=r"^PPOConfig\.minibatch_size: must be an integer >= 1, got 0$"):
         PPOConfig(minibatch_size=0)

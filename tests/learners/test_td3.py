@@ -132,9 +132,9 @@ def test_td3_solves_a_one_step_problem():
 
 
 def test_bad_arguments_are_named():
-    with pytest.raises(ValueError, match=r"TD3Config\.gamma"):
+    with pytest.raises(ValueError, match=r"^TD3Config\.gamma: must be a finite number in \[0, 1\), got 1\.0$"):
         TD3Config(gamma=1.0)
-    with pytest.raises(ValueError, match=r"TD3Config\.policy_delay"):
+    with pytest.raises(ValueError, match=r"^TD3Config\.policy_delay: must be an integer >= 1, got 0$"):
         TD3Config(policy_delay=0)
     learner = TD3Learner(ActorConfig(obs_dim=OBS), seed=0)
     with pytest.raises(ValueError, match="num_steps"):

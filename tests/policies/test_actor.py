@@ -14,7 +14,7 @@ from daim_torchrl.policies import ActorConfig, layer_dims, layer_keys, make_acto
 @pytest.mark.parametrize("value", [0, -3, 2.5, True, "8"])
 def test_config_rejects_bad_values_naming_the_field(field, value):
     kwargs = {"obs_dim": 16, field: value}
-    with pytest.raises(ValueError, match=field):
+    with pytest.raises(ValueError, match=rf"^ActorConfig\.{field}: must be an integer >= 1, got "):
         ActorConfig(**kwargs)
 
 

@@ -199,6 +199,21 @@ def test_two_methods_two_seeds_summary_table_and_a_repeat_that_runs_nothing(tmp_
     assert "None: every run finished." in table
     eav = (root / "eav.md").read_text()  # Table 1: both methods, 2 seeds each (daim_torchrl.compare.diversity)
     assert "## cim_c3" in eav and "| tiny_daim | 2 |" in eav and "| tiny_ccea | 2 |" in eav
+    with open(root / "eav.csv") as f:  # the table's data: one row per problem, method, seed and class
+        eav_rows = list(csv.DictReader(f))
+    assert {(r["method"], r["seed"]) for r in eav_rows} == {(m, s) for m in ("tiny_daim", "tiny_ccea") for s in ("0", "1")}
+    for line in (ln for ln in eav.splitlines() if ln.startswith("| tiny_")):
+        method, _, *cells = (c.strip() for c in line.strip("|").split("|"))
+        for name, cell in zip(sorted({r["class"] for r in eav_rows}, key=[r["class"] for r in eav_rows].index), cells,
+                              strict=True):
+            got = [float(r["eav"]) for r in eav_rows if r["method"] == method and r["class"] == name and r["eav"]]
+            if not got:
+                assert cell == ""
+                continue
+            assert cell.startswith(f"{sum(got) / len(got):.3f}")
+            if len(got) == 2:  # the bootstrap interval of the mean stays inside the values' range, so in [0, 1]
+                low, high = (float(x) for x in cell.split("[")[1].rstrip("]").split(","))
+                assert min(got) - 1e-3 <= low <= high <= max(got) + 1e-3
     assert (root / "behavior_cim_c3.png").stat().st_size > 1000  # Figure 6, in tiny_daim's space
     assert (root / "phylogeny_cim_c3.png").stat().st_size > 1000  # Figure 5, tiny_daim's driller island
 
@@ -325,10 +340,11 @@ def test_stop_solved_ends_a_run_at_phi_one_and_its_running_max_holds_to_the_budg
     (["variant=v:daim:seed=3"], r"variant v: seed: set by compare.py \(seeds=\)"),
     (["variant=v:daim:env.coupling=6"], r"variant v: env.coupling: set by compare.py \(problems=\)"),
     (["variant=v:daim:stop_phi=0.5"], r"variant v: stop_phi: set by compare.py \(stop_solved=\)"),
-    (["stop_solved=true"], r"stop_solved: ends runs at different frame counts, .* add diversity=false"),
+    (["stop_solved=true"], r"stop_solved: must be false with diversity=true \(stopped runs end at different frame "
+                           r"counts, .* add diversity=false\), got True"),
     (["common=bogus=1"], r"common: bogus: unknown key"),
     (["seeds=0,1", "seeds=2"], r"seeds: given twice"),
-    (["seeds=0-2,1"], r"seeds: 1 given twice"),
+    (["seeds=0-2,1"], r"seeds: must be distinct values, got 1 twice"),
     (["frames=99"], r"frames: 99 is below one generation of daim \(\d+ teams x 50 steps = [\d,]+ frames\)"),
     (["methods=ccea", "frames=0.09k"], r"frames: 90 is below one generation of ccea"),
     (["frames=lots"], r"frames: expected an integer, got 'lots'"),
@@ -429,12 +445,12 @@ def test_register_method_and_variants(registries, tmp_path):
     with pytest.raises(ValueError, match="method name"):
         register_method("a b", "daim", {})
     # ccea: daim's mainland and ranking, islands off; the paper-scale pair likewise
-    assert METHODS["ccea"].overrides == {"mainland": PRESETS["laptop_fixes"]["mainland"],
-                                         "tie_break": PRESETS["laptop_fixes"]["tie_break"]}
+    assert METHODS["ccea"].overrides == {"mainland": PRESETS["daim_fixes"]["mainland"],
+                                         "tie_break": PRESETS["daim_fixes"]["tie_break"]}
     assert METHODS["daim"].overrides["mainland"] == METHODS["ccea"].overrides["mainland"]
     assert METHODS["daim"].overrides["tie_break"] == METHODS["ccea"].overrides["tie_break"]
-    assert METHODS["ccea_paper"].overrides == {"mainland": PRESETS["laptop"]["mainland"]}
-    assert METHODS["daim_paper"].overrides == PRESETS["laptop"] and METHODS["daim"].overrides == PRESETS["laptop_learners"]
+    assert METHODS["ccea_paper"].overrides == {"mainland": PRESETS["daim_paper"]["mainland"]}
+    assert METHODS["daim_paper"].overrides == PRESETS["daim_paper"] and METHODS["daim"].overrides == PRESETS["daim"]
     # the old names of the saved data stand for the new ones
     assert METHODS["daim_learners"].overrides == METHODS["daim"].overrides
     assert METHODS["ccea_fixes"].overrides == METHODS["ccea"].overrides
@@ -462,7 +478,7 @@ def test_register_method_and_variants(registries, tmp_path):
     (spec,) = [s for s in plan.runs if s.method == "n20"]
     assert spec.algorithm == "daim" and spec.run_dir == tmp_path / "compare" / "runs" / "n20" / "cm_c6" / "seed3"
     assert spec.config["generations"] == 20 and spec.config["island"]["es"]["sigma"] == 0.05
-    assert spec.config["island"]["num_updates"] == PRESETS["laptop"]["island"]["num_updates"]  # the preset's, kept
+    assert spec.config["island"]["num_updates"] == PRESETS["daim_paper"]["island"]["num_updates"]  # the preset's, kept
     assert spec.config["env"] == {"name": "cooperative_mining", "coupling": 6} and spec.config["logger"] == "none"
     assert (spec.config["seed"], spec.config["resume"], spec.config["threads"], spec.config["progress"]) == (3, "auto", 1, False)
 

@@ -85,7 +85,7 @@ def test_backend_and_address_are_checked():
     from daim_torchrl.compare.plan import CompareConfig
     from daim_torchrl.config import ConfigError
 
-    with pytest.raises(ConfigError, match="backend: must be 'local' or 'ray'"):
+    with pytest.raises(ConfigError, match=r"^CompareConfig\.backend: must be one of 'local', 'ray', got 'dask'"):
         CompareConfig(backend="dask")
-    with pytest.raises(ConfigError, match="ray_address: is for backend=ray"):
+    with pytest.raises(ConfigError, match=r"^CompareConfig\.ray_address: must be empty under backend='local' \(it is for backend=ray\)"):
         CompareConfig(ray_address="127.0.0.1:6379")

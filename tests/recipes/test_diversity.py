@@ -19,7 +19,6 @@ from daim_torchrl.compare.diversity import (
     shared_states,
     write_eav_table,
 )
-from daim_torchrl.compare.results import t_interval
 from daim_torchrl.mainland import MainlandConfig
 from daim_torchrl.metrics import expected_action_variance
 
@@ -78,12 +77,14 @@ def test_projected_policies_encode_each_policys_first_episode_and_average_its_te
         assert float(fitness[k]) == pytest.approx(float(phi[in_teams].mean()))
 
 
-def test_eav_table_cells_are_the_t_interval_over_seeds(tmp_path):
+def test_eav_table_cells_are_the_bootstrap_mean_over_seeds_inside_the_values(tmp_path):
+    """A cell is the mean over seeds with rliable's bootstrap 95% interval of it: with two seeds the interval is
+    the range of their resampled means, so it stays inside [min, max] (and EAV's [0, 1]), unlike a t-interval."""
     values = {("cim_c3", "a"): {0: torch.tensor([0.2, 0.4, math.nan], dtype=torch.float64),
                                 1: torch.tensor([0.3, 0.5, 0.1], dtype=torch.float64)}}
     text = write_eav_table(tmp_path / "eav.md", values, {"cim_c3": ("x", "y", "z")}, num_states=8, episodes=2).read_text()
     row = next(line for line in text.splitlines() if line.startswith("| a |"))
     cells = [c.strip() for c in row.strip("|").split("|")]
-    mean, half = t_interval([0.2, 0.3])
-    assert cells[:3] == ["a", "2", f"{mean:.3f} ± {half:.3f}"]
+    assert cells[:3] == ["a", "2", "0.250 [0.200, 0.300]"]  # resampled means of {0.2, 0.3}: 0.2, 0.25, 0.3
+    assert cells[3] == "0.450 [0.400, 0.500]"
     assert cells[4] == "0.100 (n=1)"

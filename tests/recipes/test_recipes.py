@@ -256,30 +256,32 @@ def test_ctrl_c_leaves_a_valid_checkpoint_and_flushed_csv(tmp_path):
 
 
 def test_presets_compose(tmp_path):
-    """`preset=paper` swaps the laptop defaults for the paper's (hydra's --cfg job prints without running)."""
+    """`preset=paper` swaps the laptop-scale defaults for the paper's (hydra's --cfg job prints without running);
+    the earlier name `preset=laptop` still composes daim_paper."""
     out = {}
-    for preset in ("laptop", "paper"):
+    for preset in ("daim_paper", "paper", "laptop"):
         proc = run_script("daim_cim", tmp_path, f"preset={preset}", "--cfg", "job")
         out[preset] = proc.stdout
-    assert "generations: 1000" in out["paper"] and "generations: 10\n" in out["laptop"]
+    assert "generations: 1000" in out["paper"] and "generations: 10\n" in out["daim_paper"]
+    assert out["laptop"] == out["daim_paper"]
 
 
 @pytest.mark.parametrize("recipe", ["daim_cim", "daim_cm"])
-def test_daim_recipes_default_to_laptop_learners(tmp_path, recipe):
-    """With no preset= the daim recipes compose ``laptop_learners`` (issue 11's fixes and MERL's structure)."""
+def test_daim_recipes_default_to_the_daim_preset(tmp_path, recipe):
+    """With no preset= the daim recipes compose ``daim`` (the fixes and MERL's structure)."""
     import yaml
 
     from daim_torchrl.algorithms.daim import PRESETS
     from daim_torchrl.config import leaves
 
     cfg = yaml.safe_load(run_script(recipe, tmp_path, "--cfg", "job").stdout)
-    for key, value in leaves(PRESETS["laptop_learners"]):
+    for key, value in leaves(PRESETS["daim"]):
         node = cfg
         for part in key.split("."):
             node = node[part]
         assert node == value, key
-    assert cfg["island"]["explore"]["rollouts"] > 0 and cfg["mainland"]["crossover"] == "class_blocks"  # not laptop's
-    assert cfg["learners_team"]["episodes"] == 16  # not laptop_fixes'
+    assert cfg["island"]["explore"]["rollouts"] > 0 and cfg["mainland"]["crossover"] == "class_blocks"  # not daim_paper's
+    assert cfg["learners_team"]["episodes"] == 16  # not daim_fixes'
 
 
 def test_compile_is_a_recipe_key():

@@ -1,90 +1,21 @@
-"""Elite and novelty archives of one island (paper section 3.2, Figure 2 D/E, Algorithm 4, Algorithm 2 line 12).
+"""The row store under both archives: :class:`Archive` (as pyribs' archives over ``ArrayStore``).
 
-Each island ``i`` keeps two instances of its learned behavior space:
-
-* :class:`EliteArchive` (``A^E``): policies from the mainland's elite teams and the island's own products
-  (``theta^pg``, ``theta^n``), each with its fitness ``Phi`` = mean team fitness ``phi`` of the teams it took part
-  in. :meth:`EliteArchive.sample` draws ES starting points with probability proportional to ``Phi``
-  (Algorithm 4 line 3).
-* :class:`NoveltyArchive` (``A^N``): every policy that played on the mainland; :meth:`NoveltyArchive.novelty`
-  is the novelty score ``psi`` of equation 1, the mean Euclidean distance to the ``K`` nearest stored
-  descriptors, used as the ES objective (Algorithm 4 line 5).
-
-Both store, per entry, the flat parameter vector ``(P,)`` (archives trade flat vectors, see
-:mod:`daim_torchrl.policies.flat`), one representative episode (so that the archive can re-project itself
-when the autoencoder is retrained, Algorithm 4 line 2, :meth:`Archive.update_projection`), its descriptor
-``(latent_dim,)``, ``Phi``, the number of team evaluations ``Phi`` averages over (``visits``), the policy
-``uid`` and its ``parent_uid``. Storage is preallocated with a fixed ``capacity``; every operation is
-vectorized over entries (no Python loop over entries).
-
-Eviction rules (the paper's archives are unbounded; ours are bounded, see each class):
-
-* :class:`EliteArchive`: when full, the lowest-``Phi`` entries are evicted; among equal ``Phi`` the least
-  recently seen entry goes first. An incoming policy whose ``Phi`` is below every stored ``Phi`` is rejected.
-* :class:`NoveltyArchive`: when full, the least recently seen entries are evicted (a sliding window over the
-  mainland's history, refreshed whenever a policy plays again).
-
-"Seen" means added or given a fitness update (:meth:`Archive.add` of a stored uid, :meth:`Archive.update_fitness`).
+One preallocated row per entry (flat parameter vector, descriptor, ``Phi``, visits, uid, parent uid, last seen
+time, representative episode), grown by doubling up to the capacity; pyribs' ``add`` with eviction by a
+priority each subclass gives (:meth:`Archive._keep_priority`); the ``Phi`` running mean; re-projection through
+an :class:`Encoder`; ``state_dict`` and its compact form (:mod:`daim_torchrl.archives.packing`).
 """
 
 from __future__ import annotations
 
-import math
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 
+from daim_torchrl.archives.checks import _tensor
+from daim_torchrl.archives.packing import _pack_flat, _unpack_flat
 from daim_torchrl.buffers import bit_view, pack_rows, unpack_rows
-
-__all__ = [
-    "ARCHIVES",
-    "Archive",
-    "EliteArchive",
-    "Encoder",
-    "NoveltyArchive",
-    "draw_by_phi",
-    "knn_mean_distance",
-]
-
-
-#: Largest number of query-entry distances held at once by the kNN (queries are processed in chunks of
-#: ``_KNN_CHUNK_ELEMENTS // archive_size`` rows): 4M float32 distances = 16 MiB.
-_KNN_CHUNK_ELEMENTS = 1 << 22
-
-#: Rows of the archive (evenly spaced) whose per-parameter mode is the reference of :func:`_pack_flat`.
-_REFERENCE_ROWS = 256
-_BIT_WEIGHTS = torch.tensor([1, 2, 4, 8, 16, 32, 64, 128], dtype=torch.uint8)
-
-
-def _pack_flat(flat: torch.Tensor) -> dict[str, Any]:
-    """Lossless compact form of parameter vectors ``flat`` (n, P), inverted by :func:`_unpack_flat`.
-
-    Mutation perturbs a fraction ``m_f`` of a child's parameters and the rest are copied bit for bit, so the
-    policies of one archive share many parameter values. Each row is stored as a bitmask (P / 8 bytes) of where
-    it differs, bitwise, from a reference row (the per-parameter mode of up to ``_REFERENCE_ROWS`` rows), plus
-    the differing values.
-    """
-    n, P = flat.shape
-    bits = bit_view(flat)
-    reference = bits[:: max(1, n // _REFERENCE_ROWS)].mode(0).values if n else bits.new_zeros(P)
-    differs = bits != reference
-    mask = torch.nn.functional.pad(differs, (0, -P % 8)).view(n, (P + 7) // 8, 8).to(torch.uint8)
-    return {
-        "reference": reference.view(flat.dtype).clone(),
-        "mask": (mask * _BIT_WEIGHTS.to(flat.device)).sum(-1, dtype=torch.uint8),
-        "values": flat[differs],
-    }
-
-
-def _unpack_flat(packed: dict[str, Any], device) -> torch.Tensor:
-    """The (n, P) vectors :func:`_pack_flat` packed, bit for bit."""
-    reference, mask = packed["reference"].to(device), packed["mask"].to(device)
-    n, P = mask.shape[0], reference.shape[0]
-    differs = ((mask.unsqueeze(-1) & _BIT_WEIGHTS.to(device)) != 0).view(n, mask.shape[1] * 8)[:, :P]
-    flat = reference.expand(n, P).clone()
-    flat[differs] = packed["values"].to(device)
-    return flat
 
 
 @runtime_checkable
@@ -99,96 +30,10 @@ class Encoder(Protocol):
         ...
 
 
-def _is_integer(t: torch.Tensor) -> bool:
-    return not (t.dtype.is_floating_point or t.dtype.is_complex or t.dtype == torch.bool)
-
-
-def _tensor(value: Any, name: str, shape: tuple[int | None, ...], *, integer: bool = False) -> torch.Tensor:
-    """``value`` as a tensor of ``shape`` (``None`` = any size), finite if floating; ValueError naming ``name``."""
-    if not isinstance(value, torch.Tensor):
-        try:
-            value = torch.as_tensor(value)
-        except (TypeError, ValueError, RuntimeError) as err:
-            raise ValueError(f"{name} must be a tensor, got {type(value).__name__}") from err
-    if value.dim() != len(shape) or any(
-        s is not None and s != v for s, v in zip(shape, value.shape, strict=True)
-    ):
-        want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
-        raise ValueError(f"{name} must have shape {want}, got {tuple(value.shape)}")
-    if integer:
-        if not _is_integer(value):
-            raise ValueError(f"{name} must be an integer tensor, got dtype {value.dtype}")
-    elif value.dtype.is_complex or value.dtype == torch.bool:
-        raise ValueError(f"{name} must be a real tensor, got dtype {value.dtype}")
-    elif value.dtype.is_floating_point and not bool(torch.isfinite(value).all()):
-        raise ValueError(f"{name} contains NaN or inf")
-    return value
-
-
-def _check_k(k: Any) -> int:
-    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
-        raise ValueError(f"k must be an integer >= 1, got {k!r}")
-    return k
-
-
-def knn_mean_distance(
-    queries: torch.Tensor, points: torch.Tensor, k: int, *, exclude_self: bool = False
-) -> torch.Tensor:
-    """Mean Euclidean distance of each query to its ``k`` nearest ``points`` (equation 1 without the archive).
-
-    Vectorized ``torch.cdist`` + ``topk``, in chunks of queries so that at most ``2**22`` distances are held
-    at once. Distances are computed directly (``compute_mode="donot_use_mm_for_euclid_dist"``), not via the
-    matrix-product expansion, so a query identical to a point is at distance exactly 0.
-
-    Args:
-        queries: ``(m, d)`` descriptors to score.
-        points: ``(N, d)`` reference descriptors.
-        k: number of neighbours ``K >= 1``. With fewer than ``k`` candidates, all candidates are used (the mean
-            is over the candidates, not divided by ``k``).
-        exclude_self: drop, for each query, one point at distance exactly 0 (the query's own copy when the
-            queries are the points themselves); queries with no exact match are unaffected. Further exact
-            duplicates still count, at distance 0.
-
-    Returns:
-        ``(m,)`` mean distances, dtype of ``points``. A query with no candidate (``N == 0``, or ``N == 1`` and
-        excluded) scores 0.
-    """
-    k = _check_k(k)
-    m, n = queries.shape[0], points.shape[0]
-    out = torch.zeros(m, dtype=points.dtype, device=points.device)
-    if m == 0 or n == 0:
-        return out
-    queries = queries.to(dtype=points.dtype, device=points.device)
-    k_eff = min(k, n)
-    chunk = max(1, _KNN_CHUNK_ELEMENTS // n)
-    for start in range(0, m, chunk):
-        dist = torch.cdist(
-            queries[start : start + chunk], points, compute_mode="donot_use_mm_for_euclid_dist"
-        )
-        if exclude_self:
-            zero = dist == 0
-            first = zero.to(torch.uint8).argmax(dim=1, keepdim=True)
-            own = zero.gather(1, first)
-            dist.scatter_(1, first, torch.where(own, math.inf, dist.gather(1, first)))
-        nearest = torch.topk(dist, k_eff, dim=1, largest=False, sorted=False).values
-        finite = torch.isfinite(nearest)
-        count = finite.sum(dim=1)
-        total = torch.where(finite, nearest, 0.0).sum(dim=1)
-        out[start : start + chunk] = torch.where(count > 0, total / count.clamp(min=1), 0.0)
-    return out
-
-
-def draw_by_phi(phi: torch.Tensor, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
-    """(n,) int64 indices into ``phi`` (m,), drawn with replacement with ``P(x) = Phi(x) / sum Phi`` (negative Phi
-    weighs as 0; uniform when no Phi is positive): :meth:`EliteArchive.sample`'s draw."""
-    weights = phi.clamp(min=0.0)
-    if not bool((weights > 0).any()):
-        weights = torch.ones_like(weights)
-    return torch.multinomial(weights, n, replacement=True, generator=generator)
-
 
 class Archive:
-    """Common storage of :class:`EliteArchive` and :class:`NoveltyArchive`; not used on its own.
+    """Common storage of :class:`~daim_torchrl.archives.elite.EliteArchive` and
+    :class:`~daim_torchrl.archives.novelty.NoveltyArchive`; not used on its own.
 
     Entries occupy slots ``0 .. len(archive) - 1`` of preallocated tensors of leading size ``capacity``; the
     accessors (:attr:`flat`, :attr:`descriptors`, :attr:`phi`, ...) return views of the occupied slots, in slot
@@ -699,166 +544,3 @@ class Archive:
             f"latent_dim={self._latent_dim}, device={self.device})"
         )
 
-
-class EliteArchive(Archive):
-    """Elite archive ``A^E``: policies of elite teams and island products, sampled by fitness.
-
-    Filled by the mainland's elite teams (Algorithm 2 line 12) and the island's ``theta^pg`` and ``theta^n``
-    (Algorithm 4 line 7); :meth:`sample` draws the ES starting point ``theta^n`` (Algorithm 4 line 3) and the
-    mainland draws new teams from it (Algorithm 2 line 14).
-
-    Eviction: when an add would overflow ``capacity``, stored and incoming entries are ranked by ``Phi``
-    (highest kept), ties broken by recency (most recently seen kept), and the lowest-ranked are evicted. The
-    archive thus keeps the best ``capacity`` policies by the quantity :meth:`sample` favours, so eviction
-    removes exactly the entries least likely to be sampled. Recency breaks ties because early in a run most
-    ``Phi`` are 0: the archive then keeps refreshing with the newest policies instead of freezing on the
-    first ones. An incoming policy whose ``Phi`` is below every stored ``Phi`` of a full archive is rejected
-    (``add`` returns ``-1`` for it).
-
-    Default ``capacity`` 1000: the paper gives none. The archive gains at most the class's policies of the
-    ``e`` elite teams plus 2 island products per DA-IM iteration (10 elites x 4 agents of a class + 2 = 42 with
-    the mainland's defaults), so 1000 holds roughly the last 25 iterations' best.
-
-    Examples:
-        >>> import torch
-        >>> from tensordict import TensorDict
-        >>> archive = EliteArchive(num_params=3, latent_dim=2, capacity=4)
-        >>> episodes = TensorDict({"x": torch.zeros(2, 5, 1)}, batch_size=[2, 5])
-        >>> first = torch.randn(2, 3)
-        >>> archive.add(first, torch.tensor([0.0, 0.5]), torch.randn(2, 2), episodes=episodes,
-        ...             uids=torch.tensor([7, 8]))
-        tensor([7, 8])
-        >>> indices, flat = archive.sample(1000, generator=torch.Generator().manual_seed(0))
-        >>> indices.unique().tolist(), flat.shape   # Phi = 0 is never drawn while another entry has Phi > 0
-        ([1], torch.Size([1000, 3]))
-        >>> archive.add(first[:1], torch.tensor([1.0]), torch.randn(1, 2), episodes=episodes[:1],
-        ...             uids=torch.tensor([7]))    # uid 7 played again: Phi running mean (0 + 1) / 2
-        tensor([7])
-        >>> archive.phi.tolist(), archive.visits.tolist()
-        ([0.5, 0.5], [2, 1])
-    """
-
-    name = "elite"
-    default_capacity = 1000
-
-    def _keep_priority(self, phi: torch.Tensor) -> torch.Tensor:
-        return phi
-
-    def sample(self, n: int, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """Draw ``n`` entries with replacement, ``P(x) = Phi(x) / sum_y Phi(y)`` (Algorithm 4 line 3).
-
-        Uses ``torch.multinomial`` (TorchRL's ``PrioritizedSampler`` does not work here, TORCHRL-NOTES). When
-        every ``Phi`` is 0 (no stored policy has been in a team that scored yet) the draw is uniform, the limit
-        of the paper's distribution with every ``Phi`` equal. Entries with ``Phi = 0`` are never drawn while
-        some ``Phi > 0``; a negative ``Phi`` (any real objective is accepted) weighs as 0.
-
-        Args:
-            n: number of draws (>= 1).
-            generator: random generator on the archive's device (seed it for reproducible draws).
-
-        Returns:
-            ``(indices, flat)``: ``(n,)`` int64 slots and ``(n, P)`` copies of their parameter vectors (look up
-            ``archive.uids[indices]`` for the parents of the ES products).
-
-        Raises:
-            ValueError: the archive is empty, or ``n < 1``.
-        """
-        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-            raise ValueError(f"n must be an integer >= 1, got {n!r}")
-        if self._size == 0:
-            raise ValueError(
-                "EliteArchive.sample: the archive is empty; add policies first (Algorithm 2 line 12)"
-            )
-        indices = draw_by_phi(self.phi, n, generator)
-        return indices, self._store["flat"][indices]
-
-
-class NoveltyArchive(Archive):
-    """Novelty archive ``A^N``: every policy that played on the mainland; scores novelty (equation 1).
-
-    Filled like the elite archive (Algorithm 2 line 12, Algorithm 4 line 7; the paper says it "retains all
-    policies that have participated on the mainland"). :meth:`novelty` is the ES objective ``psi``.
-
-    Eviction: when an add would overflow ``capacity``, the least recently seen entries (oldest last add or
-    fitness update) go, whatever their ``Phi`` (why not least-novel or fitness-based: docs/islands.md). Default
-    ``capacity`` 10000 (the paper's archive is unbounded; kNN cost in ``benchmarks/archive_knn.py``).
-
-    Args:
-        k: default number of neighbours ``K`` of :meth:`novelty`. The paper gives none; 10 is NS-ES's value
-            (Conti et al. 2018).
-        **kwargs: see :class:`Archive`.
-
-    Examples:
-        >>> import torch
-        >>> from tensordict import TensorDict
-        >>> archive = NoveltyArchive(num_params=3, latent_dim=2, capacity=3, k=2)
-        >>> archive.novelty(torch.zeros(1, 2))            # empty archive: novelty 0
-        tensor([0.])
-        >>> corners = torch.tensor([[0.0, 0.0], [3.0, 0.0], [0.0, 4.0]])
-        >>> episodes = TensorDict({"x": torch.zeros(3, 5, 1)}, batch_size=[3, 5])
-        >>> archive.add(torch.zeros(3, 3), torch.zeros(3), corners, episodes=episodes)   # ids assigned
-        tensor([0, 1, 2])
-        >>> archive.novelty(torch.tensor([[0.0, 0.0]]))    # (0 + 3) / 2
-        tensor([1.5000])
-        >>> archive.novelty(torch.tensor([[0.0, 0.0]]), k=10)   # k > len: all 3 entries, (0 + 3 + 4) / 3
-        tensor([2.3333])
-        >>> archive.novelty(corners, exclude_self=True)    # each corner against the other two
-        tensor([3.5000, 4.0000, 4.5000])
-        >>> archive.add(torch.zeros(1, 3), torch.zeros(1), torch.ones(1, 2), episodes=episodes[:1])
-        tensor([3])
-        >>> archive.slots_of(torch.tensor([3]))    # full: the least recently seen (uid 0) was evicted, uid 3 took slot 0
-        tensor([0])
-        >>> archive.uids.tolist()
-        [3, 1, 2]
-    """
-
-    name = "novelty"
-    default_capacity = 10_000
-
-    def __init__(self, num_params: int, latent_dim: int, *, k: int = 10, **kwargs: Any) -> None:
-        super().__init__(num_params, latent_dim, **kwargs)
-        if isinstance(k, bool) or not isinstance(k, int) or k < 1:
-            raise ValueError(f"NoveltyArchive.k must be an integer >= 1, got {k!r}")
-        self.k = k
-
-    def _keep_priority(self, phi: torch.Tensor) -> torch.Tensor:
-        return torch.zeros_like(phi)
-
-    def novelty(
-        self, descriptors: torch.Tensor, k: int | None = None, *, exclude_self: bool = False
-    ) -> torch.Tensor:
-        """Novelty ``psi`` of equation 1: mean distance to the ``K`` nearest stored descriptors.
-
-        ``psi(theta) = 1/K sum_{k=1..K} ||d_theta - d_k||_2`` over the ``K`` nearest neighbours ``d_k`` of
-        ``d_theta`` in the archive (paper section 2.3). Vectorized: :func:`knn_mean_distance`.
-
-        * ``k`` larger than the archive: every stored entry is used (the mean over ``len`` entries).
-        * Empty archive: every query scores 0. Zeros rather than ``+inf`` keep the ES arithmetic finite (an
-          infinite fitness turns ``sum F_i eps_i`` into inf/NaN); with all novelty equal the ES step is a
-          no-op. The island fills the archive from the mainland before the first ES step, so this only guards
-          against misuse.
-        * ``exclude_self=True`` scores archive members against the others: for each query, one stored entry at
-          distance exactly 0 (its own copy) is left out, so ``k`` real neighbours are used. Leave it False for
-          ES candidates, which are not in the archive (a candidate that lands exactly on a stored behavior is
-          then correctly scored with a 0 distance).
-
-        Args:
-            descriptors: ``(m, latent_dim)`` descriptors to score.
-            k: number of neighbours ``K >= 1``; default :attr:`k`.
-            exclude_self: see above.
-
-        Returns:
-            ``(m,)`` novelty scores, in the archive's dtype.
-        """
-        k = self.k if k is None else _check_k(k)
-        descriptors = _tensor(descriptors, "descriptors", (None, self._latent_dim))
-        return knn_mean_distance(
-            descriptors.to(device=self.device, dtype=self.dtype),
-            self.descriptors,
-            k,
-            exclude_self=exclude_self,
-        )
-
-
-#: Every archive class by registry name (contract tests run over all of them).
-ARCHIVES: dict[str, type[Archive]] = {class_index.name: class_index for class_index in (EliteArchive, NoveltyArchive)}

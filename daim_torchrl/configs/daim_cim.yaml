@@ -1,11 +1,12 @@
 # DA-IM on common interest mining. Defaults come from the Python dataclasses: daim_schema is DAIMConfig(),
-# the preset group (laptop | laptop_fixes | laptop_learners | paper) is DAIMConfig.laptop() / .laptop_fixes() / ... The
-# default, laptop_learners, is the laptop preset with the mainland's and islands' fixes and MERL's structure (the
-# islands' learners trained and migrated as one team every generation; docs/deviations.md);
-# preset=laptop runs the paper's algorithm as written. This file only names the problem and the run.
+# the preset group (daim | daim_fixes | daim_paper | paper; the earlier names laptop_learners, laptop_fixes and
+# laptop still work) is DAIMConfig.daim() / .daim_fixes() / .daim_paper() / .paper(). The default, daim, is
+# daim_paper with the mainland's and islands' fixes and MERL's structure (the islands' learners trained and migrated
+# as one team every generation; docs/deviations.md); preset=daim_paper runs the paper's algorithm as written at
+# laptop scale. This file only names the problem and the run.
 defaults:
   - daim_schema
-  - preset: laptop_learners
+  - preset: daim
   - override hydra/job_logging: stdout
   - _self_
 

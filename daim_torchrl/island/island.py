@@ -1,181 +1,33 @@
-"""The island of one agent class (paper section 3.2, Figure 2, Algorithm 4).
-
-An island holds, for one class i: the class's replay buffer R_i (shared with the mainland's rollouts), a DDPG
-learner, a behavior space (trajectory autoencoder), an elite archive A^E, a novelty archive A^N and an
-OpenAI-ES. :meth:`Island.step` runs Algorithm 4:
-
-1. ``update_projection``: refit the behavior space on the class's episodes, re-encode both archives (line 2);
-2. draw a start policy theta^n from the elite archive with probability proportional to Phi (line 3);
-3. N ES steps on novelty psi (equation 1): every perturbation is rolled out in place of a class-i slot of an
-   elite team, all Z perturbations in one batched env call, its episode encoded and scored against A^N (line 5);
-4. N DDPG minibatches from R_i on the dense reward (line 6);
-5. theta^pg and theta^n are evaluated in elite teams and added to both archives (line 7).
-
-How theta^pg's fire output is trained is :attr:`IslandConfig.fire`, its reward :attr:`IslandConfig.reward`
-(:mod:`daim_torchrl.learner_reward`): r_d depends on distance only, so DDPG on r_d alone gives the fire output no
-useful gradient (``docs/islands.md``).
-
-The ES rollouts are the only environment use of an island; they go through
-:func:`daim_torchrl.rollout.evaluate_teams`, and their frames are counted in ``Island.frames``.
-"""
+"""The island of one agent class (Algorithm 4): :class:`Island`."""
 
 from __future__ import annotations
 
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Literal
 
 import torch
 from tensordict import TensorDict
 
 from daim_torchrl import keys
 from daim_torchrl.archives import EliteArchive, NoveltyArchive
-from daim_torchrl.behavior import BehaviorConfig, BehaviorSpace
-from daim_torchrl.buffers import (
-    EpisodeStore,
-)
+from daim_torchrl.behavior import BehaviorSpace
+from daim_torchrl.buffers import EpisodeStore
 from daim_torchrl.diagnostics import actable_kinds
 from daim_torchrl.envs import MiningConfig, MiningEnv
-from daim_torchrl.es import ESConfig, OpenAIES
-from daim_torchrl.explorer import ExploreConfig, Explorer
-from daim_torchrl.learner_reward import RewardConfig, learner_reward
-from daim_torchrl.learners import DDPGConfig, DDPGLearner
+from daim_torchrl.es import OpenAIES
+from daim_torchrl.explorer import Explorer
+from daim_torchrl.island.candidates import candidate_teams, slot_episodes
+from daim_torchrl.island.config import IslandConfig
+from daim_torchrl.island.search import DiversitySearch
+from daim_torchrl.island.state import EliteContext, IslandError
+from daim_torchrl.learner_reward import learner_reward
+from daim_torchrl.learners import DDPGLearner
 from daim_torchrl.lineage import Lineage
 from daim_torchrl.policies import ActorConfig, PolicyPool
 from daim_torchrl.rollout import evaluate_teams
 from daim_torchrl.seeding import split_seeds
 from daim_torchrl.teams import TeamBatch
-
-
-@dataclass
-class IslandConfig:
-    """Hyperparameters of one island."""
-
-    num_updates: int = 1000
-    """N of Algorithm 4: DDPG minibatches per island step (paper 4.4.2: 1000)."""
-    es_steps: int | None = None
-    """ES gradient steps per island step; ``None`` means ``num_updates`` (the paper uses N for both)."""
-    novelty_k: int = 10
-    """K of equation 1 (paper: not given; 10 as in NS-ES, Conti et al. 2018)."""
-    es: ESConfig = field(default_factory=lambda: ESConfig(rank_normalize=True, antithetic=True))
-    """The island's ES. ``ESConfig``'s own defaults are Algorithm 1 as written; the island turns on centred
-    ranks and antithetic pairs, since novelty is positive and its scale changes with every refit of the behavior
-    space (measured in docs/islands.md)."""
-    ddpg: DDPGConfig = field(default_factory=DDPGConfig)
-    behavior: BehaviorConfig = field(default_factory=BehaviorConfig)
-    elite_capacity: int = 1000
-    """Policies kept in the elite archive (lowest Phi evicted; see ``archives.py``)."""
-    novelty_capacity: int = 10_000
-    """Policies kept in the novelty archive (least recently seen evicted)."""
-    product_episodes: int = 2
-    """Elite teams each island product (theta^pg, theta^n) is evaluated in to get its Phi and episode."""
-    explore: ExploreConfig = field(default_factory=ExploreConfig)
-    """theta^pg's own noisy episodes in elite teams and their replay (:mod:`daim_torchrl.explorer`; ``rollouts`` 0:
-    none, the paper)."""
-    candidate_slots: Literal["one", "team_policy"] = "one"
-    """Where a candidate (ES perturbation, product) plays in its elite team. "one": in place of one uniformly
-    chosen class-i slot. "team_policy": in every class-i slot that holds the same policy as that slot (all of
-    them in teams that share one policy per class, ``MainlandConfig.mutation_unit="team_policy"``)."""
-    fire: Literal["learned", "parent"] = "learned"
-    """How theta^pg's class action (the fire output, third action) is trained (ours; docs/deviations.md).
-
-    * "learned": the paper as written: DDPG trains all three outputs of its own actor, one lineage that continues
-      across iterations. On r_d alone (which depends on distance only) the fire output gets no useful gradient:
-      ``reward.fire_bonus`` gives it one.
-    * "parent": each iteration the DDPG actor starts from theta^n's start policy (the elite drawn by Algorithm 4
-      line 3; its own weights while A^E is empty) and DDPG trains (dx, dy) only, with the fire output held as
-      the parent's exact function of the state: the hidden layers and the last layer's fire row stay the
-      parent's and only the last layer's (dx, dy) rows learn (``DDPGLearner.update(frozen_outputs=(2,))``).
-      theta^pg's parent uid is then that elite's.
-    """
-    reward: RewardConfig = field(default_factory=RewardConfig)
-    """The DDPG learner's reward (:mod:`daim_torchrl.learner_reward`; both bonuses 0: the paper's r_d)."""
-
-    def __post_init__(self) -> None:
-        for name in ("num_updates", "novelty_k", "elite_capacity", "novelty_capacity", "product_episodes"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or value < (0 if name == "num_updates" else 1):
-                raise ValueError(f"IslandConfig.{name} must be a positive integer, got {value!r}")
-        if self.es_steps is not None and (not isinstance(self.es_steps, int) or self.es_steps < 0):
-            raise ValueError(f"IslandConfig.es_steps must be a non-negative integer or None, got {self.es_steps!r}")
-        if self.candidate_slots not in ("one", "team_policy"):
-            raise ValueError(f"IslandConfig.candidate_slots must be 'one' or 'team_policy', got {self.candidate_slots!r}")
-        if self.fire not in ("learned", "parent"):
-            raise ValueError(f"IslandConfig.fire must be 'learned' or 'parent', got {self.fire!r}")
-
-    @property
-    def num_es_steps(self) -> int:
-        return self.num_updates if self.es_steps is None else self.es_steps
-
-
-@dataclass
-class EliteContext:
-    """Teams the island plays its candidates in: the mainland's elite teams and the pools they index."""
-
-    teams: TeamBatch
-    pools: Sequence[PolicyPool]
-    generation: int = 0
-    """The mainland generation the elites come from (the birth generation recorded for the island's products)."""
-
-
-@dataclass
-class DiversitySearch:
-    """One island step's OpenAI-ES on novelty (Algorithm 4 lines 4-5) as ask/tell, as pyribs' emitters.
-
-    :meth:`ask` writes the Z perturbations of this ES step into their candidate entries of :attr:`pools` and
-    returns them (Z, P); the caller rolls :attr:`teams` out with :attr:`pools` (one env row per team, the
-    candidate k playing in team k) and hands the result to :meth:`tell`, which scores each candidate's episode by
-    equation 1 against the island's novelty archive and steps the ES. After ``steps`` tells :attr:`done` is True and
-    :meth:`result` gives theta^n. The island's frames count every told row.
-    """
-
-    island: Island
-    es: OpenAIES
-    teams: TeamBatch
-    """(Z, S) the candidates' teams (indices into :attr:`pools`)."""
-    pools: list
-    """Per class, the teams' policies: class i holds the team-mates of that class, then the Z candidates."""
-    slot: torch.Tensor
-    """(Z,) the slot whose episode scores each candidate."""
-    ids: torch.Tensor
-    """(Z,) the candidates' entries in ``pools[i]``."""
-    steps: int
-    step: int = 0
-    novelty_sum: float = 0.0
-
-    @property
-    def done(self) -> bool:
-        return self.step >= self.steps
-
-    def ask(self) -> torch.Tensor:
-        """(Z, P) this ES step's perturbed policies, also written into their entries of :attr:`pools`."""
-        island = self.island
-        candidates = self.es.ask()
-        if not bool(torch.isfinite(candidates).all()):
-            raise IslandError(f"island {island.class_index}, iteration {island.iterations}: ES step {self.step} is non-finite")
-        self.pools[island.class_index].set_flat(self.ids, candidates)
-        return candidates
-
-    def tell(self, result: TensorDict) -> None:
-        """Score the episodes of the asked candidates (``evaluate_teams`` of :attr:`teams`, (Z,) rows) and step."""
-        island = self.island
-        island.frames += int(result[keys.FRAMES].sum())
-        descriptors = island.behavior.encode(island._slot_episodes(result[keys.TRAJECTORIES], self.slot))
-        psi = island.novelty.novelty(descriptors, island.config.novelty_k)  # equation 1
-        self.es.tell(psi)
-        self.novelty_sum += float(psi.mean())
-        self.step += 1
-
-    def run(self, env: MiningEnv, *, workspace: dict | None = None) -> None:
-        """Ask and tell to the end, every step's candidates rolled out in ``env`` (``Z`` rows: the island's own)."""
-        while not self.done:
-            self.ask()
-            self.tell(evaluate_teams(env, self.pools, self.teams, workspace=workspace))
-
-    def result(self) -> tuple[torch.Tensor, dict[str, float]]:
-        """theta^n (P,) and ``{"es_novelty": mean psi over the steps}``."""
-        return self.es.theta, {"es_novelty": self.novelty_sum / max(1, self.steps)}
 
 
 @dataclass
@@ -196,78 +48,6 @@ class IslandStep:
     """Wall-clock seconds of the search (set by whoever ran it)."""
     product_uids: torch.Tensor | None = None
     """(2,) the uids theta^pg and theta^n get if archived (drawn from the lineage then, when None)."""
-
-
-def run_searches(searches: Sequence[DiversitySearch], env: MiningEnv, *, workspace: dict | None = None) -> None:
-    """Run several islands' searches to their end with every ES step's candidates of all of them in one
-    ``evaluate_teams`` call of ``env`` (Algorithm 2 runs the islands "in parallel").
-
-    The searches' teams are stacked (search k's Z teams after the earlier ones'), and per class their pools are
-    concatenated once, each team's policy ids shifted by the entries before its search's; each ES step writes
-    every search's asked candidates into their merged entries, rolls all teams out in one call and tells each
-    search its own rows. The result of search k equals :meth:`Island.diversity_search` on an env whose episodes
-    are those rows (the spawns come from ``env``'s generator, not the island's own env: the random stream of the
-    candidates' episodes differs from the sequential path).
-
-    Args:
-        searches: from :meth:`Island.start_search`, with equal ``steps``.
-        env: a :class:`MiningEnv` of the problem (on the islands' map); ``num_envs`` = the total of the searches'
-            Z fits them in one chunk.
-    """
-    if not searches:
-        return
-    if len({search.steps for search in searches}) != 1:
-        raise ValueError(f"run_searches: the searches must take equal steps, got {[s.steps for s in searches]}")
-    num_classes = len(searches[0].pools)
-    merged, ids, offsets = [], [], [[0] * num_classes for _ in searches]
-    for c in range(num_classes):
-        flats = []
-        for k, search in enumerate(searches):
-            offsets[k][c] = sum(f.shape[0] for f in flats)
-            pool = search.pools[c]
-            flats.append(pool.get_flat(torch.arange(len(pool), device=pool.device)))
-        pool = searches[0].pools[c].empty(max(1, sum(f.shape[0] for f in flats)))
-        total = torch.cat(flats)
-        if total.shape[0]:
-            pool.add(total)
-        merged.append(pool)
-    shifted = []
-    for k, search in enumerate(searches):
-        teams = search.teams
-        shift = torch.tensor(offsets[k], dtype=torch.long, device=teams.classes.device)[teams.classes]
-        shifted.append(TeamBatch(teams.classes, teams.policy_ids + shift))
-        ids.append(search.ids + offsets[k][search.island.class_index])
-    teams = TeamBatch.cat(shifted)
-    rows = torch.tensor([0] + [s.teams.num_teams for s in searches]).cumsum(0).tolist()
-    while not searches[0].done:
-        for search, merged_ids in zip(searches, ids, strict=True):
-            merged[search.island.class_index].set_flat(merged_ids, search.ask())
-        result = evaluate_teams(env, merged, teams, workspace=workspace)
-        for k, search in enumerate(searches):
-            search.tell(result[rows[k] : rows[k + 1]])
-
-
-def compact_teams(teams: TeamBatch, pools: Sequence[PolicyPool]) -> tuple[TeamBatch, list[PolicyPool]]:
-    """``teams`` (n, S) with each class's pool cut to the entries they use, in pool order (``PolicyPool.subset``;
-    an empty pool where the class is absent), and the teams' ids remapped into the cut pools."""
-    ids = teams.policy_ids.clone()
-    local = []
-    for c, pool in enumerate(pools):
-        mask = teams.classes == c
-        used = torch.unique(teams.policy_ids[mask])  # may be empty: the class is absent from these teams
-        remap = torch.full((len(pool),), -1, dtype=torch.long, device=ids.device)
-        remap[used] = torch.arange(used.numel(), device=ids.device)
-        ids[mask] = remap[ids[mask]]  # masked: the pool may be empty
-        local.append(pool.subset(used.to(pool.device)))
-    return TeamBatch(teams.classes, ids), local
-
-
-#: What an island's step leaves for the diagnostics (its products' parameters, Phi, uids and r_d).
-PRODUCT_FIELDS = ("last_product_params", "last_product_phi", "last_product_uids", "last_product_rd")
-
-
-class IslandError(RuntimeError):
-    """A component of an island produced non-finite values; nothing was written to the archives."""
 
 
 class Island:
@@ -466,36 +246,11 @@ class Island:
             raise ValueError(f"island {self.class_index}: no elite team has a slot of class {self.class_index}")
         return teams[has.nonzero().squeeze(1)]
 
-    def _candidate_teams(self, n: int, teams: TeamBatch, pools: Sequence[PolicyPool]):
-        """``n`` teams drawn from ``teams``, each with one class slot replaced by candidate k (k = 0..n-1).
-
-        Returns the teams (indices into compact per-call pools), the pools (class ``class_index`` holds the team-mates
-        of that class first, then ``n`` candidate entries), the (n,) chosen slot of each team, the first candidate
-        entry, and the (n, S) bool slots where the candidate plays (``config.candidate_slots``).
-        """
-        g = self.generator
-        pick = torch.randint(teams.num_teams, (n,), generator=g, device=self.device)
-        chosen = teams.to(self.device)[pick]
-        is_cls = (chosen.classes == self.class_index).float()
-        slot = torch.multinomial(is_cls, 1, generator=g).squeeze(1)  # a uniform class slot of each team
-        rows = torch.arange(n, device=self.device)
-        played = torch.zeros_like(chosen.classes, dtype=torch.bool)  # (n, S): the candidate's slots
-        if self.config.candidate_slots == "team_policy":
-            played = (chosen.classes == self.class_index) & (chosen.policy_ids == chosen.policy_ids[rows, slot].unsqueeze(1))
-        played[rows, slot] = True
-        compact, local_pools = compact_teams(chosen, pools)
-        ids = compact.policy_ids
-        candidates = local_pools[self.class_index]
-        first = len(candidates)
-        candidates.add(torch.zeros(n, candidates.num_params, device=self.device))
-        ids[played] = (first + rows).unsqueeze(1).expand_as(ids)[played]
-        return TeamBatch(chosen.classes, ids), local_pools, slot, first, played
-
-    def _slot_episodes(self, trajectories: TensorDict, slot: torch.Tensor) -> TensorDict:
-        """Episode (n, T) of the candidate slot of each team from trajectories (n, E=1, S, T)."""
-        rows = torch.arange(slot.numel(), device=self.device)
-        picked = trajectories[:, 0][rows, slot]  # (n, T)
-        return picked.select(*EpisodeStore.EPISODE_KEYS)
+    def candidate_teams(self, n: int, teams: TeamBatch, pools: Sequence[PolicyPool]):
+        """:func:`~daim_torchrl.island.candidates.candidate_teams` of this island's class, drawn with its generator
+        (``config.candidate_slots``)."""
+        return candidate_teams(n, teams, pools, self.class_index, slots=self.config.candidate_slots,
+                               generator=self.generator, device=self.device)
 
     def start_search(self, theta: torch.Tensor, context: EliteContext) -> DiversitySearch:
         """The ES on novelty from ``theta`` (P,) (Algorithm 4 lines 4-5; Algorithm 1), ready to be asked: the Z
@@ -503,7 +258,7 @@ class Island:
         teams, pools = self._teams_with_class(context.teams), context.pools
         Z = self.config.es.num_perturbations
         es = OpenAIES(theta.to(self.device), self.config.es, generator=self.es_generator)
-        es_teams, local_pools, slot, first, _ = self._candidate_teams(Z, teams, pools)
+        es_teams, local_pools, slot, first, _ = self.candidate_teams(Z, teams, pools)
         ids = torch.arange(first, first + Z, device=self.device)
         return DiversitySearch(self, es, es_teams, local_pools, slot, ids, self.config.num_es_steps)
 
@@ -523,7 +278,7 @@ class Island:
         ``product_episodes`` teams drawn from ``teams`` (its Phi is the mean over them)."""
         E = self.config.product_episodes
         n = products.shape[0] * E
-        es_teams, local_pools, slot, first, played = self._candidate_teams(n, teams, pools)
+        es_teams, local_pools, slot, first, played = self.candidate_teams(n, teams, pools)
         ids = torch.arange(first, first + n, device=self.device)
         local_pools[self.class_index].set_flat(ids, products.repeat_interleave(E, 0))
         env = self.es_env
@@ -535,7 +290,7 @@ class Island:
         rd = (trajectories.get(keys.NEXT_AGENT_REWARD).squeeze(-1) * steps).sum((1, 2)) / steps.sum((1, 2)).clamp_min(1)
         #: (products,) mean dense reward r_d of each product's slots over its evaluation episodes (diagnostics).
         self.last_product_rd = rd.view(-1, E).mean(1)
-        episodes = self._slot_episodes(result[keys.TRAJECTORIES], slot)[::E]
+        episodes = slot_episodes(result[keys.TRAJECTORIES], slot)[::E]
         return phi, episodes
 
     # ------------------------------------------------------------------ archives fed by the mainland
@@ -594,6 +349,4 @@ class Island:
         self.ddpg_uid = state["ddpg_uid"]
 
 
-__all__ = ["PRODUCT_FIELDS", "DiversitySearch", "EliteContext", "Island", "IslandConfig", "IslandError", "IslandStep",
-           "compact_teams", "run_searches"]
-
+__all__ = ["Island", "IslandStep"]

@@ -1,0 +1,55 @@
+"""tools/diversity_table.py: which runs of several batches make one Table 1 (the methods read together)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tools"))
+
+import diversity_table  # noqa: E402
+
+from daim_torchrl.compare.plan import parse_problem  # noqa: E402
+from daim_torchrl.rundir import CHECKPOINT_NAME  # noqa: E402
+
+
+def fake_run(root: Path, method: str, seed: int, frames: int | None) -> None:
+    """A run directory as compare.py leaves it: a checkpoint and log.txt, ended at ``frames`` (None: still going)."""
+    run = root / "runs" / method / "cim_c3" / f"seed{seed}"
+    run.mkdir(parents=True)
+    (run / CHECKPOINT_NAME).write_bytes(b"x")
+    lines = [f"2026-12-24 00:19:52 new run in {run}"]
+    if frames is not None:
+        lines.append(f"2026-12-24 00:28:30 max_frames=3,000,000 reached inside an iteration: stopped at iteration 74, "
+                     f"generation 748, {frames:,} frames, a generation boundary")
+    (run / "log.txt").write_text("\n".join(lines) + "\n")
+
+
+def test_runs_are_taken_from_the_directory_that_holds_their_method_and_unfinished_ones_are_named(tmp_path):
+    first, second = tmp_path / "b1", tmp_path / "b2"
+    fake_run(first, "daim", 10, 3_000_578)
+    fake_run(first, "daim", 11, 3_001_800)
+    fake_run(second, "im_shaped", 10, 3_000_000)
+    fake_run(second, "im_shaped", 11, 1_200_000)  # resumable, not finished
+    finished, missing = diversity_table.find_runs([first, second], ["daim", "im_shaped"], [parse_problem("cim_c3")],
+                                                  [10, 11], 3_000_000)
+    assert [(s.method, s.seed) for s in finished] == [("daim", 10), ("daim", 11), ("im_shaped", 10)]
+    assert finished[2].run_dir == second / "runs" / "im_shaped" / "cim_c3" / "seed10"
+    assert missing == ["im_shaped cim_c3 seed11"]
+
+
+def test_a_method_in_two_directories_or_in_none_is_refused(tmp_path):
+    for d in ("b1", "b2"):
+        fake_run(tmp_path / d, "daim", 10, 3_000_000)
+    with pytest.raises(SystemExit, match="'daim' must be in exactly one directory"):
+        diversity_table.find_runs([tmp_path / "b1", tmp_path / "b2"], ["daim"], [parse_problem("cim_c3")], [10], 3_000_000)
+    with pytest.raises(SystemExit, match="'merl' must be in exactly one directory, found in none"):
+        diversity_table.find_runs([tmp_path / "b1"], ["merl"], [parse_problem("cim_c3")], [10], 3_000_000)
+
+
+def test_seed_ranges():
+    assert diversity_table.seeds_arg("10-14") == [10, 11, 12, 13, 14]
+    assert diversity_table.seeds_arg("3,5-6") == [3, 5, 6]
