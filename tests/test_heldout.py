@@ -19,8 +19,9 @@ def block(text: str, markers: tuple[str, str]) -> str:
 
 
 def test_the_readme_and_results_hold_the_table_computed_from_the_saved_data():
-    sources = heldout_table.batches()
+    sources = heldout_table.batches(frames=3_000_000)
     table = heldout_table.scores(sources, 3_000_000)
+    assert all(p.name.startswith("b26_") and "abl1M" not in p.name for p in sources)
     assert table, "no held-out batch with evals.csv in docs/data/"
     assert block((ROOT / "README.md").read_text(), heldout_table.MARKERS["readme"]) == \
         heldout_table.readme_block(table, 3_000_000)

@@ -34,8 +34,11 @@ ORDER = ("daim", "daim_paper", "ccea", "learners_team", "merl", "merl_shaped", "
          "daim_no_diversity", "daim_no_alignment", "daim_no_bonus", "daim_no_fire", "daim_no_team")
 
 
-def batches(data: Path = DATA) -> list[Path]:
-    return sorted(p for p in data.iterdir() if (p / "evals.csv").is_file() or (p / "evals.csv.gz").is_file())
+def batches(data: Path = DATA, frames: int | None = None) -> list[Path]:
+    """The saved batches with evaluations; given ``frames``, only those with a held-out run scored at ``frames``
+    (a 1 M-frame screen is no source of the 3 M table)."""
+    found = sorted(p for p in data.iterdir() if (p / "evals.csv").is_file() or (p / "evals.csv.gz").is_file())
+    return found if frames is None else [p for p in found if scores([p], frames)]
 
 
 def scores(directories: list[Path], frames: int) -> dict[tuple[str, int], dict[str, dict[int, float]]]:
@@ -119,7 +122,7 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=3_000_000)
     parser.add_argument("--write", action="store_true")
     args = parser.parse_args()
-    sources = batches()
+    sources = batches(frames=args.frames)
     table = scores(sources, args.frames)
     blocks = {"results": results_block(table, args.frames, sources), "readme": readme_block(table, args.frames)}
     if not args.write:

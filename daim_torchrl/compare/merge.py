@@ -78,8 +78,10 @@ def read_comparisons(directories: Sequence[Path], budget: int) -> Curves:
 
 
 def read_evals_of(directories: Sequence[Path]) -> tuple[dict, dict]:
-    """Every run's evaluations (``evals.csv``, or ``.gz``) and end frames (``ends.csv``) of ``directories``:
-    ``(evals {(method, problem, coupling, seed): [(frames, eval_phi)]}, ends {run: end frames})``."""
+    """Every run's evaluations (``evals.csv``, or ``.gz``) and the end frames of the runs that ``stop_solved`` ended
+    (``ends.csv``) of ``directories``: ``(evals {(method, problem, coupling, seed): [(frames, eval_phi)]}, ends {run:
+    end frames})``. Only a solved run holds its last ``eval_phi`` past its end
+    (:func:`~daim_torchrl.compare.evals.value_at`); a run of a smaller budget has no value past it."""
     evals: dict = {}
     ends: dict = {}
     for directory in map(Path, directories):
@@ -87,7 +89,8 @@ def read_evals_of(directories: Sequence[Path]) -> tuple[dict, dict]:
             key = (r["method"], r["problem"], int(r["coupling"]), int(r["seed"]))
             evals.setdefault(key, []).append((int(r["frames"]), float(r["eval_phi"])))
         for r in _open_csv(directory, "ends.csv", ENDS_COLUMNS) or []:
-            ends[(r["method"], r["problem"], int(r["coupling"]), int(r["seed"]))] = int(r["end_frames"])
+            if int(r["solved"]):
+                ends[(r["method"], r["problem"], int(r["coupling"]), int(r["seed"]))] = int(r["end_frames"])
     return {k: sorted(v) for k, v in evals.items()}, ends
 
 

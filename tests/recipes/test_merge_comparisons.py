@@ -128,8 +128,8 @@ def test_saved_evaluations_merge_into_stats_with_rliable(tmp_path):
     assert (tmp_path / "m" / "profile_cim_c3.png") in written
     # a at 3000: seed 0 0.4, seed 1 solved at 2000 (its end < 3000) holds 1.0 -> mean 0.7
     assert any(line.startswith("| a | 3 k | 2 |") and "| 0.700 [0.400, 1.000] |" in line for line in stats.splitlines())
-    # b at 3000: seed 1 ended at 2000 unsolved... its end (2000) < 3000 holds its last too: mean (0.3 + 0.2) / 2
-    assert any(line.startswith("| b | 3 k | 2 |") and "| 0.250 [0.200, 0.300] |" in line for line in stats.splitlines())
+    # b at 3000: seed 1 ended at 2000 unsolved (a smaller budget): it has no value there, only seed 0's 0.3 counts
+    assert any(line.startswith("| b | 3 k | 1 |") and "| 0.300 [0.300, 0.300] |" in line for line in stats.splitlines())
     assert "| a |  | 1.000 [1.000, 1.000] |" in stats  # every run of a beats every run of b at 3 k
 
 
