@@ -24,7 +24,7 @@ from tensordict import TensorDict
 
 from daim_torchrl import keys
 from daim_torchrl.algorithms.base import StopRequested
-from daim_torchrl.algorithms.daim_islands import BatchedIslands, IslandsBegun, LocalIslands
+from daim_torchrl.algorithms.daim_islands import BatchedIslands, IslandOutcome, IslandsBegun, LocalIslands
 from daim_torchrl.algorithms.daim_metrics import iteration_metrics
 from daim_torchrl.algorithms.daim_team import GenerationTeam, GenerationTeamConfig
 from daim_torchrl.algorithms.mainland_based import MainlandAlgorithm
@@ -185,6 +185,15 @@ PRESET_DOCS: dict[str, str] = {
 PRESET_ALIASES: dict[str, str] = {"laptop": "daim_paper", "laptop_fixes": "daim_fixes", "laptop_learners": "daim"}
 
 
+@dataclass
+class LastGeneration:
+    """The iteration's latest mainland generation: its ``evaluate_teams`` result and the :class:`Generation`
+    ``Mainland.tell`` made of it (its pools and ranking)."""
+
+    result: TensorDict
+    told: Generation
+
+
 class DAIM(MainlandAlgorithm):
     """DA-IM (Algorithm 2). ``step()`` is one iteration: N generations, the islands, alignment.
 
@@ -253,12 +262,12 @@ class DAIM(MainlandAlgorithm):
         #: Generations of the current iteration already run, and the last one's ``evaluate_teams`` result with the
         #: :class:`Generation` ``Mainland.tell`` made of it (its pools and ranking; kept for a cut iteration).
         self._generations_done = 0
-        self._last: tuple[TensorDict, Generation] | None = None
+        self._last: LastGeneration | None = None
         #: The (num_classes,) float64 sum of ("team", "class_fitness") over every team of the iteration's generations so
         #: far (line 13's f_i).
         self._class_fitness_sum = torch.zeros(num_classes, dtype=torch.float64, device=device)
-        #: schedule="parallel": the islands' (class, (metrics, seconds, frames)) of a cut iteration, or None.
-        self._island_results: list | None = None
+        #: schedule="parallel": the islands' outcomes of a cut iteration, or None.
+        self._island_results: list[IslandOutcome] | None = None
         #: Who runs line 11 (:mod:`daim_torchrl.algorithms.daim_islands`): here, one island after the other, or
         #: batched under ``island_batching``; ``RayIslands.attach`` puts the islands in Ray actors.
         self.islands_runner = BatchedIslands(self.es_batch_env) if config.island_batching else LocalIslands()
@@ -297,14 +306,14 @@ class DAIM(MainlandAlgorithm):
     def _end_mainland(self) -> tuple[TensorDict, Generation, torch.Tensor, dict[str, list[float]]]:
         """The iteration's last generation (its result and ``Generation``), line 13's f_i (section 4.4.1: summed
         over every team of the N generations) and the learners' team's log; the counters start a new iteration."""
-        (last, told), class_fitness = self._last, self._class_fitness_sum
+        (last, told), class_fitness = (self._last.result, self._last.told), self._class_fitness_sum
         self._generations_done, self._last = 0, None
         self._class_fitness_sum = torch.zeros_like(class_fitness)
         learner_log = {"phi": [], "rank": []} if self.learners_team is None else self.learners_team.take_log()
         return last, told, class_fitness, learner_log
 
-    def _step_islands(self, started: IslandsBegun | None, timings: dict) -> list[tuple[int, tuple[dict, float, int]]]:
-        """Line 11: per stepped island its class and (metrics, seconds, frames), its frames counted. Sequential:
+    def _step_islands(self, started: IslandsBegun | None, timings: dict) -> list[IslandOutcome]:
+        """Line 11: every stepped island's outcome, its frames counted. Sequential:
         the islands step now, on this iteration's experience; parallel: those begun beside line 10, or a cut
         iteration's saved results (none after line 7's initial run)."""
         if self.config.schedule == "sequential":
@@ -314,7 +323,7 @@ class DAIM(MainlandAlgorithm):
         else:
             stepped = self._island_results or []
         self._island_results = None
-        self.frames += sum(frames for _, (_, _, frames) in stepped)
+        self.frames += sum(outcome.frames for outcome in stepped)
         return stepped
 
     def _start_islands(self) -> IslandsBegun:
@@ -328,11 +337,11 @@ class DAIM(MainlandAlgorithm):
         clock = time.perf_counter()
         return IslandsBegun(active, self.islands_runner.submit(active, context, uids), clock)
 
-    def _finish_islands(self, started: IslandsBegun, timings: dict) -> list[tuple[int, tuple[dict, float, int]]]:
-        """Per stepped island, its class and (metrics, seconds, frames), once line 11 is done."""
+    def _finish_islands(self, started: IslandsBegun, timings: dict) -> list[IslandOutcome]:
+        """Every stepped island's outcome, once line 11 is done."""
         out = self.islands_runner.gather(started.handle)
         timings["time/islands"] = time.perf_counter() - started.clock
-        return [(island.class_index, o) for island, o in zip(started.islands, out, strict=True)]
+        return [IslandOutcome(island.class_index, *o) for island, o in zip(started.islands, out, strict=True)]
 
     def behavior_spaces(self) -> dict[int, tuple[torch.Tensor, torch.Tensor]]:
         return {i.class_index: (i.elite.descriptors, i.elite.phi) for i in self.islands if len(i.elite) > 0}
@@ -359,7 +368,7 @@ class DAIM(MainlandAlgorithm):
             self.episodes.extend(trajectories, policy_uid=uids.unsqueeze(1).expand(-1, trajectories.shape[1], -1))
             result.set(keys.POLICY_UID, uids)
             told = self.mainland.tell(result[keys.PHI], tie_break=tie_break_keys(result, self.config.tie_break))
-            self._last = (result, told)
+            self._last = LastGeneration(result, told)
             self._class_fitness_sum += result[keys.CLASS_FITNESS].to(torch.float64).sum(0)
             self._generations_done += 1
             self.frames += int(result[keys.FRAMES].sum())
@@ -434,7 +443,7 @@ class DAIM(MainlandAlgorithm):
     def _cut_iteration_state(self) -> dict | None:
         if self._last is None:
             return None
-        result, told = self._last
+        result, told = self._last.result, self._last.told
         return {
             "generations_done": self._generations_done,
             "last": result,
@@ -443,7 +452,7 @@ class DAIM(MainlandAlgorithm):
             "mutated": told.mutated,
             "class_fitness_sum": self._class_fitness_sum.clone(),
             "learner_log": None if self.learners_team is None else {k: list(v) for k, v in self.learners_team.log.items()},
-            "island_results": self._island_results,
+            "island_results": None if self._island_results is None else [o.as_saved() for o in self._island_results],
             # schedule="parallel": the stepped islands' products, read by the diagnostics when the iteration ends
             "island_products": None if self._island_results is None else [
                 {name: getattr(i, name, None) for name in PRODUCT_FIELDS} for i in self.islands],
@@ -482,11 +491,12 @@ class DAIM(MainlandAlgorithm):
             order, mutated = cut["order"].to(self.env.device), cut["mutated"]
             told = Generation(teams, pools, result[keys.PHI], order, self.config.mainland.num_elites, mutated,
                               self.mainland.generation)
-            self._last = (result, told)
+            self._last = LastGeneration(result, told)
             self._class_fitness_sum = cut["class_fitness_sum"].to(self.env.device)
             if self.learners_team is not None:
                 self.learners_team.log = {k: list(v) for k, v in cut["learner_log"].items()}
-            self._island_results = cut.get("island_results")
+            saved = cut.get("island_results")
+            self._island_results = None if saved is None else [IslandOutcome.from_saved(o) for o in saved]
             for island, products in zip(self.islands, cut.get("island_products") or [], strict=False):
                 for name, value in products.items():
                     setattr(island, name, value)

@@ -32,6 +32,26 @@ class IslandsBegun:
     clock: float
 
 
+@dataclass
+class IslandOutcome:
+    """One island's line 11, once gathered: its class, its step's metrics (``Island.step``), the wall-clock
+    seconds and the frames it took."""
+
+    class_index: int
+    metrics: dict
+    seconds: float
+    frames: int
+
+    def as_saved(self) -> tuple[int, tuple[dict, float, int]]:
+        """The plain form a checkpoint keeps (no class of this package in it)."""
+        return self.class_index, (self.metrics, self.seconds, self.frames)
+
+    @classmethod
+    def from_saved(cls, saved) -> IslandOutcome:
+        class_index, (metrics, seconds, frames) = saved
+        return cls(class_index, metrics, seconds, frames)
+
+
 class LocalIslands:
     """Line 11 in this process, one island after the other (:meth:`Island.step`)."""
 
@@ -85,4 +105,4 @@ class BatchedIslands(LocalIslands):
         return out
 
 
-__all__ = ["BatchedIslands", "LocalIslands"]
+__all__ = ["BatchedIslands", "IslandOutcome", "IslandsBegun", "LocalIslands"]

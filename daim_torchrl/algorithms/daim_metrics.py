@@ -26,17 +26,17 @@ def iteration_metrics(daim, last: TensorDict, told: Generation, update: dict, st
         daim: the run (``DAIM``), after line 15.
         last: the last mainland generation's ``evaluate_teams`` result; told: its :class:`Generation`.
         update: line 13's ``TeamComposition.update`` result (``f``, ``mu``, ``entropy``).
-        stepped: per stepped island its class and (metrics, seconds, frames).
+        stepped: every stepped island's :class:`~daim_torchrl.algorithms.daim_islands.IslandOutcome`.
         timings: the iteration's wall-clock parts (``time/...``).
         learner_log: the learners' team's per-generation ``phi`` and its migrants' ``rank`` this iteration.
     """
     names = daim.env.config.class_names
     metrics: dict[str, float] = {}
     timings = dict(timings)
-    for class_index, (out, seconds, _) in stepped:
-        name = names[class_index]
-        timings[f"time/island/{name}/total"] = seconds
-        for k, v in out.items():
+    for outcome in stepped:
+        name = names[outcome.class_index]
+        timings[f"time/island/{name}/total"] = outcome.seconds
+        for k, v in outcome.metrics.items():
             if k.startswith("time_"):  # wall-clock: grouped under time/ (not reproducible across runs)
                 timings[f"time/island/{name}/{k[len('time_'):]}"] = v
             else:

@@ -57,7 +57,7 @@ class GenerationTeam:
     def __call__(self, daim, metrics: dict[str, float]) -> None:
         """After generation ``daim._generations_done`` of the iteration was told (``daim._last``): log last
         generation's migrant's rank, play, train and migrate the team; ``metrics["frames"]`` counts its frames."""
-        cfg, told = self.config, daim._last[1]
+        cfg, told = self.config, daim._last.told
         if daim._generations_done > 1:  # last generation's migrant is the last team of this one
             self.log["rank"].append(float(told.rank_of(daim.config.mainland.population_size - 1)))
         classes = daim.mainland.elites.classes[:1]  # the composition of this generation's best team

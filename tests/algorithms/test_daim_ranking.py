@@ -103,7 +103,7 @@ def test_cumulative_f_is_the_sum_over_every_team_of_every_generation(rigged):
     algo = rigged(DAIM(tiny(generations=3)))
     seen = spy(algo)
     per_generation = []
-    algo.on_generation(lambda a, _: per_generation.append(a._last[0][keys.CLASS_FITNESS].clone()))
+    algo.on_generation(lambda a, _: per_generation.append(a._last.result[keys.CLASS_FITNESS].clone()))
     for _ in range(2):  # the second iteration starts a new sum
         per_generation.clear()
         metrics = algo.step()

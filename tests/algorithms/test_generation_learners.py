@@ -132,7 +132,7 @@ def test_several_episodes_per_mainland_team_count_their_frames_and_feed_every_ep
         algo = DAIM(apply_overrides(DAIMConfig(), merge(TINY["daim"], {"episodes_per_team": E,
                                                                  "replay": {"episode_capacity": 1000}})))
         algo._mainland(1)
-        result, _ = algo._last
+        result = algo._last.result
         runs[E] = (algo.frames, sum(len(algo.episodes[c]) for c in range(3)), result)
     (f1, e1, _), (f3, e3, r3) = runs[1], runs[3]
     assert f3 == 3 * f1 and e3 == 3 * e1
