@@ -86,3 +86,20 @@ def test_recipe_help_shows_the_values_that_will_run(capsys):
     assert "  generations=1000  N mainland" in paper and "  env.coupling=6 [3]  " in paper
     ccea = help_for("ccea_cim", [])  # no preset group: the YAML alone
     assert "(ccea_cim.yaml)" in ccea and "  max_frames=1000000  " in ccea and "  name=ccea_cim  " in ccea
+
+
+def test_the_version_has_one_source():
+    """pyproject reads the version from ``daim_torchrl.__version__``; CITATION.cff cites the same one."""
+    import re
+    from pathlib import Path
+
+    import tomllib
+
+    import daim_torchrl
+
+    root = Path(daim_torchrl.__file__).resolve().parents[1]
+    project = tomllib.loads((root / "pyproject.toml").read_text())
+    assert "version" in project["project"]["dynamic"] and "version" not in project["project"]
+    assert project["tool"]["setuptools"]["dynamic"]["version"] == {"attr": "daim_torchrl.__version__"}
+    cited = re.search(r"^version: (\S+)$", (root / "CITATION.cff").read_text(), re.M)
+    assert cited is not None and cited[1] == daim_torchrl.__version__
