@@ -35,13 +35,13 @@ def launch(recipe: str, argv: list[str] | None = None) -> None:
     bad = unknown_override(algorithm, overrides)
     if bad is not None:
         _fail(bad)
-    register_hydra_configs()
-    if "--help" in overrides or "-h" in overrides:
+    if "--help" in overrides or "-h" in overrides:  # help_for registers the configs itself
         try:
             print(help_for(recipe, [o for o in overrides if o not in ("--help", "-h")]))
         except ConfigError as err:
             _fail(str(err))
         return
+    register_hydra_configs()
 
     def task(cfg) -> None:
         try:
