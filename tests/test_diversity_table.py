@@ -51,5 +51,5 @@ def test_a_method_in_two_directories_or_in_none_is_refused(tmp_path):
 
 
 def test_seed_ranges():
-    assert diversity_table.seeds_arg("10-14") == [10, 11, 12, 13, 14]
-    assert diversity_table.seeds_arg("3,5-6") == [3, 5, 6]
+    assert diversity_table.parse_seeds("10-14") == [10, 11, 12, 13, 14]
+    assert diversity_table.parse_seeds("3,5-6") == [3, 5, 6]

@@ -21,17 +21,8 @@ from types import SimpleNamespace
 
 from daim_torchrl.compare import frame_count
 from daim_torchrl.compare.diversity import write_diversity
-from daim_torchrl.compare.plan import parse_problem
+from daim_torchrl.compare.plan import parse_problem, parse_seeds
 from daim_torchrl.compare.running import run_state
-
-
-def seeds_arg(text: str) -> list[int]:
-    """``10-14`` or ``10,11,12``."""
-    out: list[int] = []
-    for part in text.split(","):
-        low, _, high = part.partition("-")
-        out += list(range(int(low), int(high or low) + 1))
-    return out
 
 
 def find_runs(dirs: list[Path], methods: list[str], problems: list, seeds: list[int], budget: int):
@@ -60,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("dirs", type=Path, nargs="+", help="compare.py output directories (<out_dir>/<name>)")
     parser.add_argument("--methods", required=True, help="comma-separated methods, in the table's order")
     parser.add_argument("--problems", required=True, help="comma-separated <problem>_c<coupling> (cim_c3,cm_c3)")
-    parser.add_argument("--seeds", type=seeds_arg, required=True, help="10-14 or 10,11,12")
+    parser.add_argument("--seeds", type=parse_seeds, required=True, help="10-14 or 10,11,12")
     parser.add_argument("--budget", default="3M", help="frames a finished run reached (default 3M)")
     parser.add_argument("--out", type=Path, required=True, help="directory for eav.md, eav.csv and the figures")
     parser.add_argument("--episodes", type=int, default=4, help="episodes per elite team (default 4, as compare.py)")

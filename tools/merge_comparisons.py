@@ -19,6 +19,7 @@ from pathlib import Path
 
 from daim_torchrl.compare import frame_count
 from daim_torchrl.compare.merge import merge_comparisons
+from daim_torchrl.compare.plan import parse_seeds
 from daim_torchrl.config import ConfigError
 
 
@@ -41,9 +42,8 @@ def main(argv: list[str] | None = None) -> int:
                         default=[500_000, 1_000_000, 2_000_000, 3_000_000], help="table columns (default 500k,1M,2M,3M)")
     parser.add_argument("--methods", type=lambda t: t.split(","), default=None, help="only these, in this order")
     parser.add_argument("--out", type=Path, default=Path("runs/merged"), help="where the plots and table.md go")
-    parser.add_argument("--seeds", type=lambda t: [int(x) for part in t.split(",") for x in (
-        range(int(part.split("-")[0]), int(part.split("-")[-1]) + 1))], default=None,
-        help="only these seeds (10-12 or 10,11,12), for methods run on more seeds than others")
+    parser.add_argument("--seeds", type=parse_seeds, default=None,
+                        help="only these seeds (10-12 or 10,11,12, as compare.py's seeds=), for methods run on more seeds than others")
     parser.add_argument("--force", action="store_true",
                         help="merge a method run on different commits or configs (table.md says so)")
     args = parser.parse_args(argv)

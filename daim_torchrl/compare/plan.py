@@ -169,23 +169,36 @@ def _split(text: str) -> list[str]:
     return [p.strip() for p in parts if p.strip()]
 
 
-def _list_value(key: str, text: str) -> list[Any]:
+def _items(text: str) -> list[str]:
     text = text.strip()
     if text.startswith("[") and text.endswith("]"):
         text = text[1:-1]
-    items = _split(text)
+    return _split(text)
+
+
+def parse_seeds(text: str) -> list[Any]:
+    """``seeds=`` as compare.py reads it: ``0-9``, ``10,11,12``, ``[3,5-6]`` -> a list, each range expanded.
+
+    Raises:
+        ConfigError: an empty range (``5-3``).
+    """
+    out: list[Any] = []
+    for item in _items(text):
+        match = re.fullmatch(r"(\d+)-(\d+)", item)
+        if match:
+            lo, hi = int(match[1]), int(match[2])
+            if lo > hi:
+                raise ConfigError("seeds", f"empty range {item!r}")
+            out.extend(range(lo, hi + 1))
+        else:
+            out.append(_scalar(item))
+    return out
+
+
+def _list_value(key: str, text: str) -> list[Any]:
     if key == "seeds":
-        out: list[Any] = []
-        for item in items:
-            match = re.fullmatch(r"(\d+)-(\d+)", item)
-            if match:
-                lo, hi = int(match[1]), int(match[2])
-                if lo > hi:
-                    raise ConfigError(key, f"empty range {item!r}")
-                out.extend(range(lo, hi + 1))
-            else:
-                out.append(_scalar(item))
-        return out
+        return parse_seeds(text)
+    items = _items(text)
     if key == "milestones":
         return [frame_count(key, item) for item in items]
     return items
