@@ -220,7 +220,8 @@ def test_tensorboard_and_wandb_logs_continue_after_sigkill(tmp_path, monkeypatch
     def tb_scalars(run_dir: Path) -> dict[str, list[tuple[int, float]]]:
         acc = EventAccumulator(str(run_dir / "t"), purge_orphaned_data=True)
         acc.Reload()
-        return {tag: [(e.step, e.value) for e in acc.Scalars(tag)] for tag in acc.Tags()["scalars"]
+        # by step: the resumed run's events file and the first one's are read in file order, not step order
+        return {tag: sorted((e.step, e.value) for e in acc.Scalars(tag)) for tag in acc.Tags()["scalars"]
                 if not tag.startswith("time/")}
 
     for logger in ("tensorboard", "wandb"):
