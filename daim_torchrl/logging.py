@@ -19,6 +19,7 @@ import math
 import netrc
 import os
 import re
+import time
 import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -43,8 +44,29 @@ _log = logging.getLogger(__name__)
 _said_offline = False
 
 
+_EVENTS_TIME = re.compile(r"^events\.out\.tfevents\.(\d+)\.")
+
+
+def wait_past_event_files(log_dir: Path, *, clock=time.time, sleep=time.sleep) -> None:
+    """Return once ``int(clock())`` is past the timestamp of every ``events.out.tfevents.<time>.*`` in ``log_dir``.
+
+    TensorBoard reads a directory's event files in name order, and the name starts with the writer's creation
+    time in whole seconds, then host and pid. A resumed writer's file must come after the interrupted run's, or
+    its ``purge_step`` START event is read first and the orphaned events after it survive. Waits at most about
+    one second past the newest file's time.
+    """
+    stamps = [int(m.group(1)) for f in Path(log_dir).glob("events.out.tfevents.*") if (m := _EVENTS_TIME.match(f.name))]
+    newest = max(stamps, default=-1)
+    while int(clock()) <= newest:
+        sleep(0.05)
+
+
 class _TensorboardLogger(TensorboardLogger):
-    """TorchRL's TensorboardLogger whose SummaryWriter purges events at ``step >= purge_step`` (for resume)."""
+    """TorchRL's TensorboardLogger whose SummaryWriter purges events at ``step >= purge_step`` (for resume).
+
+    With ``purge_step`` set, the new events file is created only once its name sorts after every existing one
+    (:func:`wait_past_event_files`), so TensorBoard reads the purge after the events it hides.
+    """
 
     def __init__(self, exp_name: str, log_dir: str, *, purge_step: int | None = None) -> None:
         self._purge_step = purge_step
@@ -53,7 +75,10 @@ class _TensorboardLogger(TensorboardLogger):
     def _create_experiment(self):
         from torch.utils.tensorboard import SummaryWriter
 
-        return SummaryWriter(log_dir=os.path.join(self.log_dir, self.exp_name), purge_step=self._purge_step)
+        log_dir = os.path.join(self.log_dir, self.exp_name)
+        if self._purge_step is not None:
+            wait_past_event_files(Path(log_dir))
+        return SummaryWriter(log_dir=log_dir, purge_step=self._purge_step)
 
 
 class RunLogger:

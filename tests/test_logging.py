@@ -130,6 +130,51 @@ def test_tensorboard_resume_purges_and_steps_appear_once(tmp_path):
     assert [(e.step, e.value) for e in acc.Scalars("late")] == [(40, -104.0)]
 
 
+def test_tensorboard_resume_in_the_same_second_as_a_later_sorting_file_still_purges(tmp_path):
+    """The interrupted run's events file is renamed to this second and a host that sorts last: a resumed writer
+    created in the same second would be read before it (TensorBoard reads files in name order) and its purge
+    would miss the orphaned steps; the resumed logger waits for the next second instead."""
+    import time
+
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    first = RunLogger("tensorboard", tmp_path, exp_name="exp", config=CONFIG, seed=0)
+    _log_rows(first, [(i, _metrics(i)) for i in range(3)])
+    state = first.state_dict()
+    _log_rows(first, [(i, _metrics(i)) for i in range(3, 5)])
+    first.close()
+    (events,) = (tmp_path / "exp").glob("events.out.tfevents.*")
+    now = int(time.time())
+    events.rename(events.with_name(f"events.out.tfevents.{now:010d}.zzzz.99999999.0"))
+    second = RunLogger("tensorboard", tmp_path, exp_name="exp", config=CONFIG, seed=0, state=state)
+    _log_rows(second, [(i, _metrics(i, shift=100.0)) for i in range(3, 5)])
+    second.close()
+    acc = EventAccumulator(str(tmp_path / "exp"), purge_orphaned_data=True)
+    acc.Reload()
+    assert [(e.step, e.value) for e in acc.Scalars("a")] == pytest.approx([(0, 0), (10, 1), (20, 2), (30, 103),
+                                                                          (40, 104)])
+    names = sorted(f.name for f in (tmp_path / "exp").glob("events.out.tfevents.*"))
+    assert names[0].endswith(".zzzz.99999999.0") and int(names[1].split(".")[3]) > now
+
+
+def test_wait_past_event_files_waits_until_the_clock_passes_the_newest_name(tmp_path):
+    from daim_torchrl.logging import wait_past_event_files
+
+    for name in ("events.out.tfevents.0000000100.h.1.0", "events.out.tfevents.0000000102.h.2.0", "other.txt"):
+        (tmp_path / name).touch()
+    ticks = iter([101.0, 102.0, 102.9, 103.0, 999.0])
+    clock_reads, sleeps = [], []
+
+    def clock():
+        clock_reads.append(next(ticks))
+        return clock_reads[-1]
+
+    wait_past_event_files(tmp_path, clock=clock, sleep=sleeps.append)
+    assert clock_reads == [101.0, 102.0, 102.9, 103.0] and len(sleeps) == 3
+    wait_past_event_files(tmp_path / "missing", clock=lambda: 0.0, sleep=sleeps.append)  # no files: no wait
+    assert len(sleeps) == 3
+
+
 def test_tensorboard_image_and_video(tmp_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
