@@ -19,11 +19,49 @@ def block(text: str, markers: tuple[str, str]) -> str:
 
 
 def test_the_readme_and_results_hold_the_table_computed_from_the_saved_data():
-    sources = heldout_table.batches(frames=3_000_000)
-    table = heldout_table.scores(sources, 3_000_000)
-    assert all(p.name.startswith("b26_") and "abl1M" not in p.name for p in sources)
-    assert table, "no held-out batch with evals.csv in docs/data/"
-    assert block((ROOT / "README.md").read_text(), heldout_table.MARKERS["readme"]) == \
-        heldout_table.readme_block(table, 3_000_000)
-    assert block((ROOT / "docs" / "results.md").read_text(), heldout_table.MARKERS["results"]) == \
-        heldout_table.results_block(table, 3_000_000, sources)
+    sources, blocks = heldout_table.render(3_000_000)
+    assert sources and all(p.name.startswith("b26_") and "abl1M" not in p.name for p in sources)
+    assert block((ROOT / "README.md").read_text(), heldout_table.MARKERS["readme"]) == blocks["readme"]
+    assert block((ROOT / "docs" / "results.md").read_text(), heldout_table.MARKERS["results"]) == blocks["results"]
+
+
+def _batch(root: Path, name: str, runs: dict[tuple[str, int], list[tuple[int, float]]]) -> None:
+    """A saved batch of CIM c=3 runs: (method, seed) -> [(frames, eval_phi)], none solved."""
+    d = root / name
+    d.mkdir()
+    rows = ["method,problem,coupling,seed,frames,eval_phi,elite_mean,elite_best"]
+    ends = ["method,problem,coupling,seed,end_frames,solved"]
+    for (method, seed), evals in runs.items():
+        rows += [f"{method},cim,3,{seed},{f},{v},{v},{v}" for f, v in evals]
+        ends.append(f"{method},cim,3,{seed},{evals[-1][0]},0")
+    (d / "evals.csv").write_text("\n".join(rows) + "\n")
+    (d / "ends.csv").write_text("\n".join(ends) + "\n")
+
+
+def test_screen_lists_a_method_whose_first_three_seeds_stay_below_the_bar_at_1m(tmp_path):
+    daim = {("daim", s): [(1_000_000, 0.5 + 0.01 * s), (3_000_000, 0.6 + 0.01 * s)] for s in range(10, 15)}
+    _batch(tmp_path, "b26_head", daim)
+    _batch(tmp_path, "b26_base", {**{("im", s): [(1_000_000, 0.1)] for s in (10, 11, 12)},          # stopped
+                                  **{("mrl", s): [(1_000_000, 0.1)] for s in (10, 12)},             # seed 11 missing
+                                  ("mrl", 11): [(1_000_000, 0.35)],                                 # passes the screen
+                                  **{("merl", s): [(1_000_000, 0.1)] for s in (10, 11)}})           # two seeds only
+    _batch(tmp_path, "b26_abl", {("daim_no_fire", s): [(1_000_000, 0.1)] for s in (10, 11, 12)})   # an ablation
+    sources, table, screen, daim_at_screen = heldout_table.compute(3_000_000, tmp_path)
+    assert [p.name for p in sources] == ["b26_base", "b26_head"]
+    assert list(table[("cim", 3)]) == ["daim"]
+    assert screen == {("cim", 3): {"im": {10: 0.1, 11: 0.1, 12: 0.1}}}
+    assert daim_at_screen == {("cim", 3): {10: 0.6, 11: 0.61, 12: 0.62}}
+    text = heldout_table.results_block(table, 3_000_000, sources, screen, daim_at_screen)
+    im_row = next(line for line in text.splitlines() if line.startswith("| `im`"))
+    assert "3, stopped at 1 M" in im_row and im_row.endswith("| 3/3 |")  # daim at 1 M beats 0.1 on every seed
+    assert "1.000 [1.000, 1.000]" in im_row
+    assert "Stopped at the screen (seeds 10-12 all below 0.3 at 1 M): `im`" in text
+    assert text.count("| `daim` |") == 1  # daim's 1 M values are the comparison, not a second row
+
+
+def test_a_method_with_all_five_seeds_at_the_budget_is_not_screened(tmp_path):
+    runs = {("daim", s): [(1_000_000, 0.5), (3_000_000, 0.6)] for s in range(10, 15)}
+    runs.update({("im", s): [(1_000_000, 0.1), (3_000_000, 0.4)] for s in range(10, 15)})
+    _batch(tmp_path, "b26_head", runs)
+    _, table, screen, _ = heldout_table.compute(3_000_000, tmp_path)
+    assert screen == {} and sorted(table[("cim", 3)]) == ["daim", "im"]
