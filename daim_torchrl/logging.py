@@ -88,7 +88,7 @@ class RunLogger:
         kind: "csv" (TorchRL CSVLogger, ``<run_dir>/<exp_name>/scalars/<metric>.csv``), "tensorboard"
             (``<run_dir>/<exp_name>/events.out.tfevents.*``), "wandb" (``<run_dir>/wandb/``) or "none"
             (``metrics.csv`` only).
-        run_dir: the run's own directory (must exist).
+        run_dir: the run's own directory (created with its parents when missing; a file there is refused).
         exp_name: the experiment name (CSV / TensorBoard sub-directory; W&B run name when ``wandb`` gives none).
         config: the whole nested run config, logged once as hparams (CSV, TensorBoard) or as the W&B config.
         seed: the run's seed (the ``seed`` column of ``metrics.csv``).
@@ -113,8 +113,9 @@ class RunLogger:
         if kind not in LOGGERS:
             raise ValueError(f"logger must be one of {LOGGERS}, got {kind!r}")
         run_dir = Path(run_dir)
-        if not run_dir.is_dir():
-            raise ValueError(f"run_dir {run_dir} does not exist")
+        if run_dir.exists() and not run_dir.is_dir():
+            raise ValueError(f"run_dir {run_dir} is a file, not a directory")
+        run_dir.mkdir(parents=True, exist_ok=True)
         unknown = set(wandb or {}) - set(WANDB_KEYS)
         if unknown:
             raise ValueError(f"wandb: unknown keys {sorted(unknown)}, allowed {WANDB_KEYS}")

@@ -295,3 +295,13 @@ def test_sigkill_loses_no_written_row(tmp_path):
     rows = _rows(tmp_path / "metrics.csv")
     assert rows[0] == [*FIXED_COLUMNS, "a", "new0", "new1", "new2"] and len(rows) == 1 + 3
     assert len(_rows(tmp_path / "exp" / "scalars" / "a.csv")) == 3
+
+
+def test_run_dir_is_created_and_a_file_in_its_place_is_refused(tmp_path):
+    logger = RunLogger("csv", tmp_path / "a" / "b", exp_name="exp", config=CONFIG, seed=0)
+    logger.log("generation", {"x": 1.0}, frames=1, iteration=0, generation=1)
+    logger.close()
+    assert (tmp_path / "a" / "b" / "metrics.csv").is_file()
+    (tmp_path / "f").write_text("")
+    with pytest.raises(ValueError, match=r"run_dir .*f is a file, not a directory"):
+        RunLogger("csv", tmp_path / "f", exp_name="exp", config=CONFIG, seed=0)
