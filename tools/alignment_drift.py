@@ -14,6 +14,9 @@ import csv
 import sys
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from diag_at import write_rows
+
 
 def drift(metrics_csv: Path) -> dict:
     """One run's row (see the module)."""
@@ -42,11 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     if not out:
         print("alignment_drift: no run found", file=sys.stderr)
         return 1
-    names = list(dict.fromkeys(k for row in out for k in row))
-    with args.out.open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=names)
-        writer.writeheader()
-        writer.writerows(out)
+    write_rows(args.out, out)
     print(f"{len(out)} runs -> {args.out}")
     return 0
 

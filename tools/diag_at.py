@@ -63,6 +63,15 @@ def means_table(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def write_rows(path: Path, rows: list[dict]) -> None:
+    """``rows`` as a CSV, the columns in the order they first appear (a missing value left empty)."""
+    names = list(dict.fromkeys(k for row in rows for k in row))
+    with path.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=names, restval="")
+        writer.writeheader()
+        writer.writerows(rows)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("dirs", type=Path, nargs="+", help="compare.py output directories")
@@ -82,11 +91,7 @@ def main(argv: list[str] | None = None) -> int:
         print("diag_at: no run with an iteration row at or below that frame count", file=sys.stderr)
         return 1
     if args.out is not None:
-        names = list(dict.fromkeys(k for row in rows for k in row))
-        with args.out.open("w", newline="") as fh:
-            writer = csv.DictWriter(fh, fieldnames=names)
-            writer.writeheader()
-            writer.writerows(rows)
+        write_rows(args.out, rows)
         print(f"{len(rows)} runs -> {args.out}")
     print(means_table(rows), end="")
     return 0
