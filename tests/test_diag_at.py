@@ -33,6 +33,9 @@ def test_the_row_at_or_below_the_frames_and_the_means(tmp_path, capsys):
     assert lines == ["method,problem,seed,frames,diag/fire/rover/pg", "daim,cm_c3,10,1000,0.8", "daim,cm_c3,11,900,0.6"]
     table = capsys.readouterr().out
     assert "| cm_c3 | `daim` | 2 | 0.700 |" in table and "reach" not in table
+    assert diag_at.main([str(tmp_path), "--methods", "daim", "--frames", "1k", "--keys", "diag/reach/*",
+                         "--seeds", "11-12"]) == 0
+    assert "| cm_c3 | `daim` | 1 | 0.500 |" in capsys.readouterr().out
 
 
 def test_bad_frames_are_refused_by_name(tmp_path, capsys):

@@ -1,6 +1,6 @@
 """Diagnostics of finished runs at one frame count: the last ``iteration`` row at or below it, per run.
 
-    python tools/diag_at.py runs/b26_abl1M_cm_c3 runs/b26_cm_c3 --methods daim,daim_no_fire --frames 1M \
+    python tools/diag_at.py runs/b26_abl1M_cm_c3 runs/b26_cm_c3 --methods daim,daim_no_fire --frames 1M --seeds 10-12 \
         --keys 'diag/fire/*/pg' 'diag/reach/*/share' 'diag/best_team/*/transitions' --out docs/data/b26_fire_mechanism.csv
 
 Reads ``<dir>/runs/<method>/<problem>/seed<k>/metrics.csv`` of each compare.py batch. ``--keys`` are shell-style
@@ -18,6 +18,7 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
+from daim_torchrl.compare.plan import parse_seeds
 from daim_torchrl.config import ConfigError, parse_frames
 
 
@@ -33,12 +34,15 @@ def row_at(metrics_csv: Path, frames: int, patterns: list[str]) -> dict | None:
     return {"frames": int(last["frames"]), **{k: float(last[k]) for k in keys}}
 
 
-def collect(dirs: list[Path], methods: list[str], frames: int, patterns: list[str]) -> list[dict]:
-    """One dict per run of ``methods`` in the batches ``dirs`` (see :func:`row_at`)."""
+def collect(dirs: list[Path], methods: list[str], frames: int, patterns: list[str],
+            seeds: list[int] | None = None) -> list[dict]:
+    """One dict per run of ``methods`` in the batches ``dirs`` (see :func:`row_at`), of ``seeds`` only if given."""
     out = []
     for directory in dirs:
         for method in methods:
             for run in sorted((directory / "runs" / method).glob("*/seed*/metrics.csv")):
+                if seeds is not None and int(run.parent.name[4:]) not in seeds:
+                    continue
                 found = row_at(run, frames, patterns)
                 if found is not None:
                     out.append({"method": method, "problem": run.parent.parent.name, "seed": int(run.parent.name[4:]),
@@ -78,6 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--methods", required=True, help="comma-separated method names")
     parser.add_argument("--frames", required=True, help="a frame count: 1M, 500k, 3000000")
     parser.add_argument("--keys", nargs="+", required=True, help="metric name patterns (fnmatch)")
+    parser.add_argument("--seeds", type=parse_seeds, default=None, help="only these seeds (10-12 or 10,11,12)")
     parser.add_argument("--out", type=Path, help="the CSV to write (default: print the table only)")
     args = parser.parse_args(argv)
     try:
@@ -86,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(str(err))
     if frames is None:
         parser.error(f"--frames: expected a frame count such as 1M or 500k, got {args.frames!r}")
-    rows = collect(args.dirs, [m for m in args.methods.split(",") if m], frames, args.keys)
+    rows = collect(args.dirs, [m for m in args.methods.split(",") if m], frames, args.keys, args.seeds)
     if not rows:
         print("diag_at: no run with an iteration row at or below that frame count", file=sys.stderr)
         return 1
