@@ -1,4 +1,5 @@
-"""tools/diag_at.py: the last iteration row at or below a frame count, keys by pattern, means per method."""
+"""tools/diag_at.py (the last iteration row at or below a frame count, keys by pattern, means per method) and
+tools/layouts.py (the map of each run seed)."""
 
 from __future__ import annotations
 
@@ -43,3 +44,15 @@ def test_bad_frames_are_refused_by_name(tmp_path, capsys):
         diag_at.main([str(tmp_path), "--methods", "daim", "--frames", "soon", "--keys", "x"])
     assert "--frames: expected a frame count" in capsys.readouterr().err
     assert diag_at.main([str(tmp_path), "--methods", "daim", "--frames", "1M", "--keys", "x"]) == 1
+
+
+def test_layouts_depend_on_the_seed_only_and_the_near_pairs_are_found():
+    import layouts
+    import torch
+
+    c3, c6 = layouts.layout("cim_c3", 13), layouts.layout("cim_c6", 13)
+    assert all(torch.equal(c3[k], c6[k]) for k in ("position", "kind", "value"))  # the coupling draws no map
+    maps = {s: layouts.layout("cim_c3", s) for s in (12, 13, 14)}
+    pairs = layouts.near_pairs(maps, 5.0)
+    assert [(a, b) for a, b, _ in pairs] == [(13, 14)] and 4.0 < pairs[0][2] < 5.0
+    assert layouts.near_pairs(maps, 4.0) == []
