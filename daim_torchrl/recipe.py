@@ -29,6 +29,7 @@ from daim_torchrl.plots import plot_behavior_spaces, plot_series, save_gif
 from daim_torchrl.rollout import render_team
 from daim_torchrl.rundir import (
     CHECKPOINT_NAME,
+    RunLock,
     check_same_run,
     check_writable,
     claim_new,
@@ -340,6 +341,15 @@ def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
     own_dir = run_directory(run_cfg.out_dir, name, seed)
     resume_dir = resolve_resume(run_cfg.resume, own_dir) if run_cfg.resume else None
     run_dir = resume_dir or own_dir
+    with RunLock(run_dir):
+        if run_cfg.resume == "auto":  # again, under the lock: a run that just ended may have checkpointed
+            resume_dir = resolve_resume("auto", own_dir)
+        return _run_locked(algorithm, name, algo_cfg, run_cfg, run_dir, resume_dir)
+
+
+def _run_locked(algorithm: str, name: str, algo_cfg, run_cfg: RunConfig, run_dir: Path, resume_dir: Path | None) -> Path:
+    """:func:`run_recipe`'s run, in ``run_dir`` (its :class:`~daim_torchrl.rundir.RunLock` held)."""
+    seed = algo_cfg.seed
     saved = {"name": name, "algorithm": algorithm, "config": to_dict(algo_cfg), "run": to_dict(run_cfg)}
     if resume_dir is not None:
         check_same_run(resume_dir, saved, to_dict(ALGORITHMS[algorithm][1]()))
@@ -366,6 +376,8 @@ def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
         say(f"warning: {crowded}")
     runner = None
     if run_cfg.backend == "ray" and algorithm == "daim":
+        from daim_torchrl.algorithms.daim_ray import RayIslands
+
         runner = RayIslands.attach(algo, address=run_cfg.ray_address, threads=run_cfg.threads, notify=say)
         say(f"backend=ray: {len(algo.islands)} islands in {runner.num_workers} Ray actors")
     elif run_cfg.backend == "ray":

@@ -2,7 +2,9 @@
 
 A run lives in ``<out_dir>/<name>/seed<seed>/``. A new run refuses a directory that already holds another
 run's files; ``resume=`` continues a run in its own directory after checking that it is the same recipe, the
-same problem and the same config.
+same problem and the same config. While a process runs it, :class:`RunLock` holds the directory's path, so a
+second process (a second ``compare.py`` on the same batch, a ``resume=`` typed twice) is refused instead of
+writing the same files.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +23,84 @@ CHECKPOINT_NAME = "checkpoint.pt"
 
 class RunError(RuntimeError):
     """A run that cannot start or resume as asked; ``str(err)`` is one line, printed instead of a traceback."""
+
+
+def lock_path(run_dir: Path) -> Path:
+    """``<parent>/.<name>.lock``: the lock file of run directory ``run_dir``, beside it (so that moving the
+    directory aside leaves the lock on its path)."""
+    run_dir = Path(run_dir)
+    return run_dir.with_name(f".{run_dir.name}.lock")
+
+
+class RunLock:
+    """An exclusive lock on a run directory's path, held by the one process that runs it.
+
+    ``fcntl.flock`` on :func:`lock_path` (the file holds the holder's pid); the operating system releases it when
+    the holder ends, however it ends, so a crashed run leaves no stale lock. Where ``fcntl`` is missing (Windows)
+    nothing is locked. Use as a context manager; re-entering in the holding process is refused like any other.
+
+    Args:
+        run_dir: the run directory (it need not exist yet; its parent is created).
+        wait: seconds to keep trying before giving up (another process's :func:`lock_holder` probe holds the
+            lock for an instant).
+
+    Raises:
+        RunError: (on entry) another process holds the path, naming its pid; or the parent cannot be written.
+    """
+
+    def __init__(self, run_dir: str | Path, *, wait: float = 1.0) -> None:
+        self.run_dir = Path(run_dir)
+        self.wait = float(wait)
+        self._file = None
+
+    def __enter__(self) -> RunLock:
+        try:
+            import fcntl
+        except ImportError:  # Windows: no flock
+            return self
+        path = lock_path(self.run_dir)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fh = path.open("a+")
+        except OSError as err:
+            raise RunError(f"out_dir: cannot write to {path.parent} ({err.strerror or err})") from err
+        deadline = time.monotonic() + self.wait
+        while True:
+            try:
+                fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except OSError:
+                if time.monotonic() >= deadline:
+                    fh.seek(0)
+                    holder = fh.read().strip() or "unknown"
+                    fh.close()
+                    raise RunError(f"{self.run_dir} is in use by another process (pid {holder}); wait for it to end, "
+                                   "or stop it (Ctrl-C or kill: it checkpoints first)") from None
+                time.sleep(0.02)
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"{os.getpid()}\n")
+        fh.flush()
+        self._file = fh
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._file is not None:
+            self._file.close()  # closing the file releases the flock
+            self._file = None
+
+
+def lock_holder(run_dir: str | Path) -> str | None:
+    """The pid (as written) of the live process holding ``run_dir``'s :class:`RunLock`, or None when none does
+    (the probe takes the lock for an instant; a holder's :class:`RunLock` waits that out)."""
+    if not lock_path(Path(run_dir)).is_file():  # never locked (a holder writes the file first)
+        return None
+    try:
+        with RunLock(run_dir, wait=0.0):
+            return None
+    except RunError:
+        text = lock_path(Path(run_dir)).read_text().strip()
+        return text or "unknown"
 
 
 def run_directory(out_dir: str | Path, name: str, seed: int) -> Path:

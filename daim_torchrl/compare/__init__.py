@@ -17,7 +17,9 @@ budget and a ``checkpoint.pt`` beside it: that line is written after the final c
 after its last metrics row is not taken for finished. Repeating the command skips finished runs and resumes
 the others (``resume="auto"``); a larger ``frames=`` continues finished runs to the new budget. A run directory
 that holds files but no checkpoint (a run that failed before its first checkpoint) is moved aside to
-``seed<k>.failed<n>/`` and the run starts anew.
+``seed<k>.failed<n>/`` and the run starts anew. A run that another live process holds (its
+:class:`~daim_torchrl.rundir.RunLock`: a second ``compare.py`` on the same batch) is skipped, neither moved nor
+started, and listed as missing.
 
 Methods are :data:`METHODS` entries, ``name -> Method(algorithm, overrides)``; :func:`register_method` adds
 one (a module named in ``imports=`` can register algorithms and methods, in this process and in every run's).
@@ -117,6 +119,8 @@ def compare(argv: Sequence[str], *, prog: str = "python recipes/compare.py", pro
             why = f"crashed ({outcome.detail})"
         elif outcome is not None and outcome.status == "interrupted":
             why = "interrupted (checkpoint kept: repeat the command to continue)"
+        elif outcome is not None and outcome.status == "busy":
+            why = f"skipped: {outcome.detail}"
         else:
             why = "not run"
         missing.append((spec, why))

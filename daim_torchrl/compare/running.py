@@ -22,7 +22,7 @@ from tqdm.auto import tqdm
 
 from daim_torchrl.compare.plan import Plan, RunSpec
 from daim_torchrl.logging import METRICS_CSV, read_metrics
-from daim_torchrl.rundir import CHECKPOINT_NAME
+from daim_torchrl.rundir import CHECKPOINT_NAME, lock_holder
 
 _START = re.compile(r"\d\d:\d\d:\d\d (new run in |resumed )")
 _FINISH = re.compile(
@@ -66,7 +66,8 @@ def _move_aside(run_dir: Path) -> Path:
 
 @dataclass
 class Outcome:
-    """How one run process ended: ``status`` is finished, crashed, interrupted or not run."""
+    """How one run process ended: ``status`` is finished, crashed, interrupted, busy (another process holds
+    its :class:`~daim_torchrl.rundir.RunLock`) or not run."""
 
     spec: RunSpec
     status: str
@@ -111,6 +112,9 @@ class _Runner:
     def run(self, spec: RunSpec, budget: int) -> Outcome:
         if self.stopping:
             return Outcome(spec, "not run")
+        holder = lock_holder(spec.run_dir)
+        if holder is not None:  # another compare (or a recipe) is running it: neither moved aside nor started
+            return Outcome(spec, "busy", detail=f"another process (pid {holder}) is running it")
         if run_state(spec.run_dir, budget)[0] == "stale":
             moved = _move_aside(spec.run_dir)
             note = f"moved {spec.run_dir} (no checkpoint) aside to {moved.name}"
@@ -226,6 +230,8 @@ def _report(outcome: Outcome, plan: Plan, k: int, n: int) -> None:
         tqdm.write("\n".join(lines), file=sys.stderr)
     elif outcome.status == "interrupted":
         tqdm.write(f"{head}: interrupted ({outcome.detail})", file=sys.stderr)
+    elif outcome.status == "busy":
+        tqdm.write(f"{head}: skipped, {outcome.detail}", file=sys.stderr)
 
 
 def run_rows(run_dir: Path) -> list[dict[str, Any]]:
