@@ -47,16 +47,22 @@ _said_offline = False
 _EVENTS_TIME = re.compile(r"^events\.out\.tfevents\.(\d+)\.")
 
 
-def wait_past_event_files(log_dir: Path, *, clock=time.time, sleep=time.sleep) -> None:
+def wait_past_event_files(log_dir: Path, *, clock=time.time, sleep=time.sleep, limit: float = 2.0) -> None:
     """Return once ``int(clock())`` is past the timestamp of every ``events.out.tfevents.<time>.*`` in ``log_dir``.
 
     TensorBoard reads a directory's event files in name order, and the name starts with the writer's creation
     time in whole seconds, then host and pid. A resumed writer's file must come after the interrupted run's, or
-    its ``purge_step`` START event is read first and the orphaned events after it survive. Waits at most about
-    one second past the newest file's time.
+    its ``purge_step`` START event is read first and the orphaned events after it survive. A file stamped more
+    than ``limit`` seconds ahead of the clock (a copied run, a clock set back) is not waited for: a warning says
+    that TensorBoard may show its steps twice.
     """
     stamps = [int(m.group(1)) for f in Path(log_dir).glob("events.out.tfevents.*") if (m := _EVENTS_TIME.match(f.name))]
     newest = max(stamps, default=-1)
+    if newest - clock() > limit:
+        warnings.warn(f"{log_dir}: an events file is stamped {newest - clock():.0f} s ahead of this clock; the resumed "
+                      "run's file may sort before it, and TensorBoard may then show the steps after the checkpoint "
+                      "twice", stacklevel=2)
+        return
     while int(clock()) <= newest:
         sleep(0.05)
 

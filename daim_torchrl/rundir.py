@@ -13,6 +13,7 @@ import json
 import os
 import tempfile
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -25,11 +26,42 @@ class RunError(RuntimeError):
     """A run that cannot start or resume as asked; ``str(err)`` is one line, printed instead of a traceback."""
 
 
-def lock_path(run_dir: Path) -> Path:
-    """``<parent>/.<name>.lock``: the lock file of run directory ``run_dir``, beside it (so that moving the
-    directory aside leaves the lock on its path)."""
-    run_dir = Path(run_dir)
+class RunBusy(RunError):
+    """The run directory's :class:`RunLock` is held by another live process (``pid``: as it wrote it)."""
+
+    def __init__(self, run_dir: Path, pid: str) -> None:
+        super().__init__(f"{run_dir} is in use by another process (pid {pid}); wait for it to end, or stop it "
+                         "(Ctrl-C or kill: it checkpoints first)")
+        self.pid = pid
+
+
+def lock_path(run_dir: str | Path) -> Path:
+    """``<parent>/.<name>.lock``: the lock file of run directory ``run_dir`` (made absolute, so that ``.`` and
+    ``a/../a`` name one lock), beside it, so that moving the directory aside leaves the lock on its path."""
+    run_dir = Path(run_dir).resolve()
     return run_dir.with_name(f".{run_dir.name}.lock")
+
+
+def _flock(fh, operation: int) -> bool:
+    """``fcntl.flock(fh, operation | LOCK_NB)``: True when taken, False when another process holds it. A
+    filesystem without flock (some network filesystems) warns once and counts as taken: nothing is locked."""
+    import fcntl
+
+    try:
+        fcntl.flock(fh, operation | fcntl.LOCK_NB)
+        return True
+    except BlockingIOError:
+        return False
+    except OSError as err:
+        global _said_no_flock
+        if not _said_no_flock:
+            _said_no_flock = True
+            warnings.warn(f"run directories are not locked: this filesystem refuses flock ({err.strerror or err})",
+                          stacklevel=3)
+        return True
+
+
+_said_no_flock = False
 
 
 class RunLock:
@@ -37,15 +69,17 @@ class RunLock:
 
     ``fcntl.flock`` on :func:`lock_path` (the file holds the holder's pid); the operating system releases it when
     the holder ends, however it ends, so a crashed run leaves no stale lock. Where ``fcntl`` is missing (Windows)
-    nothing is locked. Use as a context manager; re-entering in the holding process is refused like any other.
+    or the filesystem refuses flock, nothing is locked. Use as a context manager; re-entering in the holding
+    process is refused like any other.
 
     Args:
         run_dir: the run directory (it need not exist yet; its parent is created).
-        wait: seconds to keep trying before giving up (another process's :func:`lock_holder` probe holds the
+        wait: seconds to keep trying before giving up (another process's :func:`lock_holder` probe holds a shared
             lock for an instant).
 
     Raises:
-        RunError: (on entry) another process holds the path, naming its pid; or the parent cannot be written.
+        RunBusy: (on entry) another process holds the path; the message names its pid.
+        RunError: (on entry) the parent directory cannot be written.
     """
 
     def __init__(self, run_dir: str | Path, *, wait: float = 1.0) -> None:
@@ -64,23 +98,20 @@ class RunLock:
             fh = path.open("a+")
         except OSError as err:
             raise RunError(f"out_dir: cannot write to {path.parent} ({err.strerror or err})") from err
-        deadline = time.monotonic() + self.wait
-        while True:
-            try:
-                fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
-            except OSError:
+        try:
+            deadline = time.monotonic() + self.wait
+            while not _flock(fh, fcntl.LOCK_EX):
                 if time.monotonic() >= deadline:
                     fh.seek(0)
-                    holder = fh.read().strip() or "unknown"
-                    fh.close()
-                    raise RunError(f"{self.run_dir} is in use by another process (pid {holder}); wait for it to end, "
-                                   "or stop it (Ctrl-C or kill: it checkpoints first)") from None
+                    raise RunBusy(self.run_dir, fh.read().strip() or "unknown")
                 time.sleep(0.02)
-        fh.seek(0)
-        fh.truncate()
-        fh.write(f"{os.getpid()}\n")
-        fh.flush()
+            fh.seek(0)
+            fh.truncate()
+            fh.write(f"{os.getpid()}\n")
+            fh.flush()
+        except BaseException:
+            fh.close()
+            raise
         self._file = fh
         return self
 
@@ -91,16 +122,23 @@ class RunLock:
 
 
 def lock_holder(run_dir: str | Path) -> str | None:
-    """The pid (as written) of the live process holding ``run_dir``'s :class:`RunLock`, or None when none does
-    (the probe takes the lock for an instant; a holder's :class:`RunLock` waits that out)."""
-    if not lock_path(Path(run_dir)).is_file():  # never locked (a holder writes the file first)
+    """The pid (as written) of the live process holding ``run_dir``'s :class:`RunLock`, or None when none does.
+
+    The probe opens the lock file read-only and takes a shared lock for an instant (a holder's :class:`RunLock`
+    waits that out); it writes nothing and creates nothing.
+    """
+    try:
+        import fcntl
+    except ImportError:
         return None
     try:
-        with RunLock(run_dir, wait=0.0):
-            return None
-    except RunError:
-        text = lock_path(Path(run_dir)).read_text().strip()
-        return text or "unknown"
+        fh = lock_path(run_dir).open("r")
+    except OSError:  # never locked (a holder creates the file first), or unreadable
+        return None
+    with fh:
+        if _flock(fh, fcntl.LOCK_SH):
+            return None  # closing the file releases the shared lock
+        return fh.read().strip() or "unknown"
 
 
 def run_directory(out_dir: str | Path, name: str, seed: int) -> Path:
@@ -188,5 +226,5 @@ def _diff(a: dict, b: dict, prefix: str, defaults: dict) -> list[str]:
     return out
 
 
-__all__ = ["CONFIG_NAME", "RunError", "check_same_run", "check_writable", "claim_new", "resolve_resume",
-           "run_directory", "write_config"]
+__all__ = ["CONFIG_NAME", "RunBusy", "RunError", "RunLock", "check_same_run", "check_writable", "claim_new",
+           "lock_holder", "lock_path", "resolve_resume", "run_directory", "write_config"]

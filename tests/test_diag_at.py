@@ -27,16 +27,19 @@ def test_the_row_at_or_below_the_frames_and_the_means(tmp_path, capsys):
                                 ("iteration", 1000, 0.8, 0.3), ("iteration", 1500, 0.0, 0.0)])
     _run(tmp_path, "daim", 11, [("iteration", 900, 0.6, 0.5)])
     _run(tmp_path, "daim", 12, [("iteration", 2000, 0.6, 0.5)])  # no row that early: left out
+    (tmp_path / "runs" / "daim" / "cm_c3" / "seed10").rename(tmp_path / "runs" / "daim" / "cm_c3" / "seed10.failed1")
+    _run(tmp_path, "daim", 10, [("iteration", 500, 1.0, 0.1), ("generation", 900, 9.0, 9.0),
+                                ("iteration", 1000, 0.8, 0.3), ("iteration", 1500, 0.0, 0.0)])
     out = tmp_path / "d.csv"
     assert diag_at.main([str(tmp_path), "--methods", "daim", "--frames", "1k", "--keys", "diag/fire/*",
                          "--out", str(out)]) == 0
     lines = out.read_text().splitlines()
     assert lines == ["method,problem,seed,frames,diag/fire/rover/pg", "daim,cm_c3,10,1000,0.8", "daim,cm_c3,11,900,0.6"]
     table = capsys.readouterr().out
-    assert "| cm_c3 | `daim` | 2 | 0.700 |" in table and "reach" not in table
+    assert "| cm_c3 | `daim` | 2 | 900-1,000 | 0.700 |" in table and "reach" not in table
     assert diag_at.main([str(tmp_path), "--methods", "daim", "--frames", "1k", "--keys", "diag/reach/*",
                          "--seeds", "11-12"]) == 0
-    assert "| cm_c3 | `daim` | 1 | 0.500 |" in capsys.readouterr().out
+    assert "| cm_c3 | `daim` | 1 | 900-900 | 0.500 |" in capsys.readouterr().out
 
 
 def test_bad_frames_are_refused_by_name(tmp_path, capsys):

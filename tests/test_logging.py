@@ -162,7 +162,7 @@ def test_wait_past_event_files_waits_until_the_clock_passes_the_newest_name(tmp_
 
     for name in ("events.out.tfevents.0000000100.h.1.0", "events.out.tfevents.0000000102.h.2.0", "other.txt"):
         (tmp_path / name).touch()
-    ticks = iter([101.0, 102.0, 102.9, 103.0, 999.0])
+    ticks = iter([101.0, 101.0, 102.0, 102.9, 103.0, 999.0])  # the first read: is the newest file from the future?
     clock_reads, sleeps = [], []
 
     def clock():
@@ -170,8 +170,11 @@ def test_wait_past_event_files_waits_until_the_clock_passes_the_newest_name(tmp_
         return clock_reads[-1]
 
     wait_past_event_files(tmp_path, clock=clock, sleep=sleeps.append)
-    assert clock_reads == [101.0, 102.0, 102.9, 103.0] and len(sleeps) == 3
+    assert clock_reads == [101.0, 101.0, 102.0, 102.9, 103.0] and len(sleeps) == 3
     wait_past_event_files(tmp_path / "missing", clock=lambda: 0.0, sleep=sleeps.append)  # no files: no wait
+    assert len(sleeps) == 3
+    with pytest.warns(UserWarning, match="stamped 52 s ahead of this clock"):
+        wait_past_event_files(tmp_path, clock=lambda: 50.0, sleep=sleeps.append)  # a file from the future
     assert len(sleeps) == 3
 
 

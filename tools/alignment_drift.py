@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from diag_at import write_rows
+from diag_at import SEED_DIR, write_rows
 
 
 def drift(metrics_csv: Path) -> dict:
@@ -41,7 +41,9 @@ def main(argv: list[str] | None = None) -> int:
     out = []
     for directory in args.dirs:
         for run in sorted((directory / "runs" / args.method).glob("*/seed*/metrics.csv")):
-            out.append({"problem": run.parent.parent.name, "seed": int(run.parent.name[4:]), **drift(run)})
+            match = SEED_DIR.fullmatch(run.parent.name)  # not seed0.failed1/ (a run moved aside)
+            if match is not None:
+                out.append({"problem": run.parent.parent.name, "seed": int(match[1]), **drift(run)})
     if not out:
         print("alignment_drift: no run found", file=sys.stderr)
         return 1

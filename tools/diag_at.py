@@ -3,10 +3,11 @@
     python tools/diag_at.py runs/b26_abl1M_cm_c3 runs/b26_cm_c3 --methods daim,daim_no_fire --frames 1M --seeds 10-12 \
         --keys 'diag/fire/*/pg' 'diag/reach/*/share' 'diag/best_team/*/transitions' --out docs/data/b26_fire_mechanism.csv
 
-Reads ``<dir>/runs/<method>/<problem>/seed<k>/metrics.csv`` of each compare.py batch. ``--keys`` are shell-style
-patterns over the metric names (``docs/metrics_reference.md`` says what each one measures). Writes one CSV row per
-run (method, problem, seed, the row's frames, every matching key) and prints the mean of each key per method and
-problem as a markdown table.
+Reads ``<dir>/runs/<method>/<problem>/seed<k>/metrics.csv`` of each compare.py batch (not ``seed<k>.failed<n>/``).
+``--keys`` are shell-style patterns over the metric names (``docs/metrics_reference.md`` says what each one
+measures). Writes one CSV row per run (method, problem, seed, the row's frames, every matching key) and prints the
+mean of each key per method and problem as a markdown table, with the range of the rows' frames (a run that ended
+before ``--frames`` gives its last row).
 """
 
 from __future__ import annotations
@@ -14,12 +15,15 @@ from __future__ import annotations
 import argparse
 import csv
 import fnmatch
+import re
 import sys
 from collections import defaultdict
 from pathlib import Path
 
 from daim_torchrl.compare.plan import parse_seeds
 from daim_torchrl.config import ConfigError, parse_frames
+
+SEED_DIR = re.compile(r"seed(\d+)")
 
 
 def row_at(metrics_csv: Path, frames: int, patterns: list[str]) -> dict | None:
@@ -41,12 +45,12 @@ def collect(dirs: list[Path], methods: list[str], frames: int, patterns: list[st
     for directory in dirs:
         for method in methods:
             for run in sorted((directory / "runs" / method).glob("*/seed*/metrics.csv")):
-                if seeds is not None and int(run.parent.name[4:]) not in seeds:
+                match = SEED_DIR.fullmatch(run.parent.name)  # not seed0.failed1/ (a run moved aside)
+                if match is None or (seeds is not None and int(match[1]) not in seeds):
                     continue
                 found = row_at(run, frames, patterns)
                 if found is not None:
-                    out.append({"method": method, "problem": run.parent.parent.name, "seed": int(run.parent.name[4:]),
-                                **found})
+                    out.append({"method": method, "problem": run.parent.parent.name, "seed": int(match[1]), **found})
     return out
 
 
@@ -56,14 +60,15 @@ def means_table(rows: list[dict]) -> str:
     groups: dict = defaultdict(list)
     for r in rows:
         groups[r["problem"], r["method"]].append(r)
-    lines = ["| problem | method | runs | " + " | ".join(f"`{k}`" for k in keys) + " |",
-             "|---|---|---|" + "---|" * len(keys)]
+    lines = ["| problem | method | runs | frames of the rows | " + " | ".join(f"`{k}`" for k in keys) + " |",
+             "|---|---|---|---|" + "---|" * len(keys)]
     for (problem, method), runs in sorted(groups.items()):
         cells = []
         for k in keys:
             values = [r[k] for r in runs if k in r]
             cells.append(f"{sum(values) / len(values):.3f}" if values else "")
-        lines.append(f"| {problem} | `{method}` | {len(runs)} | " + " | ".join(cells) + " |")
+        span = f"{min(r['frames'] for r in runs):,}-{max(r['frames'] for r in runs):,}"
+        lines.append(f"| {problem} | `{method}` | {len(runs)} | {span} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 

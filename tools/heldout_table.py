@@ -7,7 +7,7 @@ Reads every ``docs/data/<batch>/`` holding ``evals.csv`` whose runs are on the h
 each run's champion ``eval_phi`` at ``--frames`` (its first evaluation at or past it; a run stopped by
 ``stop_solved`` holds its last), and tables per problem and method the IQM and mean over seeds with stratified
 bootstrap 95% intervals, the probability that ``daim`` improves on the method (rliable) and on how many seeds
-both ran ``daim`` scores higher (a seed draws the problem's map, so the same seed is the same instance). The README block names
+both ran ``daim`` scores higher (a seed draws the problem's map, the same one for every method but ``im``). The README block names
 ``daim`` and its strongest rival (the other method with the highest IQM) per problem. ``tests/test_heldout.py``
 checks that both files hold what this computes.
 

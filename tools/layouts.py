@@ -3,7 +3,8 @@
     python tools/layouts.py --problems cim_c3,cm_c3 --seeds 10-14
 
 A run's map is drawn by its env from the run seed's "env" child seed (``seeding.split_seeds``: the first component
-of every algorithm, so every method on one seed plays on one map) and does not depend on the coupling. Prints one
+of DA-IM, CCEA, MERL, MRL and the learners' team, so they play one map on one seed; IM's CCEA splits its own
+"mainland" seed again, so IM's map differs) and does not depend on the coupling. Prints one
 line per problem and seed, then the pairs of seeds with the same kind at every ore index whose ore positions differ
 by at most ``--near`` world units (``world_size`` is 100 in both problems).
 """

@@ -61,9 +61,9 @@ from daim_torchrl.compare.results import (
     write_summary,
     write_table,
 )
-from daim_torchrl.compare.running import execute, run_rows, run_state
+from daim_torchrl.compare.running import BUSY_EXIT, execute, run_rows, run_state
 from daim_torchrl.config import ConfigError, field_docs
-from daim_torchrl.rundir import RunError
+from daim_torchrl.rundir import RunBusy, RunError
 
 
 def compare(argv: Sequence[str], *, prog: str = "python recipes/compare.py", progress: bool = True) -> int:
@@ -220,7 +220,8 @@ def main(argv: Sequence[str] | None = None) -> None:
 
 
 def run_one(payload: str) -> int:
-    """The body of one run's process: import ``imports``, then ``run_recipe`` (resume="auto" is in the config)."""
+    """The body of one run's process: import ``imports``, then ``run_recipe`` (resume="auto" is in the config).
+    Exits :data:`~daim_torchrl.compare.running.BUSY_EXIT` when another process holds the run directory."""
     from daim_torchrl.recipe import RunInterrupted, run_recipe
 
     spec = json.loads(payload)
@@ -228,6 +229,9 @@ def run_one(payload: str) -> int:
         importlib.import_module(module)
     try:
         run_dir = run_recipe(spec["algorithm"], spec["config"])
+    except RunBusy as err:
+        print(f"error: {err}", file=sys.stderr)
+        return BUSY_EXIT
     except (ConfigError, RunError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

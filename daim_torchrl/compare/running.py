@@ -22,7 +22,7 @@ from tqdm.auto import tqdm
 
 from daim_torchrl.compare.plan import Plan, RunSpec
 from daim_torchrl.logging import METRICS_CSV, read_metrics
-from daim_torchrl.rundir import CHECKPOINT_NAME, lock_holder
+from daim_torchrl.rundir import CHECKPOINT_NAME, RunBusy, RunLock
 
 _START = re.compile(r"\d\d:\d\d:\d\d (new run in |resumed )")
 _FINISH = re.compile(
@@ -76,6 +76,8 @@ class Outcome:
     detail: str = ""
 
 
+#: A run process's exit code when another process holds its run directory (:class:`~daim_torchrl.rundir.RunBusy`).
+BUSY_EXIT = 75
 #: A run's process: ``python -c _ENTRY '<json: algorithm, config, imports>'``.
 _ENTRY = "import sys; from daim_torchrl.compare import run_one; sys.exit(run_one(sys.argv[1]))"
 
@@ -112,14 +114,15 @@ class _Runner:
     def run(self, spec: RunSpec, budget: int) -> Outcome:
         if self.stopping:
             return Outcome(spec, "not run")
-        holder = lock_holder(spec.run_dir)
-        if holder is not None:  # another compare (or a recipe) is running it: neither moved aside nor started
-            return Outcome(spec, "busy", detail=f"another process (pid {holder}) is running it")
-        if run_state(spec.run_dir, budget)[0] == "stale":
-            moved = _move_aside(spec.run_dir)
-            note = f"moved {spec.run_dir} (no checkpoint) aside to {moved.name}"
-        else:
-            note = ""
+        try:  # the check and the move aside under the run's lock: a run another process holds is left alone
+            with RunLock(spec.run_dir, wait=0.0):
+                if run_state(spec.run_dir, budget)[0] == "stale":
+                    moved = _move_aside(spec.run_dir)
+                    note = f"moved {spec.run_dir} (no checkpoint) aside to {moved.name}"
+                else:
+                    note = ""
+        except RunBusy as err:
+            return Outcome(spec, "busy", detail=f"another process (pid {err.pid}) is running it")
         payload = json.dumps({"algorithm": spec.algorithm, "config": spec.config, "imports": self.imports})
         cmd = [sys.executable, "-c", _ENTRY, payload]
         threads = str(spec.config.get("threads", 1))
@@ -136,6 +139,8 @@ class _Runner:
         state, frames = run_state(spec.run_dir, budget, spec.config.get("stop_phi"))
         if rc == 0 and state == "finished":
             return Outcome(spec, "finished", rc, seconds)
+        if rc == BUSY_EXIT:  # the run's own lock was taken meanwhile by another process
+            return Outcome(spec, "busy", rc, seconds, "another process took it first: " + " ".join(_tail(spec.log_path, 1)))
         if rc in (128 + signal.SIGINT, 128 + signal.SIGTERM):
             return Outcome(spec, "interrupted", rc, seconds, "stopped at its checkpoint: repeat the command to continue")
         if rc:
