@@ -67,7 +67,10 @@ register_method("ccea", "ccea", {"mainland": copy.deepcopy(PRESETS["daim_fixes"]
                 doc="the mainland alone (CCEA) at daim's mainland settings and ranking")
 register_method("ccea_paper", "ccea", {"mainland": copy.deepcopy(PRESETS["daim_paper"]["mainland"])},
                 doc="the mainland alone at daim_paper's mainland settings")
-register_method("learners_team", "learners_team", {},
+#: DA-IM's learner reward (learner_reward.RewardConfig: the firing term and the transition bonus on r_d), the one
+#: daim's islands train on, for the other methods that have learners.
+REWARD = dict(PRESETS["daim"]["island"]["reward"])
+register_method("learners_team", "learners_team", {"reward": REWARD},
                 doc="the learners' team alone on daim's learner reward: no mainland, no islands' search")
 register_method("daim_fixes", "daim", PRESETS["daim_fixes"],
                 doc="DA-IM, daim_paper with the mainland and island fixes (preset daim_fixes), no learners' team")
@@ -92,10 +95,7 @@ register_method("daim_no_team", "daim", merge(PRESETS["daim"], {"learners_team":
 # (docs/baselines.md).
 register_method("merl", "merl", {"grad_steps_per_frame": 0.005},
                 doc="MERL (its code's values), 0.005 TD3 steps per frame per learner")
-#: DA-IM's learner reward (learner_reward.RewardConfig: the firing term and the transition bonus on r_d), the one
-#: daim's islands train on, for the baselines that have learners.
-REWARD = dict(PRESETS["daim"]["island"]["reward"])
-#: That reward and daim's tie-break.
+#: daim's learner reward and its tie-break.
 SHAPED = {"reward": REWARD, "tie_break": PRESETS["daim_fixes"]["tie_break"]}
 # MERL on daim's learner reward, unscaled, with gradient steps that let its learners learn (DDPG's learning rates,
 # tau and discount, batch 256, 0.03 TD3 steps per frame, noise 0.3; docs/baselines.md).
