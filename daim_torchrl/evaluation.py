@@ -95,6 +95,16 @@ class ChampionEval:
         done = self._start if self.last_frames is None else self.last_frames
         return algorithm.frames // self.every > done // self.every
 
+    def state_dict(self) -> dict:
+        """Where the schedule stands (the last evaluation's frames and phi), for a checkpoint: a resumed run then
+        evaluates at the iteration ends the uninterrupted run does, a milestone crossed before the checkpoint
+        included."""
+        return {"start": self._start, "last_frames": self.last_frames, "latest": self.latest}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Continue the schedule of :meth:`state_dict`."""
+        self._start, self.last_frames, self.latest = int(state["start"]), state["last_frames"], state["latest"]
+
     def __call__(self, algorithm) -> dict[str, float]:
         """``{"eval/phi", "eval/elite_mean", "eval/elite_best", "eval/episodes"}`` of the run's elite teams now
         (empty before its first generation)."""

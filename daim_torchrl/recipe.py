@@ -403,6 +403,8 @@ def _run_locked(algorithm: str, name: str, algo_cfg, run_cfg: RunConfig, run_dir
             write_plots(algo, name, run_dir, logger, video=final or run_cfg.logger in ("wandb", "tensorboard"))
 
     evaluate = ChampionEval(run_cfg.eval_every, episodes=run_cfg.eval_episodes, start=algo.frames)
+    if resume_dir is not None and extra.get("eval") is not None:  # where the schedule stood at the checkpoint
+        evaluate.load_state_dict(extra["eval"])
 
     def evaluation(a) -> None:
         metrics = evaluate(a)
@@ -424,7 +426,7 @@ def _run_locked(algorithm: str, name: str, algo_cfg, run_cfg: RunConfig, run_dir
 
     def checkpoint() -> None:
         try:
-            save_checkpoint(run_dir / CHECKPOINT_NAME, algo, {"logger": logger.state_dict()})
+            save_checkpoint(run_dir / CHECKPOINT_NAME, algo, {"logger": logger.state_dict(), "eval": evaluate.state_dict()})
         except OSError as err:  # a full disk: the previous checkpoint is intact; the run goes on
             say(f"checkpoint not written ({err.strerror or err}); {run_dir / CHECKPOINT_NAME} is still the previous one")
 

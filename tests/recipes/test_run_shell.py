@@ -259,3 +259,17 @@ def test_checkpoint_round_trip_inside_a_cut_iteration(tmp_path):
     load_checkpoint(tmp_path / "c.pt", b)
     ma, mb = a.step(), b.step()
     assert {k: v for k, v in ma.items() if not k.startswith("time/")} == {k: v for k, v in mb.items() if not k.startswith("time/")}
+
+
+def test_a_larger_budget_continues_the_evaluation_schedule_of_the_uninterrupted_run(tmp_path):
+    """A budget reached inside an iteration after an evaluation milestone: the run ends with an evaluation of its
+    own (after its last checkpoint, so not kept by a continuation), and the continued run still evaluates at the
+    iteration end where the uninterrupted run does (the schedule is in the checkpoint): every row equal."""
+    cfg = tiny(resume="auto", eval_every=1700, eval_episodes=2, checkpoint_every=1)
+    whole = run_recipe("daim", {**cfg, "out_dir": str(tmp_path / "whole"), "max_frames": 3300})
+    cut = run_recipe("daim", {**cfg, "out_dir": str(tmp_path / "cut"), "max_frames": 1700})
+    assert [r["frames"] for r in rows(cut / "metrics.csv") if r["kind"] == "eval"] == ["1800"]  # the end of its run
+    run_recipe("daim", {**cfg, "out_dir": str(tmp_path / "cut"), "max_frames": 3300})
+    evals = [r["frames"] for r in rows(whole / "metrics.csv") if r["kind"] == "eval"]
+    assert evals[0] == "3000"  # the first iteration end past 1700
+    assert rows(cut / "metrics.csv") == rows(whole / "metrics.csv")
