@@ -339,11 +339,11 @@ def run_recipe(algorithm: str, data: dict[str, Any]) -> Path:
             RayIslands.check(algo_cfg)
     seed = algo_cfg.seed
     own_dir = run_directory(run_cfg.out_dir, name, seed)
-    resume_dir = resolve_resume(run_cfg.resume, own_dir) if run_cfg.resume else None
-    run_dir = resume_dir or own_dir
+    explicit = run_cfg.resume not in (None, "", "auto")  # resume=<dir or checkpoint>
+    run_dir = resolve_resume(run_cfg.resume, own_dir) if explicit else own_dir
     with RunLock(run_dir):
-        if run_cfg.resume == "auto":  # again, under the lock: a run that just ended may have checkpointed
-            resume_dir = resolve_resume("auto", own_dir)
+        # "auto" decides under the lock: a run that just ended there may have checkpointed
+        resume_dir = run_dir if explicit else (resolve_resume("auto", own_dir) if run_cfg.resume else None)
         return _run_locked(algorithm, name, algo_cfg, run_cfg, run_dir, resume_dir)
 
 

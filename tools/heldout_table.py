@@ -87,8 +87,8 @@ def paired_wins(daim: dict[int, float] | None, other: dict[int, float]) -> str:
     return f"{sum(daim[s] > other[s] for s in shared)}/{len(shared)}"
 
 
-def _rows(methods: dict, daim: dict[int, float] | None, screen: bool = False) -> list[str]:
-    est = iqm_and_mean({m: np.array(list(v.values())) for m, v in methods.items()})
+def _rows(methods: dict, daim: dict[int, float] | None, est: dict, screen: bool = False) -> list[str]:
+    """The table rows of ``methods`` (``est``: their :func:`iqm_and_mean`), each against ``daim``'s values."""
     lines = []
     for method in _ordered(methods):
         if screen and method == "daim":
@@ -99,6 +99,10 @@ def _rows(methods: dict, daim: dict[int, float] | None, screen: bool = False) ->
         seeds = f"{len(methods[method])}, stopped at 1 M" if screen else str(len(methods[method]))
         lines.append(f"| `{method}` | {seeds} | {est[method]['iqm']} | {est[method]['mean']} | {poi} | {wins} |")
     return lines
+
+
+def _estimates(methods: dict) -> dict:
+    return iqm_and_mean({m: np.array(list(v.values())) for m, v in methods.items()})
 
 
 def results_block(table: dict, frames: int, sources: list[Path], screen: dict | None = None,
@@ -116,15 +120,16 @@ def results_block(table: dict, frames: int, sources: list[Path], screen: dict | 
         lines += [f"**{PROBLEMS.get(problem, problem)}, c={coupling}**", "",
                   "| method | seeds | IQM | mean | P(daim > method) | daim higher, same seed |",
                   "|---|---|---|---|---|---|"]
-        lines += _rows(methods, methods.get("daim"))
+        lines += _rows(methods, methods.get("daim"), _estimates(methods))
         if stopped:
             daim = daim_at_screen.get(group)
-            lines += _rows({**({"daim": daim} if daim else {}), **stopped}, daim, screen=True)
+            at_screen = {**({"daim": daim} if daim else {}), **stopped}
+            est = _estimates(at_screen)
+            lines += _rows(at_screen, daim, est, screen=True)
             lines += ["", f"Stopped at the screen (seeds {SCREEN_SEEDS[0]}-{SCREEN_SEEDS[-1]} all below {SCREEN_BELOW} at "
                       f"{SCREEN_FRAMES / 1e6:g} M): " + ", ".join(f"`{m}`" for m in _ordered(stopped)) + "; their "
                       f"rows are at {SCREEN_FRAMES / 1e6:g} M frames, beside `daim` at {SCREEN_FRAMES / 1e6:g} M on the same seeds"
-                      + (f" (IQM {iqm_and_mean({'daim': np.array(list(daim.values()))})['daim']['iqm']})" if daim else "")
-                      + "."]
+                      + (f" (IQM {est['daim']['iqm']})" if daim else "") + "."]
         lines.append("")
     return "\n".join(lines).rstrip() + "\n"
 
