@@ -53,3 +53,14 @@ def test_a_method_in_two_directories_or_in_none_is_refused(tmp_path):
 def test_seed_ranges():
     assert diversity_table.parse_seeds("10-14") == [10, 11, 12, 13, 14]
     assert diversity_table.parse_seeds("3,5-6") == [3, 5, 6]
+
+
+@pytest.mark.parametrize("budget", ["lots", "0", "1.5k5"])
+def test_a_budget_that_is_no_frame_count_is_one_error_line(tmp_path, capsys, budget):
+    fake_run(tmp_path / "b1", "daim", 10, 3_000_000)
+    argv = [str(tmp_path / "b1"), "--methods", "daim", "--problems", "cim_c3", "--seeds", "10", "--budget", budget,
+            "--out", str(tmp_path / "out")]
+    assert diversity_table.main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"error: --budget: expected a frame count such as 3M or 500k, got {budget!r}"]
+    assert not (tmp_path / "out").exists()

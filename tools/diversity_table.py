@@ -19,10 +19,10 @@ import sys
 from pathlib import Path
 from types import SimpleNamespace
 
-from daim_torchrl.compare import frame_count
 from daim_torchrl.compare.diversity import write_diversity
 from daim_torchrl.compare.plan import parse_problem, parse_seeds
 from daim_torchrl.compare.running import run_state
+from daim_torchrl.config import ConfigError, parse_frames
 
 
 def find_runs(dirs: list[Path], methods: list[str], problems: list, seeds: list[int], budget: int):
@@ -56,7 +56,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, required=True, help="directory for eav.md, eav.csv and the figures")
     parser.add_argument("--episodes", type=int, default=4, help="episodes per elite team (default 4, as compare.py)")
     args = parser.parse_args(argv)
-    budget = frame_count("budget", args.budget)
+    try:
+        budget = parse_frames("--budget", args.budget)
+    except ConfigError as err:
+        budget = err
+    if not isinstance(budget, int) or budget < 1:
+        print(f"error: --budget: expected a frame count such as 3M or 500k, got {args.budget!r}", file=sys.stderr)
+        return 2
     problems = [parse_problem(p) for p in args.problems.split(",")]
     methods = [m for m in args.methods.split(",") if m]
     finished, missing = find_runs(args.dirs, methods, problems, args.seeds, budget)

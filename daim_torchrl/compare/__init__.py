@@ -61,7 +61,7 @@ from daim_torchrl.compare.results import (
     write_summary,
     write_table,
 )
-from daim_torchrl.compare.running import BUSY_EXIT, execute, run_rows, run_state
+from daim_torchrl.compare.running import BUSY_EXIT, execute, run_rows, run_state, stop_at
 from daim_torchrl.config import ConfigError, field_docs
 from daim_torchrl.rundir import RunBusy, RunError
 
@@ -83,7 +83,7 @@ def compare(argv: Sequence[str], *, prog: str = "python recipes/compare.py", pro
         return 2
     s = plan.settings
     budget = s.frames
-    states = {spec: run_state(spec.run_dir, budget, _stop(spec))[0] for spec in plan.runs}
+    states = {spec: run_state(spec.run_dir, budget, stop_at(spec))[0] for spec in plan.runs}
     todo = [spec for spec in plan.runs if states[spec] != "finished"]
     counts = {k: sum(v == k for v in states.values()) for k in ("finished", "resume", "new", "stale")}
     print(f"{s.name}: {len(plan.runs)} runs ({counts['finished']} finished, {counts['resume']} to resume, "
@@ -109,7 +109,7 @@ def compare(argv: Sequence[str], *, prog: str = "python recipes/compare.py", pro
     by_spec = {o.spec: o for o in outcomes}
     finished, missing, last = [], [], {}  # last: the frames of each finished run's end-of-run line
     for spec in plan.runs:
-        state, frames = run_state(spec.run_dir, budget, _stop(spec))
+        state, frames = run_state(spec.run_dir, budget, stop_at(spec))
         if state == "finished":
             finished.append(spec)
             last[spec] = frames
@@ -179,11 +179,6 @@ def source_commit() -> str:
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     return f"{commit}+dirty" if dirty else commit
-
-
-def _stop(spec: RunSpec) -> float | None:
-    """The phi at which the run may end before its budget (``stop_solved``), or None."""
-    return spec.config.get("stop_eval_phi") or spec.config.get("stop_phi")
 
 
 def help_text() -> str:

@@ -77,17 +77,18 @@ def read_comparisons(directories: Sequence[Path], budget: int) -> Curves:
     return _curves(rows, ends)
 
 
-def read_evals_of(directories: Sequence[Path]) -> tuple[dict, dict]:
+def read_evals_of(directories: Sequence[Path], column: str = "eval_phi") -> tuple[dict, dict]:
     """Every run's evaluations (``evals.csv``, or ``.gz``) and the end frames of the runs that ``stop_solved`` ended
-    (``ends.csv``) of ``directories``: ``(evals {(method, problem, coupling, seed): [(frames, eval_phi)]}, ends {run:
-    end frames})``. Only a solved run holds its last ``eval_phi`` past its end
+    (``ends.csv``) of ``directories``: ``(evals {(method, problem, coupling, seed): [(frames, value)]}, ends {run:
+    end frames})``, the value from ``column`` (``eval_phi``, the champion's; ``elite_mean`` or ``elite_best``, of
+    the elite teams on the same episodes). Only a solved run holds its last value past its end
     (:func:`~daim_torchrl.compare.evals.value_at`); a run of a smaller budget has no value past it."""
     evals: dict = {}
     ends: dict = {}
     for directory in map(Path, directories):
         for r in _open_csv(directory, "evals.csv", EVAL_COLUMNS) or []:
             key = (r["method"], r["problem"], int(r["coupling"]), int(r["seed"]))
-            evals.setdefault(key, []).append((int(r["frames"]), float(r["eval_phi"])))
+            evals.setdefault(key, []).append((int(r["frames"]), float(r[column])))
         for r in _open_csv(directory, "ends.csv", ENDS_COLUMNS) or []:
             if int(r["solved"]):
                 ends[(r["method"], r["problem"], int(r["coupling"]), int(r["seed"]))] = int(r["end_frames"])

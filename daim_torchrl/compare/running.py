@@ -56,6 +56,12 @@ def run_state(run_dir: Path, budget: int, stop_phi: float | None = None) -> tupl
     return ("finished" if done else "resume"), ended
 
 
+def stop_at(spec: RunSpec) -> float | None:
+    """The phi at which the run may end before its budget (``stop_solved``: ``stop_eval_phi``, else
+    ``stop_phi``), or None."""
+    return spec.config.get("stop_eval_phi") or spec.config.get("stop_phi")
+
+
 def _move_aside(run_dir: Path) -> Path:
     n = 1
     while (target := run_dir.with_name(f"{run_dir.name}.failed{n}")).exists():
@@ -136,7 +142,7 @@ class _Runner:
         if rc is None:
             return Outcome(spec, "not run")
         seconds = time.monotonic() - start
-        state, frames = run_state(spec.run_dir, budget, spec.config.get("stop_phi"))
+        state, frames = run_state(spec.run_dir, budget, stop_at(spec))
         if rc == 0 and state == "finished":
             return Outcome(spec, "finished", rc, seconds)
         if rc == BUSY_EXIT:  # the run's own lock was taken meanwhile by another process

@@ -6,6 +6,7 @@ import copy
 import csv
 import math
 import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -287,7 +288,10 @@ def test_stop_solved_ends_a_run_at_phi_one_and_its_running_max_holds_to_the_budg
     argv = [f"out_dir={tmp_path}", "name=x", "methods=solving", "problems=cim_c3", "seeds=0,1", "frames=1800",
             "jobs=2", "milestones=300,900,1800", "stop_solved=true", "diversity=false", "imports=compare_solving_plugin"]
     assert compare(argv, progress=False) == 0
-    capsys.readouterr()
+    out = capsys.readouterr().out
+    # the run that stopped solved before its budget is reported finished, not failed
+    assert re.search(r"solving cim_c3 seed0: finished, 900 frames", out), out
+    assert "FAILED" not in out, out
     runs = tmp_path / "x" / "runs" / "solving" / "cim_c3"
     # seed 0's champion scores 1.0 on fresh episodes at its third generation's evaluation (900 frames) and the run
     # stops there; seed 1 runs the whole budget
