@@ -19,6 +19,7 @@ row's observation (episode ends, the write cursor); :func:`unpack_rows` rebuilds
 from __future__ import annotations
 
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
@@ -37,9 +38,9 @@ LEARNER_KEYS = (
     keys.NEXT_DONE,
     keys.NEXT_TERMINATED,
 )
-#: The keys of one replay row: the learner's, and the ore transitions of the row's class at the step (for
-#: ``IslandConfig.transition_bonus``).
-TRANSITION_KEYS = (*LEARNER_KEYS, keys.NEXT_TRANSITIONS)
+#: The keys of one replay row: the learner's, the ore transitions of the row's class at the step and whether the
+#: agent stood where its firing counts (the learner reward's terms, ``learner_reward.RewardConfig``).
+TRANSITION_KEYS = (*LEARNER_KEYS, keys.NEXT_TRANSITIONS, keys.NEXT_IN_RANGE)
 
 
 @dataclass
@@ -142,9 +143,14 @@ def buffer_state_dict(buffer: TensorDictReplayBuffer) -> dict:
     return state
 
 
-def load_buffer_state_dict(buffer: TensorDictReplayBuffer, state: dict) -> None:
+def load_buffer_state_dict(buffer: TensorDictReplayBuffer, state: dict, required: Sequence = ()) -> None:
     """Restore :func:`buffer_state_dict` into ``buffer`` (same capacity): the restored buffer samples the same
-    batches and overwrites the same rows as the saved one."""
+    batches and overwrites the same rows as the saved one.
+
+    Raises:
+        ValueError: another capacity, or saved rows that lack a key of ``required`` (rows of an older layout,
+            which the rows written from now on would not match).
+    """
     storage = buffer.storage
     packed = state["_storage"]
     if packed["max_size"] != storage.max_size:
@@ -155,6 +161,11 @@ def load_buffer_state_dict(buffer: TensorDictReplayBuffer, state: dict) -> None:
         storage._storage = None
     else:
         rows = unpack_rows(packed["rows"], device=storage.device)
+        present = set(rows.keys(include_nested=True, leaves_only=True))
+        missing = [key for key in required if key not in present]
+        if missing:
+            raise ValueError(f"the saved replay rows lack {', '.join(map(str, missing))}: a checkpoint written by an "
+                             "older daim-torchrl, whose rows this version cannot extend; start the run anew")
         # Rows past the filled ones are never read before they are written.
         full = torch.zeros_like(rows[:1].expand(storage.max_size, *rows.batch_size[1:]))
         full[: rows.batch_size[0]] = rows
@@ -290,7 +301,7 @@ class ClassReplayBuffers:
 
     def load_state_dict(self, state: dict) -> None:
         for buffer, s in zip(self.buffers, state["buffers"], strict=True):
-            load_buffer_state_dict(buffer, s)
+            load_buffer_state_dict(buffer, s, required=TRANSITION_KEYS)
 
 
 class EpisodeStore:

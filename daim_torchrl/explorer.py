@@ -94,7 +94,7 @@ class Explorer:
 
     def load_state_dict(self, state: dict) -> None:
         self.frames = state["frames"]
-        load_buffer_state_dict(self.replay, state["replay"])
+        load_buffer_state_dict(self.replay, state["replay"], required=TRANSITION_KEYS)
 
 
 __all__ = ["ExploreConfig", "Explorer"]

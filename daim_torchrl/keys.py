@@ -17,6 +17,11 @@ AGENT_REWARD = (AGENTS, "reward")
 AGENT_CLASS = (AGENTS, "class")
 AGENT_POSITION = (AGENTS, "position")
 OBSERVATION_RADIUS = (AGENTS, "observation_radius")
+#: (num_envs, team_size) float 0/1: whether at the last step the agent stood within ``interaction_radius`` of an
+#: ore at a stage its class acts on (after moving, on the stage at the start of the step: where its firing counts
+#: towards a transition); 0 at reset. An observation entry the env's state gives, not part of the agent's
+#: observation vector.
+AGENT_IN_RANGE = (AGENTS, "in_range")
 POLICY_ID = (AGENTS, "policy_id")
 
 # Per ore, shape (num_envs, num_ores, ...).
@@ -60,6 +65,8 @@ NEXT_TERMINATED = (NEXT, TERMINATED)
 #: ``("team", "class_fitness")`` at the agent's class), recorded by ``rollout.evaluate_teams`` under "next".
 AGENT_TRANSITIONS = (AGENTS, "transitions")
 NEXT_TRANSITIONS = (NEXT, *AGENT_TRANSITIONS)
+#: (..., 1) float 0/1: ``AGENT_IN_RANGE`` after the step, recorded by ``rollout.evaluate_teams`` under "next".
+NEXT_IN_RANGE = (NEXT, *AGENT_IN_RANGE)
 VALID = "valid"
 POLICY_UID = (AGENTS, "policy_uid")
 #: Q(s, a) written by the DDPG critic, (N, 1).

@@ -3,12 +3,15 @@
 DA-IM's islands and its learners' team, MERL, IM, MRL and the learners' team alone all take the reward of their
 learners from here, so that a comparison of methods compares them on one reward::
 
-    r(s_t, a_t) = r_d + fire_bonus * reach(s_t) * clip(a_fire, -1, 1) + transition_bonus * transitions_t
+    r(s_t, a_t) = r_d + fire_bonus * reach(s_t) * clip(a_fire, -1, 1)
+                      + range_fire_bonus * in_range_t * clip(a_fire, -1, 1) + transition_bonus * transitions_t
 
 r_d is the env's dense per-agent reward (``("next", "agents", "reward")``, the paper's r_d = 1/d); ``reach(s_t)`` is
 1 where an ore the agent's class can act on is in view in the stored state (:func:`~daim_torchrl.diagnostics.
-ore_in_reach`); ``transitions_t`` counts the ore transitions the agent's class took part in at the step
-(``("next", "agents", "transitions")``). With both bonuses 0 it is the paper's r_d. The two terms are ours
+ore_in_reach`); ``in_range_t`` is 1 where, at the step, the agent stood within the interaction radius of an ore
+at a stage its class acts on (``("next", "agents", "in_range")``, from the env's state: where its firing counts
+towards a transition); ``transitions_t`` counts the ore transitions the agent's class took part in at the step
+(``("next", "agents", "transitions")``). With every weight 0 it is the paper's r_d. The terms are ours
 (docs/deviations.md): r_d depends on distance only, so it gives the fire output no gradient, and it falls when the
 class acts (the acted-on ore stops being its target).
 """
@@ -27,17 +30,21 @@ from daim_torchrl.validation import Validated, param
 
 @dataclass(frozen=True)
 class RewardConfig(Validated):
-    """The two terms added to r_d (both 0: the paper's r_d)."""
+    """The terms added to r_d (all 0: the paper's r_d)."""
 
     fire_bonus: float = param(0.0, ge=0)
-    """Weight of the firing term ``reach(s_t) * clip(a_fire, -1, 1)``; r_d lies in [0, 1]."""
+    """Weight of the firing term ``reach(s_t) * clip(a_fire, -1, 1)``, paid where an ore is in view; r_d lies in
+    [0, 1]."""
+    range_fire_bonus: float = param(0.0, ge=0)
+    """Weight of the firing term ``in_range_t * clip(a_fire, -1, 1)``, paid only where firing counts (within the
+    interaction radius of an ore the class acts on)."""
     transition_bonus: float = param(0.0, ge=0)
     """Added per ore transition the agent's class took part in at the step."""
 
     @property
     def shaped(self) -> bool:
-        """Whether either term is on (the reward is not the stored r_d)."""
-        return self.fire_bonus > 0 or self.transition_bonus > 0
+        """Whether any term is on (the reward is not the stored r_d)."""
+        return self.fire_bonus > 0 or self.range_fire_bonus > 0 or self.transition_bonus > 0
 
 
 def learner_reward(batch: TensorDictBase, class_index: int, config: RewardConfig, actable: torch.Tensor) -> torch.Tensor:
@@ -55,6 +62,9 @@ def learner_reward(batch: TensorDictBase, class_index: int, config: RewardConfig
         reach = ore_in_reach(batch.get(keys.OBSERVATION), class_index, actable)  # (N,)
         fire = batch.get(keys.ACTION)[..., 2].clamp(-1.0, 1.0)
         reward = reward + (config.fire_bonus * reach.to(fire.dtype) * fire).unsqueeze(-1)
+    if config.range_fire_bonus > 0:
+        fire = batch.get(keys.ACTION)[..., 2:].clamp(-1.0, 1.0)  # (N, 1)
+        reward = reward + config.range_fire_bonus * batch.get(keys.NEXT_IN_RANGE) * fire
     if config.transition_bonus > 0:
         reward = reward + config.transition_bonus * batch.get(keys.NEXT_TRANSITIONS)
     return reward

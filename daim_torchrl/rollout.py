@@ -72,7 +72,8 @@ def evaluate_teams(
         * ``"trajectories"`` (if recorded), batch dims (num_teams, E, team_size, T) with ``T = max_steps``:
           ``("agents", "observation")``, ``("agents", "action")``, ``("next", "agents", "observation")``,
           ``("next", "agents", "reward")`` (dense r_d), ``("next", "agents", "transitions")`` (the ore transitions
-          of the slot's class at that step), ``("next", "done")``, ``("next", "terminated")``,
+          of the slot's class at that step), ``("next", "agents", "in_range")`` (whether the agent stood where
+          its firing counts, ``MiningEnv``'s key), ``("next", "done")``, ``("next", "terminated")``,
           ``"valid"``, ``("agents", "class")``, ``("agents", "policy_id")``.
 
     Raises:
@@ -247,7 +248,7 @@ def _run_episode(
     class_fitness = torch.zeros(B, env.config.num_classes, device=env.device)
     frames = torch.zeros(B, dtype=torch.long, device=env.device)
     dense_return = torch.zeros(B, device=env.device)
-    obs_seq, act_seq, next_obs_seq, reward_seq, done_seq, term_seq, valid_seq, trans_seq = [], [], [], [], [], [], [], []
+    obs_seq, act_seq, next_obs_seq, reward_seq, done_seq, term_seq, valid_seq, trans_seq, range_seq = ([] for _ in range(9))
     slot_class = teams.classes.to(env.device)
     obs = td.get(keys.OBSERVATION)
     # Compiled policies in a compiled env: the policy forward and the rules run as one fused graph per step.
@@ -273,6 +274,7 @@ def _run_episode(
             act_seq.append(action)
             next_obs_seq.append(nxt.observation)
             reward_seq.append(nxt.agent_reward)
+            range_seq.append(nxt.in_range)
             done_seq.append(done)
             term_seq.append(terminated)
             valid_seq.append(alive)
@@ -308,6 +310,7 @@ def _run_episode(
                 keys.NEXT_DONE: done_t,
                 keys.NEXT_TERMINATED: seq(term_seq, False).unsqueeze(-1),
                 keys.NEXT_TRANSITIONS: seq(trans_seq, True),
+                keys.NEXT_IN_RANGE: seq(range_seq, True),
                 keys.VALID: seq(valid_seq, False),
                 keys.AGENT_CLASS: teams.classes.unsqueeze(-1).expand(B, S, T),
                 keys.POLICY_ID: teams.policy_ids.unsqueeze(-1).expand(B, S, T),

@@ -86,6 +86,9 @@ class StepResult:
     class_fitness: list[float]
     terminated: bool
     truncated: bool
+    in_range: list[float] = field(default_factory=list)
+    """Per agent 1.0 where it stood within the interaction radius of an ore at a stage its class acts on (a named
+    field only, not in the tuple order)."""
 
     def __iter__(self):
         return iter(
@@ -288,6 +291,14 @@ def step(
         agent.x, agent.y = x, y
         fires.append(fire)
 
+    # In range: within the interaction radius of an ore whose stage at the start of the step needs the class.
+    in_range = [
+        1.0 if any(agent.cls in required_classes(cfg, ore.kind, ore.stage)
+                   and distance(agent.x, agent.y, ore.x, ore.y) <= cfg.interaction_radius for ore in state.ores)
+        else 0.0
+        for agent in new.agents
+    ]
+
     # 2. Ore transitions, each ore on its own, on the stage at the start of the step (at most one per ore).
     for ore_before, ore in zip(state.ores, new.ores, strict=True):
         needed = required_classes(cfg, ore_before.kind, ore_before.stage)
@@ -323,6 +334,7 @@ def step(
         class_fitness=list(new.class_fitness),
         terminated=terminated,
         truncated=truncated,
+        in_range=in_range,
     )
 
 

@@ -190,6 +190,19 @@ def test_load_rejects_another_capacity():
         ClassReplayBuffers(3, ReplayConfig(capacity=30)).load_state_dict(a.state_dict())
 
 
+def test_load_rejects_rows_of_an_older_layout(monkeypatch):
+    """Rows saved without a key of today's replay rows (a checkpoint of an older version) are refused by name,
+    not left to fail at the next extend."""
+    import daim_torchrl.buffers as buffers
+
+    old = ClassReplayBuffers(3, ReplayConfig(capacity=20))
+    with monkeypatch.context() as m:  # the layout before ("next", "agents", "in_range")
+        m.setattr(buffers, "TRANSITION_KEYS", tuple(k for k in buffers.TRANSITION_KEYS if k != keys.NEXT_IN_RANGE))
+        old.extend(trajectories(0))
+    with pytest.raises(ValueError, match=r"lack \('next', 'agents', 'in_range'\).*start the run anew"):
+        ClassReplayBuffers(3, ReplayConfig(capacity=20)).load_state_dict(round_trip(old.state_dict()))
+
+
 # ---------------------------------------------------------------------------------------------------- episodes
 @pytest.mark.parametrize("capacity", [5, 100], ids=["wrapped", "partial"])
 def test_episode_store_round_trips_exactly(capacity):

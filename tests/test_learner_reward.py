@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import torch
+from tensordict import TensorDict
 
 from daim_torchrl import keys
 from daim_torchrl.algorithms import ALGORITHMS
@@ -101,3 +102,34 @@ def test_run_from_python_says_it_too(tmp_path):
     algo = DAIM(cfg)
     with pytest.warns(UserWarning, match=r"max_frames=900 ends inside this iteration, which needs at least 8,000"):
         run(algo, max_frames=900, progress=False)
+
+
+def test_the_range_firing_term_pays_only_where_firing_counts():
+    """``range_fire_bonus * in_range * clip(a_fire)`` on hand-made rows: nothing out of range, the fire output
+    clipped to [-1, 1], added to r_d and the other terms."""
+    n = 4
+    obs = torch.zeros(n, 4 * (3 + 3))  # no ore in view: the in-view term pays nothing
+    batch = TensorDict({
+        keys.OBSERVATION: obs,
+        keys.ACTION: torch.tensor([[0.0, 0.0, 0.5], [0.0, 0.0, 3.0], [0.0, 0.0, -2.0], [0.0, 0.0, 1.0]]),
+        keys.NEXT_AGENT_REWARD: torch.tensor([[0.1], [0.2], [0.3], [0.4]]),
+        keys.NEXT_IN_RANGE: torch.tensor([[1.0], [1.0], [1.0], [0.0]]),
+        keys.NEXT_TRANSITIONS: torch.tensor([[0.0], [1.0], [0.0], [0.0]]),
+    }, batch_size=[n])
+    actable = torch.ones(3, 3, dtype=torch.bool)
+    got = learner_reward(batch, 0, RewardConfig(fire_bonus=5.0, range_fire_bonus=2.0, transition_bonus=10.0), actable)
+    assert torch.allclose(got, torch.tensor([[0.1 + 1.0], [0.2 + 2.0 + 10.0], [0.3 - 2.0], [0.4]]))
+    off = learner_reward(batch, 0, RewardConfig(), actable)
+    assert torch.equal(off, batch.get(keys.NEXT_AGENT_REWARD))
+    assert RewardConfig(range_fire_bonus=1.0).shaped and not RewardConfig().shaped
+
+
+def test_replay_rows_carry_where_firing_counts():
+    """DA-IM's replay rows hold ``("next", "agents", "in_range")`` (N, 1), 0 or 1, for the range firing term."""
+    daim = build("daim")
+    daim.step()
+    for c in range(3):
+        rows = daim.buffers[c].sample()
+        flag = rows.get(keys.NEXT_IN_RANGE)
+        assert flag.shape == rows.get(keys.NEXT_AGENT_REWARD).shape
+        assert bool(((flag == 0) | (flag == 1)).all())

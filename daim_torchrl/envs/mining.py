@@ -63,6 +63,8 @@ class StepTensors(NamedTuple):
     """(B, 1) bool, ``("next", "terminated")``."""
     truncated: torch.Tensor
     """(B, 1) bool, ``("next", "truncated")``."""
+    in_range: torch.Tensor
+    """(B, S, 1) float 0/1, ``("next", "agents", "in_range")`` with a trailing dim."""
 
 
 class MiningEnv(EnvBase):
@@ -83,6 +85,9 @@ class MiningEnv(EnvBase):
       ``("team", "class_fitness")`` (B, 3): f_i, ore transitions each class took part in (Algorithm 2 line 13).
     * ``"done"``, ``"terminated"`` (every ore refined), ``"truncated"`` (``max_steps`` reached): (B, 1) bool,
       at the root only (as VMAS; expand them to (B, S, 1) where a loss wants the reward's shape).
+    * ``("agents", "in_range")`` (B, S) float 0/1: whether at the last step the agent stood within
+      ``interaction_radius`` of an ore at a stage its class acts on (where its firing counts towards the ore's
+      transition); 0 at reset. Not part of the observation vector.
     * state: ``("agents", "class" | "position" | "observation_radius")``,
       ``("ores", "position" | "kind" | "stage" | "value")``; ``reset(td)`` honours any of them as overrides.
 
@@ -177,6 +182,7 @@ class MiningEnv(EnvBase):
                         "class": Categorical(NUM_CLASSES, shape=(S,), dtype=torch.long),
                         "position": Bounded(0.0, w, shape=(S, 2), dtype=torch.float32),
                         "observation_radius": Bounded(lo, hi, shape=(S,), dtype=torch.float32),
+                        "in_range": Bounded(0.0, 1.0, shape=(S,), dtype=torch.float32),
                     },
                     shape=(S,),
                 ),
@@ -293,6 +299,8 @@ class MiningEnv(EnvBase):
         state["class_fitness"] = zeros_f if old is None else _where_rows(mask, zeros_f, old["class_fitness"])
         zeros_s = torch.zeros(B, dtype=torch.long, device=self.device)
         state["step_count"] = zeros_s if old is None else _where_rows(mask, zeros_s, old["step_count"])
+        zeros_r = torch.zeros(B, S, device=self.device)
+        state["in_range"] = zeros_r if old is None else _where_rows(mask, zeros_r, old["in_range"])
         state["fitness"] = self._fitness(state)
         return state
 
@@ -400,7 +408,8 @@ class MiningEnv(EnvBase):
             :class:`StepTensors` of the new state.
         """
         new, obs, agent_reward, reward, terminated, truncated = self._checked_advance(action)
-        return StepTensors(obs, agent_reward, reward, new["fitness"], new["class_fitness"], terminated, truncated)
+        return StepTensors(obs, agent_reward, reward, new["fitness"], new["class_fitness"], terminated, truncated,
+                           new["in_range"].unsqueeze(-1))
 
     def act_and_step(
         self, policy: Callable[..., torch.Tensor], *args: torch.Tensor
@@ -429,7 +438,8 @@ class MiningEnv(EnvBase):
         action, *advanced = self._act_advance(self._state, self._obs, policy, *args)
         new, obs, agent_reward, reward, terminated, truncated = self._commit(*advanced)
         return action, StepTensors(
-            obs, agent_reward, reward, new["fitness"], new["class_fitness"], terminated, truncated
+            obs, agent_reward, reward, new["fitness"], new["class_fitness"], terminated, truncated,
+            new["in_range"].unsqueeze(-1),
         )
 
     def _act_advance_eager(self, st: dict[str, torch.Tensor], obs: torch.Tensor, policy, *args: torch.Tensor):
@@ -475,8 +485,12 @@ class MiningEnv(EnvBase):
         code = st["ore_kind"] * ns + stage.clamp(max=ns - 1)  # (B, K) row of the (kind, stage) rule table
         required = self._required_table[code] & active.unsqueeze(-1)  # (B, K, 3)
         fire = (action[..., 2:] > 0).float()  # (B, S, 1)
-        acting = _less_equal(ore_dist, cfg.interaction_radius).mul_(fire)  # (B, S, K) 0/1
+        near = _less_equal(ore_dist, cfg.interaction_radius)  # (B, S, K) 0/1
+        acting = near * fire  # (B, S, K) 0/1
         onehot = (st["class"].unsqueeze(-1) == self._class_ids).float()  # (B, S, 3)
+        # in range: near an ore whose stage needs the agent's class, (B, S, K) -> (B, S)
+        needs_me = torch.bmm(onehot, required.transpose(1, 2).float())  # (B, S, K) 0/1
+        new["in_range"] = (near * needs_me).amax(-1)
         count = torch.bmm(acting.transpose(1, 2), onehot)  # (B, K, 3): firing agents per class
         met = (count >= cfg.coupling) | ~required
         advance = met.all(-1) & required.any(-1)  # (B, K)
@@ -573,6 +587,7 @@ class MiningEnv(EnvBase):
             "class": st["class"],
             "position": st["position"],
             "observation_radius": st["observation_radius"],
+            "in_range": st["in_range"],
         }
         out = TensorDict(
             {

@@ -199,6 +199,7 @@ def test_step_tensors_equals_step(preset, action_sequence):
         assert torch.equal(out.class_fitness, nxt[keys.CLASS_FITNESS])
         assert torch.equal(out.terminated, nxt[keys.TERMINATED])
         assert torch.equal(out.truncated, nxt[keys.TRUNCATED])
+        assert torch.equal(out.in_range.squeeze(-1), nxt[keys.AGENT_IN_RANGE])
         assert torch.equal(b.state["ore_stage"], nxt[keys.ORE_STAGE])
     with pytest.raises(ValueError, match="NaN or inf"):
         b.step_tensors(torch.full_like(actions[0], float("nan")))
@@ -255,6 +256,8 @@ def test_act_and_step_equals_acting_then_step(preset, compile_rules):
         torch.testing.assert_close(out.fitness, nxt[keys.TEAM_FITNESS].squeeze(-1), **tol)
         assert torch.equal(out.class_fitness, nxt[keys.CLASS_FITNESS])
         assert torch.equal(out.terminated, nxt[keys.TERMINATED]) and torch.equal(out.truncated, nxt[keys.TRUNCATED])
+        if not compile_rules:  # compiled, a position on the radius may round to the other side
+            assert torch.equal(out.in_range.squeeze(-1), nxt[keys.AGENT_IN_RANGE])
         td = nxt
     before = env.state
     with pytest.raises(ValueError, match="NaN or inf"):

@@ -313,6 +313,7 @@ def run_scenario(cfg, mode, rows, acts) -> None:
         close(nxt[keys.TEAM_REWARD], [[r.team_reward] for r in results], f"{what} team reward")
         close(nxt[keys.TEAM_FITNESS], [[r.fitness] for r in results], f"{what} fitness")
         assert nxt[keys.CLASS_FITNESS].tolist() == [r.class_fitness for r in results], f"{what} class fitness"
+        assert nxt[keys.AGENT_IN_RANGE].tolist() == [r.in_range for r in results], f"{what} in range"
         assert nxt[keys.TERMINATED].reshape(B).tolist() == [r.terminated for r in results], (
             f"{what} terminated"
         )

@@ -113,6 +113,34 @@ SINGLE_CLASS_RULES = [
 
 
 # ---------------------------------------------------------------------------------------------- coupling
+def in_range(td: TensorDict, row: int = 0) -> list[float]:
+    return td[keys.AGENT_IN_RANGE][row].tolist()
+
+
+def test_in_range_marks_the_agents_whose_firing_would_count():
+    """``("agents", "in_range")`` is 1 for an agent within the interaction radius (after moving) of an ore at a
+    stage its class acts on, fired or not and whether or not the coupling is met; 0 for the wrong class, out of
+    range, or an ore past its class's stage; 0 at reset."""
+    agents = [(ROVER, 52.0, 50.0), (CM_EXC, 50.0, 52.0), (ROVER, 54.0, 50.0)]  # distances 2, 2, 4
+    env, td = build(CM, agents, [(50.0, 50.0, 0, 0)], coupling=2)
+    assert in_range(td) == [0.0, 0.0, 0.0]
+    nxt = step(env, td, [IDLE, FIRE, IDLE])
+    assert in_range(nxt) == [1.0, 0.0, 0.0]  # only the rover in range; the excavator's stage is next
+    assert stages(nxt) == [0]
+    moved = step(env, td, [IDLE, IDLE, (-1.0, 0.0, 0.0)])  # the far rover moves 1 unit to distance 3 (inclusive)
+    assert in_range(moved) == [1.0, 0.0, 1.0]
+    # two firing rovers advance the ore to the excavators' stage: judged on the stage at the start of the step
+    env, td = build(CM, [(ROVER, 52.0, 50.0), (ROVER, 48.0, 50.0), (CM_EXC, 50.0, 52.0)], [(50.0, 50.0, 0, 0)],
+                    coupling=2)
+    nxt = step(env, td, [FIRE, FIRE, IDLE])
+    assert stages(nxt) == [1] and in_range(nxt) == [1.0, 1.0, 0.0]
+    after = step(env, nxt, [IDLE, IDLE, IDLE])
+    assert in_range(after) == [0.0, 0.0, 1.0]
+    # a refined ore needs no class
+    env, td = build(CM, agents, [(50.0, 50.0, 0, 3)], coupling=2)
+    assert in_range(step(env, td, [FIRE, FIRE, FIRE])) == [0.0, 0.0, 0.0]
+
+
 @pytest.mark.parametrize("coupling", [1, 2, 3])
 @pytest.mark.parametrize(("problem", "kind", "stage", "cls"), SINGLE_CLASS_RULES)
 def test_c_agents_of_the_required_class_advance_the_ore(problem, kind, stage, cls, coupling):
