@@ -64,3 +64,11 @@ def test_a_budget_that_is_no_frame_count_is_one_error_line(tmp_path, capsys, bud
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"error: --budget: expected a frame count such as 3M or 500k, got {budget!r}"]
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("text", ["5-3", "a", "10-", "1,,2"])
+def test_seeds_that_are_no_seeds_are_refused(text):
+    import argparse
+
+    with pytest.raises(argparse.ArgumentTypeError, match="expected seeds such as 10-14"):
+        diversity_table.parse_seeds(text)

@@ -7,7 +7,9 @@ A comparison's Table 1 pools, per problem and seed, the states of every method's
 (:func:`daim_torchrl.compare.diversity.write_diversity`), so the methods of one table must be read together; when
 they ran in different batches (the head-to-head first, the baselines later), this reads their run directories
 (``<dir>/runs/<method>/<problem>/seed<k>/``, each finished at ``--budget``: compare.py's own test,
-:func:`daim_torchrl.compare.running.run_state`) and writes ``<out>/eav.md``, ``<out>/eav.csv`` (the values, to keep
+:func:`daim_torchrl.compare.running.run_state`) with the package on the path, which must read the runs' configs and
+checkpoints (runs of an older commit: ``tools/table1_at.sh <commit> ...`` runs this script with that commit's
+package and this checkout's ``compare/diversity.py``), and writes ``<out>/eav.md``, ``<out>/eav.csv`` (the values, to keep
 in ``docs/data/``), ``behavior_<problem>.png`` and ``phylogeny_<problem>.png``. A method must be in one directory
 only; a run that is not finished is named and left out.
 """
@@ -20,9 +22,21 @@ from pathlib import Path
 from types import SimpleNamespace
 
 from daim_torchrl.compare.diversity import write_diversity
-from daim_torchrl.compare.plan import parse_problem, parse_seeds
+from daim_torchrl.compare.plan import parse_problem
 from daim_torchrl.compare.running import run_state
 from daim_torchrl.config import ConfigError, parse_frames
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``--seeds``: ``10-14`` or ``10,11,12`` (parsed here, not by ``compare.plan``, so that this script also runs
+    with an older commit's package: ``tools/table1_at.sh``)."""
+    out: list[int] = []
+    for item in text.split(","):
+        lo, dash, hi = item.strip().partition("-")
+        if not lo.isdigit() or (dash and not hi.isdigit()) or (dash and int(hi) < int(lo)):
+            raise argparse.ArgumentTypeError(f"expected seeds such as 10-14 or 10,11,12, got {text!r}")
+        out.extend(range(int(lo), int(hi if dash else lo) + 1))
+    return out
 
 
 def find_runs(dirs: list[Path], methods: list[str], problems: list, seeds: list[int], budget: int):
