@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -72,3 +73,26 @@ def test_seeds_that_are_no_seeds_are_refused(text):
 
     with pytest.raises(argparse.ArgumentTypeError, match="expected seeds such as 10-14"):
         diversity_table.parse_seeds(text)
+
+
+def test_table1_at_runs_the_script_with_a_commits_package_and_removes_its_worktree(tmp_path):
+    """``tools/table1_at.sh HEAD ...``: the script runs from a temporary worktree of the commit (here, one whose
+    runs are not finished: one error line, exit 1), and the worktree is gone afterwards; an unknown commit is
+    refused by name."""
+    import subprocess
+
+    if subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True).returncode != 0:
+        pytest.skip("not a git checkout")
+    fake_run(tmp_path / "b1", "daim", 10, None)  # still going
+    script = str(ROOT / "tools" / "table1_at.sh")
+    before = subprocess.run(["git", "-C", str(ROOT), "worktree", "list"], capture_output=True, text=True).stdout
+    env = {**os.environ, "PYTHON": sys.executable}
+    done = subprocess.run([script, "HEAD", str(tmp_path / "b1"), "--methods", "daim", "--problems", "cim_c3",
+                           "--seeds", "10", "--out", str(tmp_path / "out")], capture_output=True, text=True,
+                          timeout=300, env=env)
+    assert done.returncode == 1, done.stderr
+    assert "not finished, left out: daim cim_c3 seed10" in done.stderr and "no finished run" in done.stderr
+    after = subprocess.run(["git", "-C", str(ROOT), "worktree", "list"], capture_output=True, text=True).stdout
+    assert after == before
+    bad = subprocess.run([script, "no-such-commit", str(tmp_path / "b1")], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "error: COMMIT: no commit no-such-commit" in bad.stderr

@@ -2,6 +2,7 @@
 # Table 1 and Figures 5-6 (tools/diversity_table.py) of runs made by an older commit, whose configs and checkpoints
 # today's package no longer reads: runs the script with that commit's package, in a temporary git worktree, and this
 # checkout's compare/diversity.py (eav.csv, bootstrap intervals) copied into it. The worktree is removed at the end.
+# The interpreter: $PYTHON, default python.
 #
 #   tools/table1_at.sh 1389ffd runs/b26_cim_c3 runs/b26_base_cim_c3 --methods daim,merl_shaped,im_shaped,mrl_shaped \
 #       --problems cim_c3 --seeds 10-14 --budget 3M --out runs/b26_div_cim_c3
@@ -17,4 +18,4 @@ tree=$(mktemp -d)/daim-torchrl-$commit
 git -C "$here" worktree add --quiet --detach "$tree" "$commit"
 trap 'git -C "$here" worktree remove --force "$tree"' EXIT
 cp "$here/daim_torchrl/compare/diversity.py" "$tree/daim_torchrl/compare/diversity.py"
-PYTHONPATH="$tree" python "$here/tools/diversity_table.py" "$@"
+PYTHONPATH="$tree" "${PYTHON:-python}" "$here/tools/diversity_table.py" "$@"
