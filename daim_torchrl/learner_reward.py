@@ -58,12 +58,11 @@ def learner_reward(batch: TensorDictBase, class_index: int, config: RewardConfig
         (N, 1) rewards, the shape of ``("next", "agents", "reward")``.
     """
     reward = batch.get(keys.NEXT_AGENT_REWARD)
+    fire = batch.get(keys.ACTION)[..., 2:].clamp(-1.0, 1.0)  # (N, 1)
     if config.fire_bonus > 0:
-        reach = ore_in_reach(batch.get(keys.OBSERVATION), class_index, actable)  # (N,)
-        fire = batch.get(keys.ACTION)[..., 2].clamp(-1.0, 1.0)
-        reward = reward + (config.fire_bonus * reach.to(fire.dtype) * fire).unsqueeze(-1)
+        reach = ore_in_reach(batch.get(keys.OBSERVATION), class_index, actable).unsqueeze(-1)  # (N, 1)
+        reward = reward + config.fire_bonus * reach.to(fire.dtype) * fire
     if config.range_fire_bonus > 0:
-        fire = batch.get(keys.ACTION)[..., 2:].clamp(-1.0, 1.0)  # (N, 1)
         reward = reward + config.range_fire_bonus * batch.get(keys.NEXT_IN_RANGE) * fire
     if config.transition_bonus > 0:
         reward = reward + config.transition_bonus * batch.get(keys.NEXT_TRANSITIONS)

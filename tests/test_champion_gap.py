@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tools"))
@@ -60,4 +61,7 @@ def test_no_evaluation_at_the_frames_is_an_error(tmp_path, capsys):
     batch = _batch(tmp_path / "b", ["daim,cm,3,10,500,0.1,0.1,0.1"], ["daim,cm,3,10,500,0"])
     assert champion_gap.main([str(batch), "--frames", "3M"]) == 1
     assert "no run of" in capsys.readouterr().err
-    assert champion_gap.main([str(batch), "--frames", "lots"]) == 2
+    with pytest.raises(SystemExit) as stopped:  # argparse: the usage and one error line naming --frames
+        champion_gap.main([str(batch), "--frames", "lots"])
+    assert stopped.value.code == 2
+    assert "argument --frames: expected a frame count such as 3M or 500k, got 'lots'" in capsys.readouterr().err

@@ -19,11 +19,11 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from merge_comparisons import frames_arg  # tools/, the script's own directory
 
 from daim_torchrl.compare.evals import value_at
 from daim_torchrl.compare.merge import read_evals_of
 from daim_torchrl.compare.stats import iqm_and_mean
-from daim_torchrl.config import ConfigError, parse_frames
 
 COLUMNS = ("eval_phi", "elite_mean", "elite_best")
 
@@ -63,21 +63,15 @@ def table(found: dict) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("dirs", type=Path, nargs="+", help="saved compare.py batches (docs/data/<batch>)")
-    parser.add_argument("--frames", default="3M", help="the frame count to read each run at (default 3M)")
+    parser.add_argument("--frames", type=frames_arg, default=3_000_000,
+                        help="the frame count to read each run at (default 3M)")
     parser.add_argument("--methods", default=None, help="comma-separated methods (default: every one)")
     args = parser.parse_args(argv)
-    try:
-        frames = parse_frames("--frames", args.frames)
-    except ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    if frames is None or frames < 1:
-        print(f"error: --frames: expected a frame count such as 3M or 500k, got {args.frames!r}", file=sys.stderr)
-        return 2
     methods = args.methods.split(",") if args.methods else None
-    found = values(args.dirs, frames, methods)
+    found = values(args.dirs, args.frames, methods)
     if not found:
-        print(f"error: no run of {', '.join(map(str, args.dirs))} has an evaluation at {args.frames}", file=sys.stderr)
+        where = ", ".join(map(str, args.dirs))
+        print(f"error: no run of {where} has an evaluation at {args.frames:,} frames", file=sys.stderr)
         return 1
     print(table(found))
     return 0

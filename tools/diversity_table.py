@@ -72,9 +72,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         budget = parse_frames("--budget", args.budget)
-    except ConfigError as err:
-        budget = err
-    if not isinstance(budget, int) or budget < 1:
+    except ConfigError:  # a fraction of a frame
+        budget = None
+    if budget is None or budget < 1:
         print(f"error: --budget: expected a frame count such as 3M or 500k, got {args.budget!r}", file=sys.stderr)
         return 2
     problems = [parse_problem(p) for p in args.problems.split(",")]

@@ -16,6 +16,6 @@ here=$(cd "$(dirname "$0")/.." && pwd)
 git -C "$here" rev-parse --verify --quiet "$commit^{commit}" >/dev/null || { echo "error: COMMIT: no commit $commit in $here" >&2; exit 2; }
 tree=$(mktemp -d)/daim-torchrl-$commit
 git -C "$here" worktree add --quiet --detach "$tree" "$commit"
-trap 'git -C "$here" worktree remove --force "$tree"' EXIT
+trap 'git -C "$here" worktree remove --force "$tree"; rmdir "$(dirname "$tree")"' EXIT
 cp "$here/daim_torchrl/compare/diversity.py" "$tree/daim_torchrl/compare/diversity.py"
 PYTHONPATH="$tree" "${PYTHON:-python}" "$here/tools/diversity_table.py" "$@"

@@ -486,11 +486,11 @@ class MiningEnv(EnvBase):
         required = self._required_table[code] & active.unsqueeze(-1)  # (B, K, 3)
         fire = (action[..., 2:] > 0).float()  # (B, S, 1)
         near = _less_equal(ore_dist, cfg.interaction_radius)  # (B, S, K) 0/1
-        acting = near * fire  # (B, S, K) 0/1
         onehot = (st["class"].unsqueeze(-1) == self._class_ids).float()  # (B, S, 3)
-        # in range: near an ore whose stage needs the agent's class, (B, S, K) -> (B, S)
-        needs_me = torch.bmm(onehot, required.transpose(1, 2).float())  # (B, S, K) 0/1
-        new["in_range"] = (near * needs_me).amax(-1)
+        # in range: near an ore whose stage needs the agent's class. bmm counts, per agent and class, the near ores
+        # that need the class (B, S, 3); the agent's own class's count is picked by the one-hot: (B, S)
+        new["in_range"] = (torch.bmm(near, required.float()) * onehot).sum(-1).clamp_(max=1.0)
+        acting = near.mul_(fire)  # (B, S, K) 0/1, in place: near is not read again
         count = torch.bmm(acting.transpose(1, 2), onehot)  # (B, K, 3): firing agents per class
         met = (count >= cfg.coupling) | ~required
         advance = met.all(-1) & required.any(-1)  # (B, K)
