@@ -20,7 +20,7 @@ def block(text: str, markers: tuple[str, str]) -> str:
 
 def test_the_readme_and_results_hold_the_table_computed_from_the_saved_data():
     sources, blocks = heldout_table.render(3_000_000)
-    assert sources and all(p.name.startswith("b26_") and "abl1M" not in p.name for p in sources)
+    assert sources and all(p.name.startswith("b26_") for p in sources)
     assert block((ROOT / "README.md").read_text(), heldout_table.MARKERS["readme"]) == blocks["readme"]
     assert block((ROOT / "docs" / "results.md").read_text(), heldout_table.MARKERS["results"]) == blocks["results"]
 
@@ -45,23 +45,44 @@ def test_screen_lists_a_method_whose_first_three_seeds_stay_below_the_bar_at_1m(
                                   **{("mrl", s): [(1_000_000, 0.1)] for s in (10, 12)},             # seed 11 missing
                                   ("mrl", 11): [(1_000_000, 0.35)],                                 # passes the screen
                                   **{("merl", s): [(1_000_000, 0.1)] for s in (10, 11)}})           # two seeds only
-    _batch(tmp_path, "b26_abl", {("daim_no_fire", s): [(1_000_000, 0.1)] for s in (10, 11, 12)})   # an ablation
-    sources, table, screen, daim_at_screen = heldout_table.compute(3_000_000, tmp_path)
-    assert [p.name for p in sources] == ["b26_base", "b26_head"]
-    assert list(table[("cim", 3)]) == ["daim"]
-    assert screen == {("cim", 3): {"im": {10: 0.1, 11: 0.1, 12: 0.1}}}
-    assert daim_at_screen == {("cim", 3): {10: 0.6, 11: 0.61, 12: 0.62}}
-    text = heldout_table.results_block(table, 3_000_000, sources, screen, daim_at_screen)
+    held = heldout_table.compute(3_000_000, tmp_path)
+    assert [p.name for p in held.sources] == ["b26_base", "b26_head"]
+    assert list(held.table[("cim", 3)]) == ["daim"]
+    assert held.stopped == {("cim", 3): {"im": {10: 0.1, 11: 0.1, 12: 0.1}}}
+    assert held.waiting == {("cim", 3): {"mrl": {10: 0.1, 11: 0.35, 12: 0.1}}}  # passed the screen, no 3 M run
+    assert held.daim_at_screen == {("cim", 3): {10: 0.6, 11: 0.61, 12: 0.62}}
+    text = heldout_table.results_block(held)
     im_row = next(line for line in text.splitlines() if line.startswith("| `im`"))
     assert "3, stopped at 1 M" in im_row and im_row.endswith("| 3/3 |")  # daim at 1 M beats 0.1 on every seed
     assert "1.000 [1.000, 1.000]" in im_row
     assert "Stopped at the screen (seeds 10-12 all below 0.3 at 1 M): `im`" in text
     assert text.count("| `daim` |") == 1  # daim's 1 M values are the comparison, not a second row
+    mrl_row = next(line for line in text.splitlines() if line.startswith("| `mrl`"))
+    assert "3, at 1 M, 3 M to run" in mrl_row
+    assert "Past the screen, their runs at 3 M still to come: `mrl`." in text
+    missing = text.split("No held-out runs yet: ", 1)[1].split(".", 1)[0]
+    assert "`merl`" in missing and "`mrl`" not in missing and "`daim`" not in missing  # merl: two seeds only
+
+
+def test_ablation_rows_share_the_table_but_are_never_the_readme_rival(tmp_path):
+    runs = {("daim", s): [(1_000_000, 0.5), (3_000_000, 0.6)] for s in range(10, 15)}
+    runs.update({("daim_no_fire", s): [(1_000_000, 0.8), (3_000_000, 0.9)] for s in range(10, 15)})  # above daim
+    runs.update({("ccea", s): [(1_000_000, 0.1), (3_000_000, 0.1)] for s in range(10, 15)})
+    _batch(tmp_path, "b26_head", runs)
+    held = heldout_table.compute(3_000_000, tmp_path)
+    assert sorted(held.table[("cim", 3)]) == ["ccea", "daim", "daim_no_fire"]
+    text = heldout_table.results_block(held)
+    lines = text.splitlines()
+    order = [i for i, line in enumerate(lines) if line.startswith(("| `ccea`", "| `daim_no_fire`"))]
+    assert len(order) == 2 and lines[order[0]].startswith("| `ccea`")  # the baselines first
+    assert "| `daim_no_fire` | 5 |" in text and "| 0/5 |" in text
+    readme = heldout_table.readme_block(held.table, 3_000_000)
+    assert "strongest rival `ccea`" in readme and "daim_no_fire" not in readme
 
 
 def test_a_method_with_all_five_seeds_at_the_budget_is_not_screened(tmp_path):
     runs = {("daim", s): [(1_000_000, 0.5), (3_000_000, 0.6)] for s in range(10, 15)}
     runs.update({("im", s): [(1_000_000, 0.1), (3_000_000, 0.4)] for s in range(10, 15)})
     _batch(tmp_path, "b26_head", runs)
-    _, table, screen, _ = heldout_table.compute(3_000_000, tmp_path)
-    assert screen == {} and sorted(table[("cim", 3)]) == ["daim", "im"]
+    held = heldout_table.compute(3_000_000, tmp_path)
+    assert held.stopped == held.waiting == {} and sorted(held.table[("cim", 3)]) == ["daim", "im"]

@@ -13,8 +13,10 @@ checks that both files hold what this computes.
 
 **The screen** (issue 26's rule): a method whose first three held-out seeds (10-12) all score below 0.3 at 1 M
 frames may stop there. Such a method, unless it has all five seeds at ``--frames``, is listed under its table as
-stopped at the screen, with its 1 M values and ``daim``'s at 1 M beside them (the same budget). The ablation
-methods (``daim_no_*``) have their own table in docs/results.md and are left out here.
+stopped at the screen, with its 1 M values and ``daim``'s at 1 M beside them (the same budget). A method that
+passed the screen but has no run at ``--frames`` yet (an ablation row whose 3 M runs are still to come) is listed
+the same way, marked as waiting for its runs at ``--frames``. The ablation rows (``daim_no_*``) sit in the same
+tables, after the baselines; the README block names no ablation as a rival.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -38,6 +41,20 @@ MARKERS = {"results": ("<!-- heldout:start -->", "<!-- heldout:end -->"),
 SCREEN_FRAMES, SCREEN_BELOW, SCREEN_SEEDS, FULL_SEEDS = 1_000_000, 0.3, (10, 11, 12), (10, 11, 12, 13, 14)
 ORDER = ("daim", "daim_paper", "ccea", "learners_team", "merl", "merl_shaped", "im", "im_shaped", "mrl", "mrl_shaped",
          "daim_no_diversity", "daim_no_alignment", "daim_no_bonus", "daim_no_fire", "daim_no_team")
+ABLATION = "daim_no_"
+
+
+class Held(NamedTuple):
+    """The held-out table at ``frames``: each of ``table``, ``stopped``, ``waiting`` maps (problem, coupling) ->
+    method -> seed -> eval_phi (``table`` at ``frames``; the other two at the screen's 1 M, see
+    :func:`screened`), and ``daim_at_screen`` (problem, coupling) -> seed -> ``daim``'s eval_phi at 1 M."""
+
+    frames: int
+    sources: list[Path]
+    table: dict
+    stopped: dict
+    waiting: dict
+    daim_at_screen: dict
 
 
 def batches(data: Path = DATA, frames: int | None = None) -> list[Path]:
@@ -48,11 +65,11 @@ def batches(data: Path = DATA, frames: int | None = None) -> list[Path]:
 
 
 def scores(directories: list[Path], frames: int) -> dict[tuple[str, int], dict[str, dict[int, float]]]:
-    """(problem, coupling) -> method -> held-out seed -> eval_phi at ``frames`` (the ablations left out)."""
+    """(problem, coupling) -> method -> held-out seed -> eval_phi at ``frames``."""
     evals, ends = read_evals_of(directories)
     out: dict = {}
     for (method, problem, coupling, seed), runs in evals.items():
-        if seed < HELD_OUT or method.startswith("daim_no_"):
+        if seed < HELD_OUT:
             continue
         value = value_at(runs, frames, end=ends.get((method, problem, coupling, seed)))
         if value is not None:
@@ -60,18 +77,25 @@ def scores(directories: list[Path], frames: int) -> dict[tuple[str, int], dict[s
     return out
 
 
-def screened(full: dict, at_screen: dict) -> dict[tuple[str, int], dict[str, dict[int, float]]]:
-    """(problem, coupling) -> method -> seed -> eval_phi at 1 M of the methods stopped at the screen: seeds 10-12
-    all scored at 1 M and all below 0.3, and not all of seeds 10-14 scored in ``full`` (the table's budget)."""
-    out: dict = {}
+def screened(full: dict, at_screen: dict) -> tuple[dict, dict]:
+    """The methods shown at the screen's budget, 1 M frames, each (problem, coupling) -> method -> seed -> eval_phi
+    at 1 M of seeds 10-12, as two dicts: those stopped at the screen (seeds 10-12 all below 0.3, and not all of
+    seeds 10-14 scored in ``full``, the table's budget) and those that passed it with no run in ``full`` yet
+    (waiting for their runs at the table's budget)."""
+    stopped: dict = {}
+    waiting: dict = {}
     for group, methods in at_screen.items():
         for method, values in methods.items():
             if method == "daim" or not all(s in values for s in SCREEN_SEEDS):
                 continue
-            if all(values[s] < SCREEN_BELOW for s in SCREEN_SEEDS) and \
-                    not all(s in full.get(group, {}).get(method, {}) for s in FULL_SEEDS):
-                out.setdefault(group, {})[method] = {s: values[s] for s in SCREEN_SEEDS}
-    return out
+            at_full = full.get(group, {}).get(method, {})
+            first = {s: values[s] for s in SCREEN_SEEDS}
+            if all(v < SCREEN_BELOW for v in first.values()):
+                if not all(s in at_full for s in FULL_SEEDS):
+                    stopped.setdefault(group, {})[method] = first
+            elif not at_full:
+                waiting.setdefault(group, {})[method] = first
+    return stopped, waiting
 
 
 def _ordered(methods) -> list[str]:
@@ -87,16 +111,17 @@ def paired_wins(daim: dict[int, float] | None, other: dict[int, float]) -> str:
     return f"{sum(daim[s] > other[s] for s in shared)}/{len(shared)}"
 
 
-def _rows(methods: dict, daim: dict[int, float] | None, est: dict, screen: bool = False) -> list[str]:
-    """The table rows of ``methods`` (``est``: their :func:`iqm_and_mean`), each against ``daim``'s values."""
+def _rows(methods: dict, daim: dict[int, float] | None, est: dict, label: str | None = None) -> list[str]:
+    """The table rows of ``methods`` (``est``: their :func:`iqm_and_mean`), each against ``daim``'s values;
+    ``label`` (rows at the screen's budget) follows the seed count and leaves ``daim``'s own row out."""
     lines = []
     for method in _ordered(methods):
-        if screen and method == "daim":
+        if label and method == "daim":
             continue
         poi = "" if daim is None or method == "daim" else str(probability_of_improvement(
             np.array(list(daim.values())), np.array(list(methods[method].values()))))
         wins = paired_wins(daim, methods[method]) if method != "daim" else ""
-        seeds = f"{len(methods[method])}, stopped at 1 M" if screen else str(len(methods[method]))
+        seeds = f"{len(methods[method])}, {label}" if label else str(len(methods[method]))
         lines.append(f"| `{method}` | {seeds} | {est[method]['iqm']} | {est[method]['mean']} | {poi} | {wins} |")
     return lines
 
@@ -105,31 +130,42 @@ def _estimates(methods: dict) -> dict:
     return iqm_and_mean({m: np.array(list(v.values())) for m, v in methods.items()})
 
 
-def results_block(table: dict, frames: int, sources: list[Path], screen: dict | None = None,
-                  daim_at_screen: dict | None = None) -> str:
-    """The per-problem tables; ``screen`` (from :func:`screened`) adds the methods stopped at 1 M, each compared
-    with ``daim_at_screen`` (problem -> seed -> ``daim``'s eval_phi at 1 M)."""
-    label = f"{frames / 1e6:g} M"
-    screen, daim_at_screen = screen or {}, daim_at_screen or {}
+def _names(methods) -> str:
+    return ", ".join(f"`{m}`" for m in _ordered(methods))
+
+
+def results_block(held: Held) -> str:
+    """The per-problem tables of ``held``: the methods at its budget, then those shown at the screen's (stopped
+    there, or waiting for their runs at the budget), each compared with ``daim`` at 1 M on the same seeds."""
+    label, screen_label = f"{held.frames / 1e6:g} M", f"{SCREEN_FRAMES / 1e6:g} M"
     lines = [f"`eval_phi` at {label} frames on the held-out seeds (`python tools/heldout_table.py --write`, from "
-             + ", ".join(f"`docs/data/{p.name}/`" for p in sources) + "):", ""]
-    for group in sorted(set(table) | set(screen)):
+             + ", ".join(f"`docs/data/{p.name}/`" for p in held.sources) + "):", ""]
+    for group in sorted(set(held.table) | set(held.stopped) | set(held.waiting)):
         problem, coupling = group
-        stopped = screen.get(group, {})
-        methods = {m: v for m, v in table.get(group, {}).items() if m not in stopped}
+        stopped, waiting = held.stopped.get(group, {}), held.waiting.get(group, {})
+        methods = {m: v for m, v in held.table.get(group, {}).items() if m not in stopped}
         lines += [f"**{PROBLEMS.get(problem, problem)}, c={coupling}**", "",
                   "| method | seeds | IQM | mean | P(daim > method) | daim higher, same seed |",
                   "|---|---|---|---|---|---|"]
         lines += _rows(methods, methods.get("daim"), _estimates(methods))
-        if stopped:
-            daim = daim_at_screen.get(group)
-            at_screen = {**({"daim": daim} if daim else {}), **stopped}
+        if stopped or waiting:
+            daim = held.daim_at_screen.get(group)
+            at_screen = {**({"daim": daim} if daim else {}), **stopped, **waiting}
             est = _estimates(at_screen)
-            lines += _rows(at_screen, daim, est, screen=True)
-            lines += ["", f"Stopped at the screen (seeds {SCREEN_SEEDS[0]}-{SCREEN_SEEDS[-1]} all below {SCREEN_BELOW} at "
-                      f"{SCREEN_FRAMES / 1e6:g} M): " + ", ".join(f"`{m}`" for m in _ordered(stopped)) + "; their "
-                      f"rows are at {SCREEN_FRAMES / 1e6:g} M frames, beside `daim` at {SCREEN_FRAMES / 1e6:g} M on the same seeds"
-                      + (f" (IQM {est['daim']['iqm']})" if daim else "") + "."]
+            lines += _rows({"daim": daim, **stopped} if daim else stopped, daim, est, f"stopped at {screen_label}")
+            lines += _rows({"daim": daim, **waiting} if daim else waiting, daim, est,
+                           f"at {screen_label}, {label} to run")
+            notes = []
+            if stopped:
+                notes.append(f"Stopped at the screen (seeds {SCREEN_SEEDS[0]}-{SCREEN_SEEDS[-1]} all below "
+                             f"{SCREEN_BELOW} at {screen_label}): {_names(stopped)}.")
+            if waiting:
+                notes.append(f"Past the screen, their runs at {label} still to come: {_names(waiting)}.")
+            lines += ["", " ".join(notes) + f" These rows are at {screen_label} frames, beside `daim` at "
+                      f"{screen_label} on the same seeds" + (f" (IQM {est['daim']['iqm']})" if daim else "") + "."]
+        missing = [m for m in ORDER if m not in {**methods, **stopped, **waiting}]
+        if missing:
+            lines += ["", f"No held-out runs yet: {_names(missing)}."]
         lines.append("")
     return "\n".join(lines).rstrip() + "\n"
 
@@ -142,7 +178,7 @@ def readme_block(table: dict, frames: int) -> str:
         if "daim" not in methods:
             continue
         est = iqm_and_mean({m: np.array(list(v.values())) for m, v in methods.items()})
-        rivals = [m for m in methods if m != "daim"]
+        rivals = [m for m in methods if m != "daim" and not m.startswith(ABLATION)]
         text = f"- {PROBLEMS.get(problem, problem)}, c={coupling}: `daim` {est['daim']['iqm']}"
         if rivals:
             best = max(rivals, key=lambda m: est[m]["iqm"].value)
@@ -165,26 +201,26 @@ def replace_block(text: str, markers: tuple[str, str], block: str) -> str:
     return f"{head}{start}\n{block}{end}{tail}"
 
 
-def compute(frames: int, data: Path = DATA):
-    """(sources, table at ``frames``, the methods stopped at the screen, ``daim`` at the screen's budget)."""
+def compute(frames: int, data: Path = DATA) -> Held:
+    """The held-out table at ``frames`` from the saved batches in ``data``, with the methods shown at the screen."""
     full_sources = batches(data, frames)
     screen_sources = batches(data, SCREEN_FRAMES)
     table = scores(full_sources, frames)
     at_screen = scores(screen_sources, SCREEN_FRAMES)
-    screen = screened(table, at_screen)
+    stopped, waiting = screened(table, at_screen)
+    shown = {g: {**stopped.get(g, {}), **waiting.get(g, {})} for g in set(stopped) | set(waiting)}
     daim_at_screen = {g: {s: v for s, v in ms["daim"].items() if s in SCREEN_SEEDS}
-                      for g, ms in at_screen.items() if g in screen and "daim" in ms}
+                      for g, ms in at_screen.items() if g in shown and "daim" in ms}
     used = {p for p in screen_sources if any(scores([p], SCREEN_FRAMES).get(g, {}).keys() & set(ms)
-                                             for g, ms in screen.items())}
-    return sorted(set(full_sources) | used), table, screen, daim_at_screen
+                                             for g, ms in shown.items())}
+    return Held(frames, sorted(set(full_sources) | used), table, stopped, waiting, daim_at_screen)
 
 
 def render(frames: int, data: Path = DATA) -> tuple[list[Path], dict[str, str]]:
     """The sources and the two blocks, ``{"results": ..., "readme": ...}``; the README names no screened method."""
-    sources, table, screen, daim_at_screen = compute(frames, data)
-    kept = {g: {m: v for m, v in ms.items() if m not in screen.get(g, {})} for g, ms in table.items()}
-    return sources, {"results": results_block(table, frames, sources, screen, daim_at_screen),
-                     "readme": readme_block(kept, frames)}
+    held = compute(frames, data)
+    kept = {g: {m: v for m, v in ms.items() if m not in held.stopped.get(g, {})} for g, ms in held.table.items()}
+    return held.sources, {"results": results_block(held), "readme": readme_block(kept, frames)}
 
 
 def main() -> int:

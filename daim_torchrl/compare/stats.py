@@ -3,6 +3,11 @@
 Scores are ``(runs, tasks)`` arrays (one task: a problem; one column); every function takes a dict of method ->
 scores. Intervals are stratified bootstrap percentile intervals (rliable's default), so an interval of a score in
 [0, 1] stays in [0, 1].
+
+The bootstrap is rliable's (and arch's, under it); the statistic it recomputes on every resample is
+:func:`iqm` / :func:`improvement`, which return exactly what rliable's ``aggregate_iqm`` and
+``probability_of_improvement`` return (``tests/test_stats.py`` checks equality on random and tied scores) without
+scipy's per-call argument handling, which took 0.5-1 ms of each of the 10,000 resamples.
 """
 
 from __future__ import annotations
@@ -57,6 +62,29 @@ def _global_seed(seed: int):
         np.random.set_state(state)  # noqa: NPY002
 
 
+def iqm(scores: np.ndarray) -> float:
+    """The interquartile mean (25% trimmed mean) of every entry of ``scores``, as ``scipy.stats.trim_mean(scores,
+    0.25, axis=None)`` computes it (the same partition and mean, so the same bits): rliable's ``aggregate_iqm``."""
+    a = np.asarray(scores).ravel()
+    cut = int(0.25 * a.shape[0])
+    return np.mean(np.partition(a, (cut, a.shape[0] - cut - 1))[cut:a.shape[0] - cut])
+
+
+def improvement(scores_x: np.ndarray, scores_y: np.ndarray) -> float:
+    """P(X > Y) of ``(runs_x, tasks)`` against ``(runs_y, tasks)`` scores, averaged over tasks: per task the share of
+    run pairs where x is above y, ties counting half (the Mann-Whitney U over ``runs_x * runs_y``), and 0.5 for
+    identical columns: rliable's ``probability_of_improvement``."""
+    per_task = []
+    for task in range(scores_x.shape[1]):  # tasks: one per problem, not a hot loop
+        x, y = scores_x[:, task], scores_y[:, task]
+        if np.array_equal(x, y):
+            per_task.append(0.5)
+            continue
+        u = (x[:, None] > y[None, :]).sum() + 0.5 * (x[:, None] == y[None, :]).sum()
+        per_task.append(u / (x.shape[0] * y.shape[0]))
+    return np.mean(per_task)
+
+
 def _interval_estimates(data, func, reps: int, seed: int):
     """rliable's stratified bootstrap, seeded. rliable 1.2 passes ``random_state`` to arch, which warns that it is
     deprecated and, for the independent bootstrap of two score sets (the probability of improvement), draws from
@@ -80,7 +108,7 @@ def iqm_and_mean(scores: Mapping[str, np.ndarray], *, seed: int = 0, reps: int =
     data = _scores(scores)
 
     def aggregate(x: np.ndarray) -> np.ndarray:
-        return np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)])
+        return np.array([iqm(x), metrics.aggregate_mean(x)])
 
     points, intervals = _interval_estimates(data, aggregate, reps, seed)
     return {name: {stat: Estimate(float(points[name][k]), float(intervals[name][0, k]), float(intervals[name][1, k]))
@@ -99,7 +127,7 @@ def probability_of_improvement(x: np.ndarray, y: np.ndarray, *, seed: int = 0, r
     """
     data = _scores({"x": x, "y": y})
     pair = {"x,y": (data["x"], data["y"])}
-    points, intervals = _interval_estimates(pair, metrics.probability_of_improvement, reps, seed)
+    points, intervals = _interval_estimates(pair, improvement, reps, seed)
     low, high = np.asarray(intervals["x,y"]).reshape(-1)
     return Estimate(float(points["x,y"]), float(low), float(high))
 
@@ -113,4 +141,5 @@ def performance_profile(scores: Mapping[str, np.ndarray], taus: np.ndarray, *, r
         return rly.create_performance_profile(data, taus, reps=reps)
 
 
-__all__ = ["REPS", "Estimate", "iqm_and_mean", "performance_profile", "probability_of_improvement"]
+__all__ = ["REPS", "Estimate", "improvement", "iqm", "iqm_and_mean", "performance_profile",
+           "probability_of_improvement"]
