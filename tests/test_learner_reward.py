@@ -71,8 +71,11 @@ def test_a_shaped_method_without_the_bonus_is_warned_about(tmp_path):
               "variant=merl0_shaped:merl_shaped:reward.transition_bonus=0", "problems=cim_c3", "seeds=0", "dry_run=true"]
     done = subprocess.run(script, capture_output=True, text=True, timeout=300, check=True)
     warnings = [line for line in done.stderr.splitlines() if line.startswith("warning:")]
-    assert warnings == ["warning: method merl0_shaped is named shaped but its learner reward has transition_bonus=0 "
-                        "and fire_bonus=2: its learner reward is not DA-IM's"]
+    assert warnings == ["warning: method merl0_shaped is named shaped but its learner reward is not daim's: "
+                        f"transition_bonus=0 (daim's {METHODS['daim'].overrides['island']['reward']['transition_bonus']:g})"]
+    quiet = subprocess.run([*script[:4], *script[5:]], capture_output=True,
+                           text=True, timeout=300, check=True)
+    assert "warning:" not in quiet.stderr  # merl_shaped itself is on daim's reward
 
 
 def test_a_budget_that_cannot_finish_the_first_iteration_is_said_at_start(tmp_path):

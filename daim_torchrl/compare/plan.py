@@ -10,14 +10,15 @@ import os
 import re
 import sys
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Literal
 
 import yaml
 
-from daim_torchrl.compare.methods import _NAME, METHODS, Method
+from daim_torchrl.compare.methods import _NAME, METHODS, REWARD, Method
 from daim_torchrl.config import ConfigError, from_dict, leaves, merge, parse_frames, to_dict
+from daim_torchrl.learner_reward import RewardConfig
 from daim_torchrl.recipe import parse
 from daim_torchrl.rundir import CONFIG_NAME, RunError, check_same_run
 from daim_torchrl.validation import Validated, param
@@ -362,21 +363,26 @@ def make_plan(settings: CompareConfig) -> Plan:
     return Plan(settings, methods, problems, runs)
 
 
-def learner_reward_settings(algo_cfg) -> tuple[float, float] | None:
-    """(transition bonus, fire bonus) of an algorithm config's learner reward (``RewardConfig``: DA-IM's
-    ``island.reward``, the others' ``reward``), or None where it has none (CCEA)."""
-    reward = getattr(getattr(algo_cfg, "island", algo_cfg), "reward", None)
-    return None if reward is None else (reward.transition_bonus, reward.fire_bonus)
+def learner_reward_of(algo_cfg):
+    """An algorithm config's learner reward (``RewardConfig``: DA-IM's ``island.reward``, the others' ``reward``),
+    or None where it has none (CCEA)."""
+    return getattr(getattr(algo_cfg, "island", algo_cfg), "reward", None)
 
 
 def _warn_unshaped(name: str, algo_cfg) -> None:
-    """One warning line when a method named ``*_shaped`` runs without the shaped learner reward."""
+    """One warning line when a method named ``*_shaped`` runs on a learner reward other than ``daim``'s (the
+    fields that differ, with ``daim``'s values)."""
     if not name.endswith("_shaped"):
         return
-    settings = learner_reward_settings(algo_cfg)
-    if settings is not None and min(settings) <= 0:
-        print(f"warning: method {name} is named shaped but its learner reward has transition_bonus={settings[0]:g} "
-              f"and fire_bonus={settings[1]:g}: its learner reward is not DA-IM's", file=sys.stderr)
+    reward = learner_reward_of(algo_cfg)
+    if reward is None:
+        return
+    daim = RewardConfig(**REWARD)
+    differ = [f"{f.name}={getattr(reward, f.name):g} (daim's {getattr(daim, f.name):g})" for f in fields(reward)
+              if getattr(reward, f.name) != getattr(daim, f.name)]
+    if differ:
+        print(f"warning: method {name} is named shaped but its learner reward is not daim's: {', '.join(differ)}",
+              file=sys.stderr)
 
 
 def parse_variant(text: str, methods: Mapping[str, Method]) -> tuple[str, Method]:
