@@ -86,8 +86,7 @@ register_method("daim_no_alignment", "daim",
                 doc="daim with mu held uniform (alpha = 0): no team-composition alignment")
 register_method("daim_no_bonus", "daim", merge(PRESETS["daim"], {"island": {"reward": {"transition_bonus": 0.0}}}),
                 doc="daim without the transition bonus in the learner reward")
-register_method("daim_no_fire", "daim",
-                merge(PRESETS["daim"], {"island": {"reward": {"fire_bonus": 0.0, "range_fire_bonus": 0.0}}}),
+register_method("daim_no_fire", "daim", merge(PRESETS["daim"], {"island": {"reward": {"fire_bonus": 0.0}}}),
                 doc="daim without the firing term in the learner reward (the fire output learned from r_d)")
 register_method("daim_no_team", "daim", merge(PRESETS["daim"], {"learners_team": {"episodes": 0}}),
                 doc="daim without the learners' team trained and migrated every generation")
