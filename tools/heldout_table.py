@@ -113,11 +113,9 @@ def paired_wins(daim: dict[int, float] | None, other: dict[int, float]) -> str:
 
 def _rows(methods: dict, daim: dict[int, float] | None, est: dict, label: str | None = None) -> list[str]:
     """The table rows of ``methods`` (``est``: their :func:`iqm_and_mean`), each against ``daim``'s values;
-    ``label`` (rows at the screen's budget) follows the seed count and leaves ``daim``'s own row out."""
+    ``label`` (rows at the screen's budget) follows the seed count."""
     lines = []
     for method in _ordered(methods):
-        if label and method == "daim":
-            continue
         poi = "" if daim is None or method == "daim" else str(probability_of_improvement(
             np.array(list(daim.values())), np.array(list(methods[method].values()))))
         wins = paired_wins(daim, methods[method]) if method != "daim" else ""
@@ -152,9 +150,8 @@ def results_block(held: Held) -> str:
             daim = held.daim_at_screen.get(group)
             at_screen = {**({"daim": daim} if daim else {}), **stopped, **waiting}
             est = _estimates(at_screen)
-            lines += _rows({"daim": daim, **stopped} if daim else stopped, daim, est, f"stopped at {screen_label}")
-            lines += _rows({"daim": daim, **waiting} if daim else waiting, daim, est,
-                           f"at {screen_label}, {label} to run")
+            lines += _rows(stopped, daim, est, f"stopped at {screen_label}")
+            lines += _rows(waiting, daim, est, f"at {screen_label}, {label} to run")
             notes = []
             if stopped:
                 notes.append(f"Stopped at the screen (seeds {SCREEN_SEEDS[0]}-{SCREEN_SEEDS[-1]} all below "
