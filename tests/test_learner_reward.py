@@ -52,7 +52,7 @@ def test_daim_and_the_shaped_baselines_train_on_one_learner_reward():
     daim.step()
     rows = [daim.buffers[c].sample() for c in range(3)]
     assert all(float(r.get(keys.NEXT_TRANSITIONS).abs().sum()) >= 0 for r in rows)
-    reference = RewardConfig(fire_bonus=2.0, transition_bonus=10.0)
+    reference = RewardConfig(fire_bonus=0.5, transition_bonus=10.0)
     actable = actable_kinds(daim.env.rules)
     expected = [learner_reward(r, c, reference, actable) for c, r in enumerate(rows)]
     # the rows must tell the terms apart: the firing term moves the reward off r_d somewhere

@@ -167,7 +167,8 @@ PRESETS["daim_fixes"] = merge(PRESETS["daim_paper"], FIXES)
 #: MERL's structure on top of the fixes (docs/deviations.md): the islands' learners trained and migrated as one
 #: team every generation, rewarded per ore transition of their class.
 LEARNERS: dict[str, Any] = {
-    "learners_team": {"episodes": 16}, "island": {"reward": {"transition_bonus": 10.0}},  # updates: 100
+    "learners_team": {"episodes": 16},  # its updates: 100
+    "island": {"reward": {"transition_bonus": 10.0, "fire_bonus": 0.5}},
 }
 PRESETS["daim"] = merge(PRESETS["daim_fixes"], LEARNERS)
 

@@ -51,7 +51,7 @@ class LearnersTeamConfig(Validated):
     learner: DDPGConfig = field(default_factory=DDPGConfig)
     replay: ReplayConfig = field(default_factory=lambda: ReplayConfig(capacity=50_000, episode_capacity=1))
     """Per-class replay buffers (DA-IM's laptop presets: 50,000 rows, batch 256)."""
-    reward: RewardConfig = field(default_factory=lambda: RewardConfig(fire_bonus=2.0, transition_bonus=10.0))
+    reward: RewardConfig = field(default_factory=lambda: RewardConfig(fire_bonus=0.5, transition_bonus=10.0))
     """The learner reward (:mod:`daim_torchrl.learner_reward`), DA-IM's."""
     seed: int = 0
     """Root seed, split into one seed per component (``split_seeds``): same seed, same run on CPU."""
