@@ -86,3 +86,15 @@ def test_a_method_with_all_five_seeds_at_the_budget_is_not_screened(tmp_path):
     _batch(tmp_path, "b26_head", runs)
     held = heldout_table.compute(3_000_000, tmp_path)
     assert held.stopped == held.waiting == {} and sorted(held.table[("cim", 3)]) == ["daim", "im"]
+
+
+def test_without_daim_runs_the_blocks_say_so_and_superseded_batches_are_not_read(tmp_path):
+    _batch(tmp_path, "b26_base", {("im", s): [(1_000_000, 0.1), (3_000_000, 0.2)] for s in range(10, 13)})
+    (tmp_path / "superseded").mkdir()
+    _batch(tmp_path / "superseded", "b26_old", {("daim", s): [(1_000_000, 0.5), (3_000_000, 0.6)]
+                                                for s in range(10, 15)})
+    held = heldout_table.compute(3_000_000, tmp_path)
+    assert [p.name for p in held.sources] == ["b26_base"] and "daim" not in held.table[("cim", 3)]
+    assert "; `daim` has no held-out runs at 1 M yet." in heldout_table.results_block(held)
+    readme = heldout_table.readme_block(held.table, 3_000_000)
+    assert "- common_interest_mining, c=3: no held-out runs of `daim` at 3 M yet." in readme

@@ -1,6 +1,6 @@
 """How much a better pick among a run's elite teams could add to its champion's score, from saved batches.
 
-    python tools/champion_gap.py docs/data/b26_cim_c3 docs/data/b26_cim_c6 docs/data/b26_cm_c3 --frames 3M
+    python tools/champion_gap.py docs/data/b26h_cim_c3 docs/data/b26h_cim_c6 docs/data/b26h_cm_c3 --frames 3M
 
 Every evaluation (``evaluation.ChampionEval``) scores all of a run's elite teams on the same fresh episodes and
 logs the champion's mean (``eval_phi``: the first elite by the run's own ranking, the team it would ship), the

@@ -1,6 +1,6 @@
 """Table 1 and Figures 5-6 from the finished runs of several compare.py batches at once.
 
-    python tools/diversity_table.py /work/runs/b26_cim_c3 /work/runs/b26_base_cim_c3 \
+    python tools/diversity_table.py runs/b26h_cim_c3 runs/b26h_shaped_cim_c3 \
         --methods daim,merl_shaped,im_shaped,mrl_shaped --problems cim_c3 --seeds 10-14 --budget 3M --out runs/b26_div
 
 A comparison's Table 1 pools, per problem and seed, the states of every method's elite teams

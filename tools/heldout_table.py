@@ -158,8 +158,9 @@ def results_block(held: Held) -> str:
                              f"{SCREEN_BELOW} at {screen_label}): {_names(stopped)}.")
             if waiting:
                 notes.append(f"Past the screen, their runs at {label} still to come: {_names(waiting)}.")
-            lines += ["", " ".join(notes) + f" These rows are at {screen_label} frames, beside `daim` at "
-                      f"{screen_label} on the same seeds" + (f" (IQM {est['daim']['iqm']})" if daim else "") + "."]
+            beside = (f", beside `daim` at {screen_label} on the same seeds (IQM {est['daim']['iqm']})" if daim
+                      else f"; `daim` has no held-out runs at {screen_label} yet")
+            lines += ["", " ".join(notes) + f" These rows are at {screen_label} frames{beside}."]
         missing = [m for m in ORDER if m not in {**methods, **stopped, **waiting}]
         if missing:
             lines += ["", f"No held-out runs yet: {_names(missing)}."]
@@ -173,6 +174,8 @@ def readme_block(table: dict, frames: int) -> str:
              "95% stratified bootstrap interval; [docs/results.md](docs/results.md)):", ""]
     for (problem, coupling), methods in sorted(table.items()):
         if "daim" not in methods:
+            lines.append(f"- {PROBLEMS.get(problem, problem)}, c={coupling}: no held-out runs of `daim` at {label} "
+                         "yet.")
             continue
         est = iqm_and_mean({m: np.array(list(v.values())) for m, v in methods.items()})
         rivals = [m for m in methods if m != "daim" and not m.startswith(ABLATION)]
