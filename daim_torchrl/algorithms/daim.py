@@ -119,7 +119,8 @@ class DAIMConfig(Validated):
     @classmethod
     def daim(cls, **overrides) -> DAIMConfig:
         """The recipes' default (``PRESETS["daim"]``): ``daim_fixes`` with the learners' team trained and migrated
-        every generation and the transition bonus (:data:`LEARNERS`; docs/deviations.md)."""
+        every generation, the transition bonus 10 and the firing term at weight 0.5 (:data:`LEARNERS`;
+        docs/deviations.md)."""
         return cls.preset("daim", **overrides)
 
     @classmethod
@@ -165,7 +166,7 @@ FIXES: dict[str, Any] = {
 }
 PRESETS["daim_fixes"] = merge(PRESETS["daim_paper"], FIXES)
 #: MERL's structure on top of the fixes (docs/deviations.md): the islands' learners trained and migrated as one
-#: team every generation, rewarded per ore transition of their class.
+#: team every generation, rewarded per ore transition of their class, the firing term at weight 0.5 (``daim_fixes``: 2).
 LEARNERS: dict[str, Any] = {
     "learners_team": {"episodes": 16},  # its updates: 100
     "island": {"reward": {"transition_bonus": 10.0, "fire_bonus": 0.5}},
@@ -178,7 +179,8 @@ PRESET_DOCS: dict[str, str] = {
     "paper": "the paper's settings: N = 1000 generations and island updates per iteration",
     "daim_fixes": "daim_paper, with one policy per class and team, class-block crossover, the transitions tie-break, "
                   "the firing term and theta^pg's own episodes (compare method daim_fixes)",
-    "daim": "daim_fixes, with the learners' team trained and migrated every generation and the transition bonus: "
+    "daim": "daim_fixes, with the learners' team trained and migrated every generation, the transition bonus and "
+            "the firing term at weight 0.5: "
             "the recipes' default (compare method daim)",
 }
 
