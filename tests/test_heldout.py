@@ -3,6 +3,7 @@ saved batches in docs/data/ (no number typed by hand)."""
 
 from __future__ import annotations
 
+import re
 import sys
 from pathlib import Path
 
@@ -23,6 +24,8 @@ def test_the_readme_and_results_hold_the_table_computed_from_the_saved_data():
     assert sources and all(p.name.startswith("b26_") for p in sources)
     assert block((ROOT / "README.md").read_text(), heldout_table.MARKERS["readme"]) == blocks["readme"]
     assert block((ROOT / "docs" / "results.md").read_text(), heldout_table.MARKERS["results"]) == blocks["results"]
+    figures = re.findall(r"\]\(img/([^)]+)\)", blocks["results"])
+    assert figures and all((ROOT / "docs" / "img" / name).is_file() for name in figures)
 
 
 def _batch(root: Path, name: str, runs: dict[tuple[str, int], list[tuple[int, float]]]) -> None:
@@ -98,3 +101,13 @@ def test_without_daim_runs_the_blocks_say_so_and_superseded_batches_are_not_read
     assert "; `daim` has no held-out runs at 1 M yet." in heldout_table.results_block(held)
     readme = heldout_table.readme_block(held.table, 3_000_000)
     assert "- common_interest_mining, c=3: no held-out runs of `daim` at 3 M yet." in readme
+
+
+def test_each_problem_at_the_budget_gets_a_profile_figure_named_under_its_table(tmp_path):
+    runs = {("daim", s): [(1_000_000, 0.5), (3_000_000, 0.1 * (s - 9))] for s in range(10, 15)}
+    runs.update({("ccea", s): [(1_000_000, 0.1), (3_000_000, 0.1)] for s in range(10, 15)})
+    _batch(tmp_path, "b26_head", runs)
+    held = heldout_table.compute(3_000_000, tmp_path)
+    written = heldout_table.write_profiles(held, tmp_path)
+    assert [p.name for p in written] == ["heldout_profile_cim_c3.png"] and written[0].stat().st_size > 1000
+    assert "](img/heldout_profile_cim_c3.png)" in heldout_table.results_block(held)

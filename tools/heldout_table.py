@@ -1,15 +1,17 @@
 """The held-out table of docs/results.md and the README's headline, computed from the saved batches in docs/data/.
 
     python tools/heldout_table.py              # print both blocks
-    python tools/heldout_table.py --write      # write them between their markers in docs/results.md and README.md
+    python tools/heldout_table.py --write      # write them between their markers in docs/results.md and README.md,
+                                               # and each problem's docs/img/heldout_profile_<problem>_c<c>.png
 
 Reads every ``docs/data/<batch>/`` holding ``evals.csv`` whose runs are on the held-out seeds (10 and up), takes
 each run's champion ``eval_phi`` at ``--frames`` (its first evaluation at or past it; a run stopped by
 ``stop_solved`` holds its last), and tables per problem and method the IQM and mean over seeds with stratified
 bootstrap 95% intervals, the probability that ``daim`` improves on the method (rliable) and on how many seeds
 both ran ``daim`` scores higher (a seed draws the problem's map, the same one for every method but ``im``). The README block names
-``daim`` and its strongest rival (the other method with the highest IQM) per problem. ``tests/test_heldout.py``
-checks that both files hold what this computes.
+``daim`` and its strongest rival (the other method with the highest IQM) per problem. Under each problem's table,
+its performance profiles (the methods at ``--frames``; :func:`write_profiles`). ``tests/test_heldout.py`` checks
+that both files hold what this computes and that the figures they name exist.
 
 **The screen** (issue 26's rule): a method whose first three held-out seeds (10-12) all score below 0.3 at 1 M
 frames may stop there. Such a method, unless it has all five seeds at ``--frames``, is listed under its table as
@@ -28,13 +30,14 @@ from typing import NamedTuple
 
 import numpy as np
 
-from daim_torchrl.compare.evals import value_at
+from daim_torchrl.compare.evals import plot_profiles, value_at
 from daim_torchrl.compare.merge import read_evals_of
 from daim_torchrl.compare.plan import PROBLEMS
 from daim_torchrl.compare.stats import iqm_and_mean, probability_of_improvement
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "docs" / "data"
+IMAGES = ROOT / "docs" / "img"
 HELD_OUT = 10
 MARKERS = {"results": ("<!-- heldout:start -->", "<!-- heldout:end -->"),
            "readme": ("<!-- headline:start -->", "<!-- headline:end -->")}
@@ -146,6 +149,9 @@ def results_block(held: Held) -> str:
                   "| method | seeds | IQM | mean | P(daim > method) | daim higher, same seed |",
                   "|---|---|---|---|---|---|"]
         lines += _rows(methods, methods.get("daim"), _estimates(methods))
+        if methods:
+            lines += ["", f"![Performance profiles, {PROBLEMS.get(problem, problem)} c={coupling}, held-out seeds, "
+                      f"{label} frames](img/{profile_name(group)})"]
         if stopped or waiting:
             daim = held.daim_at_screen.get(group)
             at_screen = {**({"daim": daim} if daim else {}), **stopped, **waiting}
@@ -166,6 +172,24 @@ def results_block(held: Held) -> str:
             lines += ["", f"No held-out runs yet: {_names(missing)}."]
         lines.append("")
     return "\n".join(lines).rstrip() + "\n"
+
+
+def profile_name(group: tuple[str, int]) -> str:
+    """The file name of a problem's performance-profile figure in docs/img/."""
+    return f"heldout_profile_{group[0]}_c{group[1]}.png"
+
+
+def write_profiles(held: Held, directory: Path = IMAGES) -> list[Path]:
+    """Per problem, the performance profiles (rliable's: the fraction of runs with ``eval_phi >= tau``, 95%
+    bands) of the methods in ``held.table`` at its budget, those stopped at the screen left out."""
+    written = []
+    for group, methods in sorted(held.table.items()):
+        shown = {m: np.array(list(v.values())) for m, v in methods.items() if m not in held.stopped.get(group, {})}
+        if shown:
+            title = f"{PROBLEMS.get(group[0], group[0])} c={group[1]}, held-out seeds, {held.frames / 1e6:g} M frames"
+            written.append(plot_profiles({m: shown[m] for m in _ordered(shown)}, directory / profile_name(group),
+                                         title=title))
+    return written
 
 
 def readme_block(table: dict, frames: int) -> str:
@@ -216,11 +240,16 @@ def compute(frames: int, data: Path = DATA) -> Held:
     return Held(frames, sorted(set(full_sources) | used), table, stopped, waiting, daim_at_screen)
 
 
+def blocks_of(held: Held) -> dict[str, str]:
+    """``{"results": ..., "readme": ...}`` of ``held``; the README names no screened method."""
+    kept = {g: {m: v for m, v in ms.items() if m not in held.stopped.get(g, {})} for g, ms in held.table.items()}
+    return {"results": results_block(held), "readme": readme_block(kept, held.frames)}
+
+
 def render(frames: int, data: Path = DATA) -> tuple[list[Path], dict[str, str]]:
     """The sources and the two blocks, ``{"results": ..., "readme": ...}``; the README names no screened method."""
     held = compute(frames, data)
-    kept = {g: {m: v for m, v in ms.items() if m not in held.stopped.get(g, {})} for g, ms in held.table.items()}
-    return held.sources, {"results": results_block(held), "readme": readme_block(kept, frames)}
+    return held.sources, blocks_of(held)
 
 
 def main() -> int:
@@ -228,10 +257,13 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=3_000_000)
     parser.add_argument("--write", action="store_true")
     args = parser.parse_args()
-    _, blocks = render(args.frames)
+    held = compute(args.frames)
+    blocks = blocks_of(held)
     if not args.write:
         print(blocks["results"], "\n", blocks["readme"], sep="")
         return 0
+    for path in write_profiles(held):
+        print(f"wrote {path}")
     for key, path in (("results", ROOT / "docs" / "results.md"), ("readme", ROOT / "README.md")):
         path.write_text(replace_block(path.read_text(), MARKERS[key], blocks[key]))
         print(f"wrote the {key} block into {path}")
