@@ -3,6 +3,7 @@ saved batches in docs/data/ (no number typed by hand)."""
 
 from __future__ import annotations
 
+import json
 import re
 import sys
 from pathlib import Path
@@ -111,3 +112,15 @@ def test_each_problem_at_the_budget_gets_a_profile_figure_named_under_its_table(
     written = heldout_table.write_profiles(held, tmp_path)
     assert [p.name for p in written] == ["heldout_profile_cim_c3.png"] and written[0].stat().st_size > 1000
     assert "](img/heldout_profile_cim_c3.png)" in heldout_table.results_block(held)
+
+
+def test_a_method_from_batches_of_two_commits_is_merged_and_the_table_says_so(tmp_path):
+    _batch(tmp_path, "b26_a", {("ccea", s): [(3_000_000, 0.1)] for s in range(10, 15)})
+    _batch(tmp_path, "b26_b", {("ccea", s): [(3_000_000, 0.2)] for s in range(15, 20)})
+    for name, commit in (("b26_a", "aaaaaaa"), ("b26_b", "bbbbbbb")):
+        (tmp_path / name / "methods.json").write_text(json.dumps({"ccea": {"algorithm": "ccea", "commit": commit,
+                                                                           "overrides": {}}}))
+    held = heldout_table.compute(3_000_000, tmp_path)
+    assert len(held.table[("cim", 3)]["ccea"]) == 10
+    assert held.notes == ("method ccea differs between b26_a and b26_b in commit: 'aaaaaaa' against 'bbbbbbb'",)
+    assert "Merged although their `methods.json` differ: method ccea differs" in heldout_table.results_block(held)

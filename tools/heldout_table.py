@@ -31,7 +31,7 @@ from typing import NamedTuple
 import numpy as np
 
 from daim_torchrl.compare.evals import plot_profiles, value_at
-from daim_torchrl.compare.merge import read_evals_of
+from daim_torchrl.compare.merge import check_methods, read_evals_of
 from daim_torchrl.compare.plan import PROBLEMS
 from daim_torchrl.compare.stats import iqm_and_mean, probability_of_improvement
 
@@ -50,7 +50,9 @@ ABLATION = "daim_no_"
 class Held(NamedTuple):
     """The held-out table at ``frames``: each of ``table``, ``stopped``, ``waiting`` maps (problem, coupling) ->
     method -> seed -> eval_phi (``table`` at ``frames``; the other two at the screen's 1 M, see
-    :func:`screened`), and ``daim_at_screen`` (problem, coupling) -> seed -> ``daim``'s eval_phi at 1 M."""
+    :func:`screened`), ``daim_at_screen`` (problem, coupling) -> seed -> ``daim``'s eval_phi at 1 M, and
+    ``notes``: what differs between the sources' ``methods.json`` for one method (commit or config,
+    :func:`~daim_torchrl.compare.merge.check_methods`), which the table merges anyway and says so."""
 
     frames: int
     sources: list[Path]
@@ -58,6 +60,7 @@ class Held(NamedTuple):
     stopped: dict
     waiting: dict
     daim_at_screen: dict
+    notes: tuple[str, ...] = ()
 
 
 def batches(data: Path = DATA, frames: int | None = None) -> list[Path]:
@@ -171,6 +174,8 @@ def results_block(held: Held) -> str:
         if missing:
             lines += ["", f"No held-out runs yet: {_names(missing)}."]
         lines.append("")
+    if held.notes:
+        lines += ["Merged although their `methods.json` differ: " + "; ".join(held.notes) + ".", ""]
     return "\n".join(lines).rstrip() + "\n"
 
 
@@ -237,7 +242,9 @@ def compute(frames: int, data: Path = DATA) -> Held:
                       for g, ms in at_screen.items() if g in shown and "daim" in ms}
     used = {p for p in screen_sources if any(scores([p], SCREEN_FRAMES).get(g, {}).keys() & set(ms)
                                              for g, ms in shown.items())}
-    return Held(frames, sorted(set(full_sources) | used), table, stopped, waiting, daim_at_screen)
+    sources = sorted(set(full_sources) | used)
+    notes = tuple(n.replace(f"{data}/", "") for n in check_methods(sources, force=True))
+    return Held(frames, sources, table, stopped, waiting, daim_at_screen, notes)
 
 
 def blocks_of(held: Held) -> dict[str, str]:
