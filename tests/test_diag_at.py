@@ -59,3 +59,7 @@ def test_layouts_depend_on_the_seed_only_and_the_near_pairs_are_found():
     pairs = layouts.near_pairs(maps, 5.0)
     assert [(a, b) for a, b, _ in pairs] == [(13, 14)] and 4.0 < pairs[0][2] < 5.0
     assert layouts.near_pairs(maps, 4.0) == []
+    for m in maps.values():  # the distance from the world centre (50, 50), by a slow reference
+        expected = [((x - 50.0) ** 2 + (y - 50.0) ** 2) ** 0.5 for x, y in m["position"].tolist()]
+        assert m["distance"].tolist() == pytest.approx(expected, abs=1e-5)
+        assert all(5.0 - 1e-5 <= d <= 10.0 + 1e-5 for d in expected)  # ore_distance_range

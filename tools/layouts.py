@@ -5,7 +5,8 @@
 A run's map is drawn by its env from the run seed's "env" child seed (``seeding.split_seeds``: the first component
 of DA-IM, CCEA, MERL, MRL and the learners' team, so they play one map on one seed; IM's CCEA splits its own
 "mainland" seed again, so IM's map differs) and does not depend on the coupling. Prints one
-line per problem and seed, then the pairs of seeds with the same kind at every ore index whose ore positions differ
+line per problem and seed (each ore as ``kind:value@(x,y)``, and how far from the world centre, where the agents
+spawn, the farthest ore of the highest value lies), then the pairs of seeds with the same kind at every ore index whose ore positions differ
 by at most ``--near`` world units (``world_size`` is 100 in both problems).
 """
 
@@ -24,11 +25,14 @@ from daim_torchrl.seeding import split_seeds
 
 
 def layout(problem: str, seed: int) -> dict[str, torch.Tensor]:
-    """The map of run seed ``seed`` on ``problem`` (``cim_c3``): ``position`` (K, 2), ``kind`` (K,), ``value`` (K,)."""
+    """The map of run seed ``seed`` on ``problem`` (``cim_c3``): ``position`` (K, 2), ``kind`` (K,), ``value`` (K,)
+    and ``distance`` (K,), each ore's distance from the world centre (agents spawn within ``spawn_radius`` of it)."""
     found = parse_problem(problem)
     env = EnvConfig(name=found.env_name, coupling=found.coupling).make(1, device="cpu",
                                                                         seed=split_seeds(seed, ("env",))["env"])
-    return {k: v.squeeze(0) for k, v in env.layout.items()}
+    out = {k: v.squeeze(0) for k, v in env.layout.items()}
+    out["distance"] = (out["position"] - env.config.world_size / 2).norm(dim=-1)
+    return out
 
 
 def near_pairs(maps: dict[int, dict[str, torch.Tensor]], near: float) -> list[tuple[int, int, float]]:
@@ -55,7 +59,9 @@ def main(argv: list[str] | None = None) -> int:
             for seed, m in maps.items():
                 ores = " ".join(f"{int(k)}:{v:g}@({x:.1f},{y:.1f})" for k, v, (x, y) in
                                 zip(m["kind"].tolist(), m["value"].tolist(), m["position"].tolist(), strict=True))
-                print(f"{problem} seed {seed}: {ores}")
+                top = m["value"] == m["value"].max()
+                print(f"{problem} seed {seed}: {ores}; farthest value-{float(m['value'].max()):g} ore "
+                      f"{float(m['distance'][top].max()):.1f} from the centre")
             for a, b, gap in near_pairs(maps, args.near):
                 print(f"{problem}: seeds {a} and {b} draw nearly the same map (same kinds, ores within {gap:.2f})")
     except ConfigError as err:
