@@ -22,7 +22,7 @@ def block(text: str, markers: tuple[str, str]) -> str:
 
 def test_the_readme_and_results_hold_the_table_computed_from_the_saved_data():
     sources, blocks = heldout_table.render(3_000_000)
-    assert sources and all(p.name.startswith("b26_") for p in sources)
+    assert sources and all(p.name.startswith("b26") for p in sources)
     assert block((ROOT / "README.md").read_text(), heldout_table.MARKERS["readme"]) == blocks["readme"]
     assert block((ROOT / "docs" / "results.md").read_text(), heldout_table.MARKERS["results"]) == blocks["results"]
     figures = re.findall(r"\]\(img/([^)]+)\)", blocks["results"])

@@ -152,9 +152,6 @@ def results_block(held: Held) -> str:
                   "| method | seeds | IQM | mean | P(daim > method) | daim higher, same seed |",
                   "|---|---|---|---|---|---|"]
         lines += _rows(methods, methods.get("daim"), _estimates(methods))
-        if methods:
-            lines += ["", f"![Performance profiles, {PROBLEMS.get(problem, problem)} c={coupling}, held-out seeds, "
-                      f"{label} frames](img/{profile_name(group)})"]
         if stopped or waiting:
             daim = held.daim_at_screen.get(group)
             at_screen = {**({"daim": daim} if daim else {}), **stopped, **waiting}
@@ -173,6 +170,9 @@ def results_block(held: Held) -> str:
         missing = [m for m in ORDER if m not in {**methods, **stopped, **waiting}]
         if missing:
             lines += ["", f"No held-out runs yet: {_names(missing)}."]
+        if methods:
+            lines += ["", f"![Performance profiles, {PROBLEMS.get(problem, problem)} c={coupling}, held-out seeds, "
+                      f"{label} frames](img/{profile_name(group)})"]
         lines.append("")
     if held.notes:
         lines += ["Merged although their `methods.json` differ: " + "; ".join(held.notes) + ".", ""]
