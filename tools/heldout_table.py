@@ -63,6 +63,12 @@ class Held(NamedTuple):
     notes: tuple[str, ...] = ()
 
 
+def at_budget(held: Held) -> dict:
+    """``held.table`` without the methods stopped at the screen: (problem, coupling) -> method -> seed ->
+    eval_phi, the rows, figures and README lines at the table's budget."""
+    return {g: {m: v for m, v in ms.items() if m not in held.stopped.get(g, {})} for g, ms in held.table.items()}
+
+
 def batches(data: Path = DATA, frames: int | None = None) -> list[Path]:
     """The saved batches with evaluations; given ``frames``, only those with a held-out run scored at ``frames``
     (a 1 M-frame screen is no source of the 3 M table)."""
@@ -144,10 +150,11 @@ def results_block(held: Held) -> str:
     label, screen_label = f"{held.frames / 1e6:g} M", f"{SCREEN_FRAMES / 1e6:g} M"
     lines = [f"`eval_phi` at {label} frames on the held-out seeds (`python tools/heldout_table.py --write`, from "
              + ", ".join(f"`docs/data/{p.name}/`" for p in held.sources) + "):", ""]
+    kept = at_budget(held)
     for group in sorted(set(held.table) | set(held.stopped) | set(held.waiting)):
         problem, coupling = group
         stopped, waiting = held.stopped.get(group, {}), held.waiting.get(group, {})
-        methods = {m: v for m, v in held.table.get(group, {}).items() if m not in stopped}
+        methods = kept.get(group, {})
         lines += [f"**{PROBLEMS.get(problem, problem)}, c={coupling}**", "",
                   "| method | seeds | IQM | mean | P(daim > method) | daim higher, same seed |",
                   "|---|---|---|---|---|---|"]
@@ -188,8 +195,8 @@ def write_profiles(held: Held, directory: Path = IMAGES) -> list[Path]:
     """Per problem, the performance profiles (rliable's: the fraction of runs with ``eval_phi >= tau``, 95%
     bands) of the methods in ``held.table`` at its budget, those stopped at the screen left out."""
     written = []
-    for group, methods in sorted(held.table.items()):
-        shown = {m: np.array(list(v.values())) for m, v in methods.items() if m not in held.stopped.get(group, {})}
+    for group, methods in sorted(at_budget(held).items()):
+        shown = {m: np.array(list(v.values())) for m, v in methods.items()}
         if shown:
             title = f"{PROBLEMS.get(group[0], group[0])} c={group[1]}, held-out seeds, {held.frames / 1e6:g} M frames"
             written.append(plot_profiles({m: shown[m] for m in _ordered(shown)}, directory / profile_name(group),
@@ -249,8 +256,7 @@ def compute(frames: int, data: Path = DATA) -> Held:
 
 def blocks_of(held: Held) -> dict[str, str]:
     """``{"results": ..., "readme": ...}`` of ``held``; the README names no screened method."""
-    kept = {g: {m: v for m, v in ms.items() if m not in held.stopped.get(g, {})} for g, ms in held.table.items()}
-    return {"results": results_block(held), "readme": readme_block(kept, held.frames)}
+    return {"results": results_block(held), "readme": readme_block(at_budget(held), held.frames)}
 
 
 def render(frames: int, data: Path = DATA) -> tuple[list[Path], dict[str, str]]:
